@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from predictor import raster as R  # noqa: E402
-from sim.mapdata import Centerlines, HDMap, PolygonLayer, StopLines  # noqa: E402
+from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines  # noqa: E402
 from sim.types import VRU_TYPES, ActorType, SignalStates, Tracks, wrap_angle  # noqa: E402
 
 # ------------------------------------------------------------------------ reference -------

@@ -293,7 +293,7 @@ def _drive(spec, env, planner, recorder, progress, hz, oracle_counts) -> RunResu
 
 
 class RerunRecorder:
-    """Run-loop recorder writing one Rerun .rrd through `sim.replay.ClosedLoopRecorder`: static
+    """Run-loop recorder writing one Rerun .rrd through `sim.rerun_log.ClosedLoopRecorder`: static
     map and route, then per tick the ground-truth actors, the tracks, the ego, the planner's
     latest predictions and the ego's acceleration, on the `sim_time` timeline."""
 
@@ -306,7 +306,7 @@ class RerunRecorder:
         self._ticks = 0
 
     def on_reset(self, env) -> None:
-        from sim.replay import ClosedLoopRecorder
+        from sim.rerun_log import ClosedLoopRecorder
 
         from predictor.raster import PAPER, Rasterizer
 

@@ -48,7 +48,7 @@ class EvalConfig:
 def select_shards(cfg: EvalConfig) -> list[Path]:
     """Shard folders of the requested split. With --split-from RUN_DIR the training run's own
     split (run.json) is used, so no sample it trained on is scored."""
-    from predictor.data import split_shards
+    from sim.dataset import split_shards
     from sim.dataset import ShardError, list_shards
 
     try:

@@ -211,7 +211,7 @@ def _score(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, 
 
 
 def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
-    from sim import replay as rp
+    from sim import rerun_log as rp
 
     cols = ctx.tracks.index_of(ids)
     now_xy = ctx.tracks.xy_m[-1, cols]  # (K, 2)
@@ -243,7 +243,7 @@ def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
     {name: {"ade_m", "fde_m", "n"}}}. Raises ReplayError on bad input (before writing)."""
     from tqdm import tqdm
 
-    from sim import replay as rp
+    from sim import rerun_log as rp
 
     predictors, shard, frames, rasterizer = _check_inputs(cfg)
     truth = GroundTruth(shard.path)

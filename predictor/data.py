@@ -1,16 +1,15 @@
-"""Torch training data: actor-frame state features, frame transforms, the raster sample dataset
-and seed / scenario splits of dataset shards.
+"""Torch training data: actor-frame state features and the raster sample dataset (seed / scenario
+splits of shards: sim.dataset.split_shards).
 
-Actor frame (docs/DESIGN): origin at the target's tracked centroid at the current tick, x forward
-along the tracked heading at that tick, y to the left; metres. Rasters are made on the fly per item
+Actor frame (docs/architecture.md; transforms in sim.geometry): origin at the target's tracked
+centroid at the current tick, x forward along the tracked heading at that tick, y to the left;
+metres. Rasters are made on the fly per item
 by `predictor.raster.Rasterizer` (no raster cache on disk); shards are opened lazily once per
 process, so the dataset works with `DataLoader(num_workers > 0)`.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
@@ -18,6 +17,7 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 import torch
 
+from sim.geometry import rotate_to_actor, to_actor_frame
 from sim.types import DT_S, HORIZON, ActorType, Tracks
 
 __all__ = [
@@ -25,16 +25,10 @@ __all__ = [
     "STATE_FIELDS",
     "PAST_VELOCITY_LAGS",
     "state_features",
-    "rotate_to_actor",
-    "to_actor_frame",
-    "to_world_frame",
     "constant_velocity_actor",
     "Sample",
     "batch_to_device",
     "RasterSampleDataset",
-    "Splits",
-    "shard_meta",
-    "split_shards",
     "ResumableBatchSampler",
 ]
 
@@ -49,54 +43,6 @@ STATE_FIELDS = (
     "heading_rate_rps",            # 8    tracked heading rate at t (CCW positive)
 )
 STATE_DIM = len(STATE_FIELDS)
-
-
-def rotate_to_actor(vec_world: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
-    """Rotate world-frame vectors (velocities, accelerations) into actor frames.
-
-    vec_world: (K, ..., 2); heading_rad: (K,) actor heading (rad CCW from +x).
-    Returns (K, ..., 2) float64: component along the heading (x) and to its left (y).
-    """
-    v = np.asarray(vec_world, dtype=np.float64)
-    h = np.asarray(heading_rad, dtype=np.float64).reshape((-1,) + (1,) * (v.ndim - 2))
-    c, s = np.cos(h), np.sin(h)
-    x, y = v[..., 0], v[..., 1]
-    return np.stack([c * x + s * y, -s * x + c * y], axis=-1)
-
-
-def _rotate_to_world(vec_actor: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
-    v = np.asarray(vec_actor, dtype=np.float64)
-    h = np.asarray(heading_rad, dtype=np.float64).reshape((-1,) + (1,) * (v.ndim - 2))
-    c, s = np.cos(h), np.sin(h)
-    x, y = v[..., 0], v[..., 1]
-    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
-
-
-def _expand(origin_xy: np.ndarray, ndim: int) -> np.ndarray:
-    o = np.asarray(origin_xy, dtype=np.float64)
-    return o.reshape((o.shape[0],) + (1,) * (ndim - 2) + (2,))
-
-
-def to_actor_frame(xy_world: np.ndarray, origin_xy: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
-    """World-frame points -> actor frames (vectorised over K actors).
-
-    xy_world: (K, ..., 2) metres; origin_xy: (K, 2) actor centroid; heading_rad: (K,).
-    Returns (K, ..., 2) float64 metres, x forward, y left. Raises ValueError on a K mismatch.
-    """
-    xy = np.asarray(xy_world, dtype=np.float64)
-    if xy.shape[0] != len(origin_xy) or len(origin_xy) != len(heading_rad):
-        raise ValueError(f"to_actor_frame: {xy.shape[0]} point sets, {len(origin_xy)} origins, "
-                         f"{len(heading_rad)} headings")
-    return rotate_to_actor(xy - _expand(origin_xy, xy.ndim), heading_rad)
-
-
-def to_world_frame(xy_actor: np.ndarray, origin_xy: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
-    """Inverse of `to_actor_frame`: (K, ..., 2) actor-frame metres -> (K, ..., 2) float64 world."""
-    xy = np.asarray(xy_actor, dtype=np.float64)
-    if xy.shape[0] != len(origin_xy) or len(origin_xy) != len(heading_rad):
-        raise ValueError(f"to_world_frame: {xy.shape[0]} point sets, {len(origin_xy)} origins, "
-                         f"{len(heading_rad)} headings")
-    return _rotate_to_world(xy, heading_rad) + _expand(origin_xy, xy.ndim)
 
 
 def _past_velocity(tracks: Tracks, cols: np.ndarray, lag: int) -> np.ndarray:
@@ -279,67 +225,6 @@ class RasterSampleDataset(torch.utils.data.Dataset):
             for p, s in zip(positions, samples):
                 out[p] = s
         return out
-
-
-@dataclasses.dataclass(frozen=True)
-class Splits:
-    """Shard paths per split (sorted as given) with the seeds / scenarios that chose them."""
-
-    train: tuple
-    val: tuple
-    test: tuple
-
-    def as_json(self) -> dict:
-        """{split: [{"shard": name, "path": str, "scenario": .., "seed": ..}, ...]}."""
-        out = {}
-        for name in ("train", "val", "test"):
-            rows = []
-            for p in getattr(self, name):
-                meta = shard_meta(p)
-                rows.append({"shard": Path(p).name, "path": str(p), "scenario": meta.get("scenario"),
-                             "seed": meta.get("seed")})
-            out[name] = rows
-        return out
-
-
-def shard_meta(path) -> dict:
-    """A shard's meta.json as a dict. Raises ValueError naming the file if missing or malformed."""
-    f = Path(path) / "meta.json"
-    try:
-        meta = json.loads(f.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{f}: cannot read shard meta ({e})") from None
-    for key in ("scenario", "seed"):
-        if key not in meta:
-            raise ValueError(f"{f}: field {key!r} missing")
-    return meta
-
-
-def split_shards(shards: Sequence, val_seeds: Sequence[int] = (), test_seeds: Sequence[int] = (),
-                 test_scenarios: Sequence[str] = ()) -> Splits:
-    """Split shards by simulation seed, holding whole scenarios out for test.
-
-    A shard goes to test if its scenario is in `test_scenarios` or its seed in `test_seeds`, else
-    to val if its seed is in `val_seeds`, else to train; so no test shard and no shard of a test
-    scenario ever reaches training. Raises ValueError if val and test seeds overlap or the train
-    split ends up empty.
-    """
-    val_seeds, test_seeds = {int(s) for s in val_seeds}, {int(s) for s in test_seeds}
-    if val_seeds & test_seeds:
-        raise ValueError(f"seeds {sorted(val_seeds & test_seeds)} are in both val and test")
-    test_scen = set(test_scenarios)
-    train, val, test = [], [], []
-    for p in shards:
-        meta = shard_meta(p)
-        if meta["scenario"] in test_scen or int(meta["seed"]) in test_seeds:
-            test.append(p)
-        elif int(meta["seed"]) in val_seeds:
-            val.append(p)
-        else:
-            train.append(p)
-    if not train:
-        raise ValueError(f"no training shards left among {len(shards)} after the val/test split")
-    return Splits(tuple(train), tuple(val), tuple(test))
 
 
 class _Sized:

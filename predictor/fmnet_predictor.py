@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from predictor.data import state_features, to_world_frame
+from predictor.data import state_features
+from sim.geometry import to_world_frame
 from predictor.registry import register_predictor, require_path
 from sim.types import HORIZON, PredictionContext
 

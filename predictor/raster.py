@@ -44,7 +44,8 @@ import cv2
 import numpy as np
 
 import shapely
-from sim.mapdata import HDMap
+from sim.geometry import box_corners
+from sim.hdmap import HDMap
 from sim.types import DT_S, SignalStates, Tracks, wrap_angle
 
 __all__ = [
@@ -472,9 +473,6 @@ class StaticMap:
 # ---------------------------------------------------------------------------------------------
 # Per-tick state shared by all targets of one render call.
 
-_BOX_UNIT = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])  # (4, 2) fwd, left
-
-
 @dataclasses.dataclass(frozen=True)
 class _TickScene:
     """Th history ticks (oldest first) x N actors: box corners_m (Th, N, 4, 2), valid (Th, N),
@@ -498,10 +496,7 @@ class _TickScene:
         xy, valid = tracks.xy_m[-th:], tracks.valid[-th:]
         head = tracks.heading_rad[-th:]
         half = np.stack([tracks.length_m, tracks.width_m], axis=-1) / 2.0  # (N, 2)
-        local = _BOX_UNIT[None] * half[:, None]  # (N, 4, 2)
-        c, s = np.cos(head)[..., None], np.sin(head)[..., None]  # (Th, N, 1)
-        corners = xy[:, :, None] + np.stack([c * local[..., 0] - s * local[..., 1],
-                                             s * local[..., 0] + c * local[..., 1]], axis=-1)
+        corners = box_corners(xy, head, tracks.length_m, tracks.width_m)  # (Th, N, 4, 2)
         radius = np.hypot(half[:, 0], half[:, 1])
         crowded = _crowded(xy, valid, radius)
         b = config.history_min_brightness

@@ -26,11 +26,11 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader
 
-from predictor.data import (STATE_DIM, RasterSampleDataset, ResumableBatchSampler, Splits,
-                            batch_to_device, constant_velocity_actor, split_shards)
+from predictor.data import (STATE_DIM, RasterSampleDataset, ResumableBatchSampler,
+                            batch_to_device, constant_velocity_actor)
 from predictor.models.checkpoint import CheckpointError
 from predictor.models.losses import ade_loss
-from sim.dataset import ShardError
+from sim.dataset import ShardError, Splits, split_shards
 from sim.types import HORIZON, ActorType
 
 __all__ = ["TrainConfig", "TrainError", "Dist", "train", "evaluate", "main"]

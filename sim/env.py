@@ -161,7 +161,7 @@ class VRUHarnessEnv(gym.Env):
     metadata = {"render_modes": [], "render_fps": 10}
 
     def __init__(self, config: EnvConfig = DEFAULT_ENV, *, source=None):
-        from sim.hdmap import load_hdmap
+        from sim.sumo_map import load_hdmap
 
         self.config = config
         self.source = source or ScenarioSource(config.scenario,

@@ -161,7 +161,7 @@ def job_shard_name(job: ShardJob) -> str:
 
 def _open_world(job: ShardJob, workdir: Path, duration_s: float | None):
     """(world, hdmap, tracker config, default duration) for the job's backend."""
-    from sim.hdmap import load_hdmap
+    from sim.sumo_map import load_hdmap
     from sim.tracker import TrackerConfig
 
     scenario = _scenario(job)

@@ -1,192 +1,172 @@
-"""Build the static HD map (`sim.mapdata.HDMap`) from any SUMO network with sumolib.
+"""The static HD map as flat arrays (no SUMO import here, so the rasterizer and tests can build
+maps in code). Built from a SUMO network by `sim.sumo_map.load_hdmap`, stored in map.parquet by
+`sim.dataset`.
 
-Layers: road (surface of every non-internal lane that allows vehicles or is shared), bike_lane
-(bicycle-only lanes), sidewalk (pedestrian-only lanes), crosswalk (crossing edges, with their signal),
-walkingarea, junction (node shapes). Centrelines: every lane (normal and internal) that allows
-vehicles or bicycles, in travel direction. Stop lines: the end of each TLS-controlled lane and the
-start of each signalised crosswalk, with the (tls_id, link_index) that governs it.
-
-Real-world nets (OSM imports) hold connections with `linkIndex=-1` (skipped: reading `state[-1]`
-would silently take the wrong signal), lanes without sidewalks, internal junctions and degenerate
-shapes; all are handled. Lanes of other classes (rail, ships) are ignored.
+Polygon layers, drawn by the rasterizer large areas first:
+  road (non-internal vehicle lanes' surface), junction, walkingarea, sidewalk, crosswalk, bike_lane.
+Centrelines: every lane that allows vehicles or bicycles, with direction (vertex order = travel
+direction). Stop lines: the end of each TLS-controlled lane and the start of each signalised
+crosswalk, with the (tls_id, link_index) of the signal that governs it.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+import dataclasses
 
 import numpy as np
-import shapely
 
-from sim.mapdata import Centerlines, HDMap, PolygonLayer, StopLines
-
-__all__ = ["MapError", "load_hdmap"]
-
-_VEHICLE_CLASSES = ("passenger", "bus", "truck", "delivery", "taxi", "motorcycle", "evehicle")
+POLYGON_LAYERS = ("road", "junction", "walkingarea", "sidewalk", "crosswalk", "bike_lane")
 
 
-class MapError(RuntimeError):
-    """The network file cannot be read or holds no usable geometry."""
+@dataclasses.dataclass(frozen=True)
+class PolygonLayer:
+    """P polygons of one layer, vertices concatenated.
 
-
-def load_hdmap(net_file: str | Path) -> HDMap:
-    """Read `net_file` (.net.xml, optionally gzipped) into an HDMap.
-
-    Raises MapError (naming the file) when sumolib cannot parse it or it contains no lanes.
+    element_ids: (P,) str (object array) SUMO lane / junction / edge ids.
+    vertices_m: (V, 2) float64 world frame. offsets: (P+1,) int64; polygon p is
+    vertices_m[offsets[p]:offsets[p+1]] (open ring, >= 3 vertices).
+    tls_id: (P,) str, '' where unsignalised. link_index: (P,) int32, -1 where unsignalised
+    (only crosswalks carry signals; other layers hold ''/-1).
     """
-    import sumolib  # local: keeps sim.mapdata users free of SUMO
 
-    net_file = Path(net_file)
-    if not net_file.is_file():
-        raise MapError(f"{net_file}: network file not found")
-    try:
-        net = sumolib.net.readNet(str(net_file), withInternal=True,
-                                  withPedestrianConnections=True, withLatestPrograms=True)
-    except Exception as e:  # sumolib raises assorted parser errors
-        raise MapError(f"{net_file}: cannot read SUMO network ({type(e).__name__}: {e})") from None
-    polys = {name: ([], [], [], []) for name in
-             ("road", "junction", "walkingarea", "sidewalk", "crosswalk", "bike_lane")}
-    lines: tuple[list, list, list, list] = ([], [], [], [])
-    crossing_signal = _crossing_signals(net)
-    for edge in net.getEdges(withInternal=True):
-        _add_edge(edge, polys, lines, crossing_signal)
-    for node in net.getNodes():
-        shape = _ring(node.getShape())
-        if node.getType() != "internal" and shape is not None:
-            _append(polys["junction"], node.getID(), shape)
-    if not lines[0] and not any(p[0] for p in polys.values()):
-        raise MapError(f"{net_file}: network holds no lanes")
-    layers = {name: PolygonLayer.from_list(ids, ps, tls, li)
-              for name, (ids, ps, tls, li) in polys.items()}
-    centerlines = Centerlines.from_list(lines[0], lines[1], lines[2], lines[3])
-    return HDMap(layers, centerlines, _stop_lines(net), name=net_file.name)
+    element_ids: np.ndarray
+    vertices_m: np.ndarray
+    offsets: np.ndarray
+    tls_id: np.ndarray
+    link_index: np.ndarray
 
+    @property
+    def num(self) -> int:
+        return int(self.element_ids.shape[0])
 
-def _append(layer: tuple, element_id: str, poly: np.ndarray, tls: str = "", link: int = -1) -> None:
-    layer[0].append(element_id)
-    layer[1].append(poly)
-    layer[2].append(tls)
-    layer[3].append(link)
+    def polygon(self, p: int) -> np.ndarray:
+        """(K, 2) vertices of polygon p."""
+        return self.vertices_m[self.offsets[p]:self.offsets[p + 1]]
+
+    @classmethod
+    def from_list(cls, ids, polys, tls_id=None, link_index=None) -> "PolygonLayer":
+        """Build from a list of ids and a list of (K, 2) arrays."""
+        polys = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polys]
+        sizes = np.array([len(p) for p in polys], dtype=np.int64)
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        verts = np.concatenate(polys) if polys else np.zeros((0, 2))
+        n = len(polys)
+        tls = np.array(tls_id if tls_id is not None else [""] * n, dtype=object)
+        li = np.array(link_index if link_index is not None else [-1] * n, dtype=np.int32)
+        return cls(np.array(list(ids), dtype=object), verts, offsets, tls, li)
+
+    @classmethod
+    def empty(cls) -> "PolygonLayer":
+        return cls.from_list([], [])
 
 
-def _ring(shape) -> np.ndarray | None:
-    """(K, 2) open ring from a SUMO shape, or None when degenerate (< 3 distinct points)."""
-    pts = np.asarray([p[:2] for p in shape], dtype=np.float64).reshape(-1, 2)
-    if len(pts) >= 2 and np.allclose(pts[0], pts[-1]):
-        pts = pts[:-1]
-    if len(pts) < 3 or len(np.unique(pts.round(3), axis=0)) < 3:
-        return None
-    return pts
+@dataclasses.dataclass(frozen=True)
+class Centerlines:
+    """L directed lane centrelines, vertices concatenated in travel order.
+
+    lane_ids: (L,) str. vertices_m: (V, 2) float64. offsets: (L+1,) int64.
+    allows_vehicle, allows_bicycle: (L,) bool.
+    """
+
+    lane_ids: np.ndarray
+    vertices_m: np.ndarray
+    offsets: np.ndarray
+    allows_vehicle: np.ndarray
+    allows_bicycle: np.ndarray
+
+    @property
+    def num(self) -> int:
+        return int(self.lane_ids.shape[0])
+
+    def line(self, i: int) -> np.ndarray:
+        return self.vertices_m[self.offsets[i]:self.offsets[i + 1]]
+
+    def segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """All consecutive-vertex segments: (S, 2, 2) endpoints and (S,) heading_rad."""
+        starts, ends = [], []
+        for i in range(self.num):
+            a, b = self.offsets[i], self.offsets[i + 1]
+            if b - a >= 2:
+                starts.append(np.arange(a, b - 1))
+        if not starts:
+            return np.zeros((0, 2, 2)), np.zeros(0)
+        idx = np.concatenate(starts)
+        seg = np.stack([self.vertices_m[idx], self.vertices_m[idx + 1]], axis=1)
+        d = seg[:, 1] - seg[:, 0]
+        return seg, np.arctan2(d[:, 1], d[:, 0])
+
+    @classmethod
+    def from_list(cls, ids, lines, allows_vehicle=None, allows_bicycle=None) -> "Centerlines":
+        lines = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
+        sizes = np.array([len(p) for p in lines], dtype=np.int64)
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        verts = np.concatenate(lines) if lines else np.zeros((0, 2))
+        n = len(lines)
+        av = np.array(allows_vehicle if allows_vehicle is not None else [True] * n, dtype=bool)
+        ab = np.array(allows_bicycle if allows_bicycle is not None else [True] * n, dtype=bool)
+        return cls(np.array(list(ids), dtype=object), verts, offsets, av, ab)
 
 
-def _lane_polygon(shape, width_m: float) -> np.ndarray | None:
-    """Lane surface: the centreline buffered by width/2 with flat caps, as an open ring."""
-    pts = np.asarray([p[:2] for p in shape], dtype=np.float64)
-    if len(pts) < 2 or width_m <= 0:
-        return None
-    surface = shapely.LineString(pts).buffer(width_m / 2.0, cap_style="flat", join_style="mitre",
-                                             mitre_limit=3.0)
-    if surface.is_empty:
-        return None
-    if surface.geom_type == "MultiPolygon":
-        surface = max(surface.geoms, key=lambda g: g.area)
-    return _ring(surface.exterior.coords)
+@dataclasses.dataclass(frozen=True)
+class StopLines:
+    """S signal stop lines.
+
+    xy_m: (S, 2, 2) float64 segment endpoints (across the lane / crosswalk entry).
+    tls_id: (S,) str. link_index: (S,) int32 (always >= 0). kind: (S,) '<U9' 'lane' | 'crosswalk'.
+    element_id: (S,) str lane id or crossing edge id.
+    """
+
+    xy_m: np.ndarray
+    tls_id: np.ndarray
+    link_index: np.ndarray
+    kind: np.ndarray
+    element_id: np.ndarray
+
+    @property
+    def num(self) -> int:
+        return int(self.tls_id.shape[0])
+
+    @property
+    def center_m(self) -> np.ndarray:
+        """(S, 2) midpoints."""
+        return self.xy_m.mean(axis=1)
+
+    @classmethod
+    def from_list(cls, segs, tls_ids, link_indices, kinds, element_ids) -> "StopLines":
+        xy = np.asarray(segs, dtype=np.float64).reshape(-1, 2, 2)
+        return cls(xy, np.array(list(tls_ids), dtype=object),
+                   np.array(list(link_indices), dtype=np.int32),
+                   np.array(list(kinds), dtype="<U9"), np.array(list(element_ids), dtype=object))
+
+    @classmethod
+    def empty(cls) -> "StopLines":
+        return cls.from_list([], [], [], [], [])
 
 
-def _classify_lane(lane) -> str | None:
-    """'sidewalk', 'bike_lane', 'road' or None (a lane no road user of ours can use)."""
-    ped, bike = lane.allows("pedestrian"), lane.allows("bicycle")
-    veh = any(lane.allows(c) for c in _VEHICLE_CLASSES)
-    if veh:
-        return "road"
-    if bike:
-        return "bike_lane"
-    if ped:
-        return "sidewalk"
-    return None
+@dataclasses.dataclass(frozen=True)
+class HDMap:
+    """Static HD map: polygon layers (keys = POLYGON_LAYERS), centrelines, stop lines."""
 
+    polygons: dict
+    centerlines: Centerlines
+    stop_lines: StopLines
+    name: str = ""
 
-def _add_edge(edge, polys: dict, lines: tuple, crossing_signal: dict) -> None:
-    function = edge.getFunction()
-    for lane in edge.getLanes():
-        shape = lane.getShape()
-        if function == "walkingarea":
-            ring = _ring(shape)
-            if ring is not None:
-                _append(polys["walkingarea"], lane.getID(), ring)
-            continue
-        if function == "crossing":
-            poly = _lane_polygon(shape, lane.getWidth())
-            if poly is not None:
-                tls, link = crossing_signal.get(edge.getID(), ("", -1))
-                _append(polys["crosswalk"], edge.getID(), poly, tls, link)
-            continue
-        kind = _classify_lane(lane)
-        if kind is None:
-            continue
-        if function == "":
-            poly = _lane_polygon(shape, lane.getWidth())
-            if poly is not None:
-                _append(polys[kind], lane.getID(), poly)
-        if kind in ("road", "bike_lane") and len(shape) >= 2:
-            lines[0].append(lane.getID())
-            lines[1].append(np.asarray([p[:2] for p in shape], dtype=np.float64))
-            lines[2].append(kind == "road")
-            lines[3].append(bool(lane.allows("bicycle")))
+    def layer(self, name: str) -> PolygonLayer:
+        return self.polygons.get(name, PolygonLayer.empty())
 
+    @property
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) over all vertices."""
+        pts = [lay.vertices_m for lay in self.polygons.values()] + [self.centerlines.vertices_m]
+        pts = np.concatenate([p for p in pts if len(p)] or [np.zeros((1, 2))])
+        return (float(pts[:, 0].min()), float(pts[:, 1].min()),
+                float(pts[:, 0].max()), float(pts[:, 1].max()))
 
-def _tls_links(net):
-    """Yield (tls_id, link_index, in_lane, out_lane, direction) for every valid controlled link."""
-    for tls in net.getTrafficLights():
-        for conn in tls.getConnections():
-            in_lane, out_lane, link_index = conn[0], conn[1], int(conn[2])
-            if link_index < 0:  # OSM oddity: tl set but no index; state[-1] would be wrong
-                continue
-            yield tls.getID(), link_index, in_lane, out_lane
-
-
-def _crossing_signals(net) -> dict[str, tuple[str, int]]:
-    """{crossing edge id: (tls_id, link_index)} from walkingarea -> crossing connections."""
-    out: dict[str, tuple[str, int]] = {}
-    for tls_id, link_index, in_lane, out_lane in _tls_links(net):
-        if out_lane.getEdge().getFunction() == "crossing" and out_lane.getEdge().getID() not in out:
-            out[out_lane.getEdge().getID()] = (tls_id, link_index)
-    return out
-
-
-def _across(point: np.ndarray, direction: np.ndarray, width_m: float) -> np.ndarray:
-    """(2, 2) segment of length width_m through `point`, perpendicular to `direction`."""
-    d = direction / max(float(np.linalg.norm(direction)), 1e-9)
-    normal = np.array([-d[1], d[0]])
-    return np.stack([point - normal * width_m / 2, point + normal * width_m / 2])
-
-
-def _stop_lines(net) -> StopLines:
-    """One stop line per controlled lane (its lowest link index) and per signalised crossing."""
-    chosen: dict[tuple[str, str], tuple] = {}
-    for tls_id, link_index, in_lane, out_lane in _tls_links(net):
-        if out_lane.getEdge().getFunction() == "crossing":
-            key, lane, kind = ("crosswalk", out_lane.getEdge().getID()), out_lane, "crosswalk"
-        elif in_lane.getEdge().getFunction() == "walkingarea":
-            continue
-        else:
-            key, lane, kind = ("lane", in_lane.getID()), in_lane, "lane"
-        if key not in chosen or link_index < chosen[key][1]:
-            chosen[key] = (tls_id, link_index, lane, kind)
-    segs, tls_ids, links, kinds, elems = [], [], [], [], []
-    for (kind, element), (tls_id, link_index, lane, _) in sorted(chosen.items()):
-        pts = np.asarray([p[:2] for p in lane.getShape()], dtype=np.float64)
-        if len(pts) < 2:
-            continue
-        if kind == "crosswalk":
-            seg = _across(pts[0], pts[1] - pts[0], lane.getWidth())
-        else:
-            seg = _across(pts[-1], pts[-1] - pts[-2], lane.getWidth())
-        segs.append(seg)
-        tls_ids.append(tls_id)
-        links.append(link_index)
-        kinds.append(kind)
-        elems.append(element)
-    if not segs:
-        return StopLines.empty()
-    return StopLines.from_list(segs, tls_ids, links, kinds, elems)
+    def validate(self) -> None:
+        """Raise ValueError on an unknown layer or inconsistent offsets."""
+        for name, lay in self.polygons.items():
+            if name not in POLYGON_LAYERS:
+                raise ValueError(f"HDMap: unknown polygon layer {name!r}")
+            if lay.offsets.shape != (lay.num + 1,) or lay.offsets[-1] != len(lay.vertices_m):
+                raise ValueError(f"HDMap.{name}: offsets inconsistent with vertices")

@@ -33,7 +33,7 @@ import warnings
 
 import numpy as np
 
-from sim.mapdata import Centerlines, HDMap, PolygonLayer, POLYGON_LAYERS, StopLines
+from sim.hdmap import Centerlines, HDMap, PolygonLayer, POLYGON_LAYERS, StopLines
 from sim.types import ActorStates, ActorType, DT_S, SignalStates, wrap_angle
 from sim.world import WorldError, WorldTick
 

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from sim.mapdata import HDMap
+    from sim.hdmap import HDMap
 
 DT_S = 0.1  # tracker and prediction period (10 Hz)
 HORIZON = 60  # predicted steps (6 s)

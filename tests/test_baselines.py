@@ -9,7 +9,7 @@ from predictor.baselines import (ConstantVelocityPredictor, OraclePredictor,
 from predictor.baselines.ukf_rollout import PURE_MODEL, UKFRolloutConfig
 from predictor.registry import (PredictorSpecError, list_predictors, make_predictor,
                                 register_predictor)
-from sim.mapdata import Centerlines, HDMap, StopLines
+from sim.hdmap import Centerlines, HDMap, StopLines
 from sim.types import HORIZON, ActorType, PredictionContext, SignalStates, Tracks
 
 T = 11

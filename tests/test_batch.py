@@ -70,7 +70,7 @@ def test_end_to_end_tiny_batch(tmp_path):
     assert "| cv |" in md and "| ukf |" in md
     assert sorted(p.name for p in (out / "rrd").glob("*.rrd")) == [
         "urban_grid_s000_cv.rrd", "urban_grid_s000_ukf.rrd"]
-    from sim.replay import read_recording
+    from sim.rerun_log import read_recording
 
     entities = {k.lstrip("/") for k in read_recording(out / "rrd" / "urban_grid_s000_cv.rrd")}
     for e in ("world/actors/gt", "world/actors/tracked", "world/predictions/cv"):

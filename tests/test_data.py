@@ -11,10 +11,9 @@ import pytest
 import torch
 
 from predictor.data import (STATE_DIM, STATE_FIELDS, RasterSampleDataset, ResumableBatchSampler,
-                            batch_to_device, constant_velocity_actor, split_shards, state_features,
-                            to_actor_frame, to_world_frame)
-from sim.dataset import Shard, write_shard
-from sim.mapdata import Centerlines, HDMap, PolygonLayer, StopLines
+                            batch_to_device, constant_velocity_actor, state_features)
+from sim.dataset import Shard, split_shards, write_shard
+from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
 from sim.types import DT_S, HISTORY, HORIZON, ActorType, Tracks
 
 TINY = 32  # raster side for fast tests
@@ -82,21 +81,6 @@ def _tracks(t: int, n: int, rng) -> Tracks:
                   np.ones(n), np.ones(n), np.arange(t) * DT_S, np.ones((t, n), bool),
                   rng.normal(size=(t, n, 2)), rng.normal(size=(t, n, 2)), rng.normal(size=(t, n, 2)),
                   rng.uniform(-np.pi, np.pi, (t, n)), rng.normal(size=(t, n)))
-
-
-def test_frames_round_trip_and_orientation():
-    rng = np.random.default_rng(0)
-    xy = rng.normal(size=(5, 60, 2)) * 10
-    origin, heading = rng.normal(size=(5, 2)), rng.uniform(-np.pi, np.pi, 5)
-    local = to_actor_frame(xy, origin, heading)
-    np.testing.assert_allclose(to_world_frame(local, origin, heading), xy, atol=1e-9)
-    # A point 1 m ahead along the heading is (1, 0); 1 m to the left is (0, 1).
-    ahead = origin + np.stack([np.cos(heading), np.sin(heading)], 1)
-    left = origin + np.stack([-np.sin(heading), np.cos(heading)], 1)
-    np.testing.assert_allclose(to_actor_frame(ahead, origin, heading), [[1, 0]] * 5, atol=1e-12)
-    np.testing.assert_allclose(to_actor_frame(left, origin, heading), [[0, 1]] * 5, atol=1e-12)
-    with pytest.raises(ValueError, match="origins"):
-        to_actor_frame(xy, origin[:3], heading)
 
 
 def test_state_features_layout():

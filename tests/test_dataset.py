@@ -6,7 +6,7 @@ import pytest
 
 from sim.dataset import Shard, ShardError, TRACK_COLUMNS, list_shards, map_from_table, map_to_table, \
     write_shard
-from sim.mapdata import Centerlines, HDMap, PolygonLayer, StopLines
+from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
 from sim.types import ActorType
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from sim.ego import EgoRoute
 from sim.env import EgoState
-from sim.mapdata import Centerlines, HDMap, StopLines
+from sim.hdmap import Centerlines, HDMap, StopLines
 from sim.planner import DEFAULT_PLANNER, PlannerConfig, PredictivePlanner
 from sim.types import HISTORY, HORIZON, ActorType, PredictionContext, SignalStates, Tracks
 

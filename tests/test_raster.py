@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from predictor import raster as R
-from sim.mapdata import HDMap, Centerlines, PolygonLayer, StopLines
+from sim.hdmap import HDMap, Centerlines, PolygonLayer, StopLines
 from sim.types import ActorType, SignalStates, Tracks
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

@@ -1,7 +1,7 @@
-"""Rerun logging (sim.replay) and the replay command (metrics.replay).
+"""Rerun logging (sim.rerun_log) and the replay command (metrics.replay).
 
 Recordings are written to tmp files, then read back with `rerun rrd verify` and rerun's chunk
-reader (`sim.replay.read_recording`), checking entity paths, static-ness, the one timeline and
+reader (`sim.rerun_log.read_recording`), checking entity paths, static-ness, the one timeline and
 logged values. Most tests build the map and actors in code; the end-to-end test generates a
 20 s SUMO shard.
 """
@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim import replay as rp
-from sim.mapdata import Centerlines, HDMap, PolygonLayer, StopLines
+from sim import rerun_log as rp
+from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
 from sim.types import HISTORY, HORIZON, ActorStates, ActorType, Tracks
 
 RERUN = str(Path(sys.executable).parent / "rerun")

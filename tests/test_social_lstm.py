@@ -11,7 +11,7 @@ import torch
 
 from predictor.baselines import social_lstm as sl
 from predictor.registry import make_predictor
-from sim.mapdata import Centerlines, HDMap, StopLines
+from sim.hdmap import Centerlines, HDMap, StopLines
 from sim.types import ActorType, PredictionContext, SignalStates, Tracks
 
 torch.set_num_threads(1)  # other jobs share the machine

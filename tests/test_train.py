@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from predictor.data import RasterSampleDataset, to_world_frame
+from predictor.data import RasterSampleDataset
+from sim.geometry import to_world_frame
 from predictor.fmnet_predictor import FMNetPredictor
 from predictor.registry import make_predictor
 from predictor.train import TrainConfig, TrainError, main, raster_config_for, train

@@ -621,7 +621,7 @@ def _parser() -> argparse.ArgumentParser:
 def _shards_with_seeds(data: Path, seeds: list[int], exclude_scenarios=()) -> list[Path]:
     """Shards whose meta.json seed is in `seeds`, never one of `exclude_scenarios` (held-out
     test maps). Raises ValueError when none is left."""
-    from predictor.data import shard_meta
+    from sim.dataset import shard_meta
     from sim.dataset import list_shards
 
     paths = [p for p in list_shards(data)

@@ -44,7 +44,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from sim.mapdata import POLYGON_LAYERS, HDMap
+from sim.geometry import BOX_STRIP, box_points
+from sim.hdmap import POLYGON_LAYERS, HDMap
 from sim.types import ActorStates, ActorType, Tracks
 
 __all__ = [
@@ -165,21 +166,13 @@ def set_time(rec: rr.RecordingStream, t_s: float) -> None:
 
 # ----------------------------------------------------------------------------- geometry
 
-_BOX_STRIP = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0],
-                       [1.0, -1.0], [1.0, 0.0]])  # centre -> nose -> outline, (7, 2) fwd, left
-
-
 def box_outlines(xy_m: np.ndarray, heading_rad: np.ndarray, length_m: np.ndarray,
                  width_m: np.ndarray) -> np.ndarray:
     """(N, 7, 2) world points of each box drawn as one strip: centroid, front-middle ("nose"),
     then the rectangle, so the heading is visible. Inputs (N, 2), (N,), (N,), (N,) metres/rad."""
     xy_m = np.asarray(xy_m, dtype=np.float64).reshape(-1, 2)
-    half = np.stack([np.asarray(length_m, np.float64), np.asarray(width_m, np.float64)], -1) / 2
-    local = _BOX_STRIP[None] * half[:, None, :]  # (N, 7, 2) actor frame
-    c, s = np.cos(heading_rad)[:, None], np.sin(heading_rad)[:, None]
-    x = local[..., 0] * c - local[..., 1] * s
-    y = local[..., 0] * s + local[..., 1] * c
-    return np.stack([x, y], axis=-1) + xy_m[:, None, :]
+    return box_points(xy_m, np.asarray(heading_rad, np.float64).reshape(-1), length_m, width_m,
+                      BOX_STRIP)
 
 
 def _type_colors(actor_type: np.ndarray) -> np.ndarray:
