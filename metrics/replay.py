@@ -26,7 +26,7 @@ import numpy as np
 
 from sim.types import HORIZON, VRU_TYPES, ActorStates, ActorType
 
-__all__ = ["ReplayConfig", "ReplayError", "GroundTruth", "replay", "build_parser", "main"]
+__all__ = ["ReplayConfig", "ReplayError", "replay", "build_parser", "main"]
 
 
 class ReplayError(ValueError):
@@ -61,36 +61,6 @@ class ReplayConfig:
             raise ReplayError("--predictors: give at least one predictor")
 
 
-class GroundTruth:
-    """True actor states per frame, read from a shard's tracks.parquet (gt_* columns)."""
-
-    _COLUMNS = ("frame", "actor_id", "actor_type", "length", "width", "gt_x", "gt_y",
-                "gt_heading", "gt_speed")
-
-    def __init__(self, shard_dir: Path):
-        import pyarrow.parquet as pq
-
-        t = pq.read_table(Path(shard_dir) / "tracks.parquet", columns=list(self._COLUMNS))
-        c = {k: t.column(k).to_numpy(zero_copy_only=False) for k in self._COLUMNS}
-        order = np.argsort(c["frame"], kind="stable")
-        self._c = {k: v[order] for k, v in c.items()}
-        types = self._c["actor_type"]
-        self._c["actor_type"] = (np.array([ActorType.from_label(str(x)) for x in types], np.int8)
-                                 if types.dtype == object else types.astype(np.int8))
-        self._frame = self._c["frame"].astype(np.int64)
-
-    def at(self, frame: int) -> ActorStates:
-        """ActorStates of every actor in the simulation at `frame` (empty if none)."""
-        a, b = np.searchsorted(self._frame, [frame, frame + 1])
-        c = {k: v[a:b] for k, v in self._c.items()}
-        return ActorStates(
-            actor_ids=c["actor_id"].astype(object), actor_type=c["actor_type"],
-            xy_m=np.stack([c["gt_x"], c["gt_y"]], -1).astype(np.float64).reshape(-1, 2),
-            heading_rad=c["gt_heading"].astype(np.float64),
-            speed_mps=c["gt_speed"].astype(np.float64),
-            length_m=c["length"].astype(np.float64), width_m=c["width"].astype(np.float64))
-
-
 # ----------------------------------------------------------------------------- input checks
 
 def _make_predictors(specs) -> dict:
@@ -115,17 +85,10 @@ def _make_predictors(specs) -> dict:
 
 
 def _open_shard(cfg: ReplayConfig):
-    from sim.dataset import Shard, ShardError, list_shards
+    from sim.dataset import ShardError, open_shard
 
     try:
-        shards = {p.name: p for p in list_shards(cfg.data_dir)}
-    except ShardError as e:
-        raise ReplayError(f"--data: {e}") from None
-    if cfg.shard not in shards:
-        have = ", ".join(sorted(shards)) or "none"
-        raise ReplayError(f"--shard: no shard {cfg.shard!r} under {cfg.data_dir} (have: {have})")
-    try:
-        return Shard.open(shards[cfg.shard])
+        return open_shard(cfg.data_dir, cfg.shard)
     except ShardError as e:
         raise ReplayError(f"--shard: {e}") from None
 
@@ -246,8 +209,7 @@ def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
     from sim import rerun_log as rp
 
     predictors, shard, frames, rasterizer = _check_inputs(cfg)
-    truth = GroundTruth(shard.path)
-    first = truth.at(int(frames[0]))
+    first = shard.ground_truth(int(frames[0]))
     bounds = (rp.view_bounds(_focus_xy(first, shard.hdmap), 1.2 * cfg.radius_m)
               if cfg.radius_m > 0 else shard.hdmap.bounds_m)
     rec = rp.new_recording("vru_replay", path=cfg.rrd,
@@ -267,7 +229,7 @@ def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
     for i, frame in enumerate(tqdm(frames, desc=f"replay {shard.name}", unit="frame",
                                    disable=not progress)):
         frame, t_s = int(frame), shard.time_of(int(frame))
-        gt = truth.at(frame)
+        gt = shard.ground_truth(frame)
         rp.log_actors(rec, t_s, gt)
         ctx = shard.context(frame)
         rp.log_tracks(rec, t_s, ctx.tracks)

@@ -53,26 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _open_shard(data: str, name: str | None):
-    from sim.dataset import Shard, list_shards  # lazy: keeps `--help` cheap
+    from sim.dataset import open_shard  # lazy: keeps `--help` cheap
 
     try:
-        shards = list_shards(Path(data))
-    except Exception as e:  # noqa: BLE001 - one line for any unreadable folder
+        return open_shard(data, name)
+    except Exception as e:  # noqa: BLE001 - one line for any unreadable folder or shard
         raise CliError(str(e)) from None
-    if not shards:
-        raise CliError(f"{data}: no shards")
-    if name is None:
-        path = shards[0]
-    else:
-        match = [p for p in shards if p.name == name]
-        if not match:
-            raise CliError(f"{data}: no shard {name!r} (have: "
-                           f"{', '.join(p.name for p in shards[:8])})")
-        path = match[0]
-    try:
-        return Shard.open(path)
-    except Exception as e:  # noqa: BLE001
-        raise CliError(f"{path}: {e}") from None
 
 
 def _config(name: str, size: int | None) -> R.RasterConfig:

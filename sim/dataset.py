@@ -18,9 +18,10 @@ import pyarrow.parquet as pq
 import shapely
 
 from sim.hdmap import Centerlines, HDMap, PolygonLayer, POLYGON_LAYERS, StopLines
-from sim.types import DT_S, HISTORY, HORIZON, ActorType, PredictionContext, SignalStates, Tracks
+from sim.types import (DT_S, HISTORY, HORIZON, ActorStates, ActorType, PredictionContext, SignalStates,
+                       Tracks)
 
-__all__ = ["Shard", "ShardError", "Splits", "list_shards", "map_to_table", "map_from_table",
+__all__ = ["Shard", "ShardError", "Splits", "list_shards", "open_shard", "map_to_table", "map_from_table",
            "shard_meta", "split_shards", "write_shard", "TRACK_COLUMNS"]
 
 TRACK_COLUMNS = ("frame", "t", "actor_id", "actor_type", "length", "width", "gt_x", "gt_y",
@@ -138,6 +139,26 @@ def list_shards(data_dir: Path) -> list[Path]:
 
 # ----------------------------------------------------------------------------- reading
 
+def open_shard(data_dir: str | Path, name: str | None = None) -> "Shard":
+    """Open the finished shard `name` under `data_dir` (the first one by name when None).
+
+    Raises ShardError naming the folder and the shards it holds when there is no such shard, or
+    the file / column that is missing when the shard is broken.
+    """
+    data_dir = Path(data_dir)
+    shards = list_shards(data_dir)
+    if name is None:
+        if not shards:
+            raise ShardError(f"{data_dir}: no shards")
+        return Shard.open(shards[0])
+    match = [p for p in shards if p.name == name]
+    if not match:
+        have = ", ".join(p.name for p in shards[:8]) + (", ..." if len(shards) > 8 else "")
+        raise ShardError(f"{data_dir}: no shard {name!r} (have: {have or 'none'})")
+    return Shard.open(match[0])
+
+
+
 class Shard:
     """A read-only shard held in memory as NumPy columns sorted by (frame, actor)."""
 
@@ -242,6 +263,17 @@ class Shard:
             acc_mps2=grid("trk_ax", "trk_ay"), heading_rad=grid("trk_heading")[..., 0],
             heading_rate_rps=grid("trk_heading_rate")[..., 0])
         return PredictionContext(self.hdmap, tracks, self.signals_at(frame))
+
+    def ground_truth(self, frame: int) -> ActorStates:
+        """True states (gt_* columns) of every actor in the simulation at `frame`, sorted by id;
+        empty ActorStates for a frame the shard does not hold."""
+        r, c = self._rows(frame, frame), self._col
+        return ActorStates(
+            actor_ids=self.actor_names[self._code[r]], actor_type=self._type_code[r].copy(),
+            xy_m=np.stack([c["gt_x"][r], c["gt_y"][r]], -1).astype(np.float64).reshape(-1, 2),
+            heading_rad=c["gt_heading"][r].astype(np.float64),
+            speed_mps=c["gt_speed"][r].astype(np.float64),
+            length_m=c["length"][r].astype(np.float64), width_m=c["width"][r].astype(np.float64))
 
     def future(self, frame: int, actor_ids, horizon: int = HORIZON) -> tuple[np.ndarray, np.ndarray]:
         """Ground-truth centroids at frame+1..frame+horizon: xy_m (K, H, 2), valid (K, H)."""
