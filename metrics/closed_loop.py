@@ -249,9 +249,9 @@ def _drive(spec, env, planner, recorder, progress, hz, oracle_counts) -> RunResu
         while not done:
             action = planner.act(env)
             if planner.last_result.predicted:
-                t_pred, ids, xy, types, _ = planner.last_prediction
-                scorer.add(env.frame, ids, types, xy)
-                n_vrus.append(len(ids))
+                pred = planner.last_prediction
+                scorer.add(env.frame, list(pred.actor_ids), pred.actor_type, pred.xy_m)
+                n_vrus.append(pred.num)
             _, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
             scorer.observe(env.frame, env.tick.actors)
@@ -336,10 +336,10 @@ class RerunRecorder:
     def on_tick(self, env, plan_result, planner) -> None:
         preds, rasters = {}, None
         context = env.prediction_context()
-        if planner.last_prediction is not None and len(planner.last_prediction[1]):
-            _, ids, xy, _, _ = planner.last_prediction
-            preds[planner.predictor.name] = (np.array(ids, dtype=object), xy)
-            rasters = self._rasters(env, context, list(ids), xy[:, 0])
+        pred = planner.last_prediction
+        if pred is not None and pred.num:
+            preds[planner.predictor.name] = (pred.actor_ids.astype(object), pred.xy_m)
+            rasters = self._rasters(env, context, list(pred.actor_ids), pred.xy_m[:, 0])
         self._ticks += 1
         self._rec.on_tick(env.t_s, env.tick.actors, tracked=context.tracks,
                           ego_xy_m=tuple(env.ego.xy_m), ego_heading_rad=env.ego.heading_rad,

@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from sim.types import DT_S, HORIZON, ActorType, PredictionContext, VRU_TYPES
+from sim.types import DT_S, ActorType, Prediction, PredictionContext, VRU_TYPES
 
 __all__ = ["PlannerConfig", "DEFAULT_PLANNER", "FMNET_PLANNER", "PlanResult", "PredictivePlanner"]
 
@@ -92,7 +92,7 @@ class PredictivePlanner:
         self.predictor = predictor
         self.config = config
         self.latencies_s: list[float] = []
-        self.last_prediction: tuple | None = None  # (t_s, ids, (K, H, 2) xy, (K,) types)
+        self.last_prediction: Prediction | None = None
         self._ticks = 0
 
     def reset(self) -> None:
@@ -113,12 +113,13 @@ class PredictivePlanner:
         cols = np.flatnonzero(vru & near)
         ids = list(tracks.actor_ids[cols])
         if not ids:
-            self.last_prediction = (t_s, [], np.zeros((0, HORIZON, 2)), np.zeros(0), np.zeros(0))
+            self.last_prediction = Prediction.empty(t_s)
             return False
         start = time.perf_counter()
         xy = np.asarray(self.predictor.predict(context, ids), dtype=np.float64)  # (K, H, 2)
         self.latencies_s.append(time.perf_counter() - start)
-        self.last_prediction = (t_s, ids, xy, tracks.actor_type[cols], tracks.width_m[cols])
+        self.last_prediction = Prediction(float(t_s), tracks.actor_ids[cols], tracks.actor_type[cols],
+                                          tracks.width_m[cols], xy)
         return True
 
     def plan(self, context: PredictionContext, ego, route, t_s: float) -> PlanResult:
@@ -155,11 +156,12 @@ class PredictivePlanner:
     def _conflict(self, ego, route, t_s: float, limit: float) -> tuple[float, str]:
         """(arc length of the nearest predicted conflict ahead or inf, actor id)."""
         cfg = self.config
-        t_pred, ids, xy, _, width = self.last_prediction
-        if not ids:
+        pred = self.last_prediction
+        if not pred.num:
             return np.inf, ""
-        shift = int(round((t_s - t_pred) / DT_S))
-        xy = xy[:, shift:]  # (K, H', 2) steps still in the future
+        ids, width = pred.actor_ids, pred.width_m
+        shift = int(round((t_s - pred.t_s) / DT_S))
+        xy = pred.xy_m[:, shift:]  # (K, H', 2) steps still in the future
         if xy.shape[1] == 0:
             return np.inf, ""
         k, h = xy.shape[:2]

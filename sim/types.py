@@ -190,6 +190,41 @@ class PredictionContext:
     signals: SignalStates
 
 
+@dataclasses.dataclass(frozen=True)
+class Prediction:
+    """What a predictor said about K actors at one tick, as the planner and the scorers keep it.
+
+    t_s: float, simulation time the prediction was issued at ("now" of its context).
+    actor_ids: (K,) str (object array). actor_type: (K,) int8 ActorType. width_m: (K,) float64.
+    xy_m: (K, HORIZON, 2) float64 world-frame centroids; step h is at t_s + (h+1) * DT_S.
+    """
+
+    t_s: float
+    actor_ids: np.ndarray
+    actor_type: np.ndarray
+    width_m: np.ndarray
+    xy_m: np.ndarray
+
+    @property
+    def num(self) -> int:
+        return int(self.actor_ids.shape[0])
+
+    def validate(self) -> None:
+        """Raise ValueError if shapes disagree or positions are not finite."""
+        k = self.num
+        for name, want in (("actor_type", (k,)), ("width_m", (k,)), ("xy_m", (k, HORIZON, 2))):
+            if getattr(self, name).shape != want:
+                raise ValueError(f"Prediction.{name}: shape {getattr(self, name).shape}, "
+                                 f"expected {want}")
+        if not np.isfinite(self.xy_m).all():
+            raise ValueError("Prediction.xy_m: non-finite positions")
+
+    @classmethod
+    def empty(cls, t_s: float) -> "Prediction":
+        return cls(float(t_s), np.zeros(0, dtype=object), np.zeros(0, np.int8), np.zeros(0),
+                   np.zeros((0, HORIZON, 2)))
+
+
 @runtime_checkable
 class Predictor(Protocol):
     """Everything that predicts: FMNet, UKF rollout, constant velocity, Social-LSTM, oracle."""
