@@ -251,7 +251,7 @@ def _from_shard(data_dir: str):
     frames, counts = np.unique(samples["frame"], return_counts=True)
     frame = int(frames[np.argmax(counts)])
     ctx = shard.context(frame)
-    vru = np.isin(ctx.tracks.actor_type, [int(t) for t in VRU_TYPES]) & ctx.tracks.valid[-1]
+    vru = ctx.tracks.is_vru & ctx.tracks.valid[-1]
     label = f"shard {shards[0].name} ({shard.meta.get('scenario')}), frame {frame}"
     return ctx.hdmap, ctx.tracks, ctx.signals, list(ctx.tracks.actor_ids[vru]), label
 
@@ -283,7 +283,7 @@ def main(argv=None) -> int:
     else:
         hdmap = synthetic_city()
         tracks, signals = synthetic_tick(hdmap, seed=0)
-        vru = np.isin(tracks.actor_type, [int(t) for t in VRU_TYPES])
+        vru = tracks.is_vru
         ids, label = list(tracks.actor_ids[vru]), "synthetic busy city (no shard given)"
     t0 = time.perf_counter()
     rz = R.Rasterizer(hdmap, R.PAPER)

@@ -10,7 +10,6 @@ summary.md (per-predictor table) and plots (ade_by_type.png, safety.png, latency
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -28,26 +27,13 @@ class BatchInputError(ValueError):
 
 
 def parse_seeds(items: list[str]) -> list[int]:
-    """["0..3", "7"] -> [0, 1, 2, 3, 7] (ranges inclusive, order kept, duplicates dropped).
-    Raises BatchInputError for anything that is not an int or an A..B range with A <= B."""
-    out: list[int] = []
-    for item in items:
-        for part in str(item).split(","):
-            part = part.strip()
-            try:
-                if ".." in part:
-                    a, b = (int(x) for x in part.split("..", 1))
-                    if a > b:
-                        raise ValueError
-                    vals = range(a, b + 1)
-                else:
-                    vals = [int(part)]
-            except ValueError:
-                raise BatchInputError(f"--seeds: {part!r} is not an integer or A..B range") from None
-            out.extend(v for v in vals if v not in out)
-    if not out or min(out) < 0:
-        raise BatchInputError("--seeds: need at least one seed, all >= 0")
-    return out
+    """`sim.cli.parse_seeds` raising BatchInputError (one line for the CLI)."""
+    from sim.cli import SeedListError, parse_seeds as parse
+
+    try:
+        return parse(items)
+    except SeedListError as e:
+        raise BatchInputError(str(e)) from None
 
 
 def validate(scenarios: list[str], predictors: list[str]) -> None:

@@ -34,7 +34,7 @@ import time
 import numpy as np
 
 from metrics.displacement import ade, fde
-from sim.types import HORIZON, ActorType, VRU_TYPES
+from sim.types import HORIZON, ActorType
 
 __all__ = ["RunSpec", "RunResult", "OnlineScorer", "RerunRecorder", "run_closed_loop",
            "HARD_BRAKE_MPS2", "default_predict_hz"]
@@ -93,7 +93,7 @@ class OnlineScorer:
                                       "ade_m": [], "fde_m": []}
 
     def observe(self, frame: int, actors) -> None:
-        vru = np.isin(actors.actor_type, [int(t) for t in VRU_TYPES])
+        vru = actors.is_vru
         self._gt[frame] = dict(zip(actors.actor_ids[vru], actors.xy_m[vru]))
         while len(self._gt) > self.horizon + 1:
             self._gt.popitem(last=False)
@@ -173,7 +173,7 @@ def _replay_oracle(spec: RunSpec, env_config):
                 tick = env.world.step()
                 left -= 1
             a = tick.actors
-            vru = np.isin(a.actor_type, [int(t) for t in VRU_TYPES])
+            vru = a.is_vru
             record[tick.frame] = dict(zip(a.actor_ids[vru], a.xy_m[vru]))
     finally:
         env.close()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.types import DT_S, HORIZON, ActorType, VRU_TYPES
+from sim.types import DT_S, HORIZON, ActorType
 
 __all__ = ["EvalError", "cluster_bootstrap_ci", "evaluate", "main", "select_shards",
            "summarize_errors"]

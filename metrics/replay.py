@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.types import HORIZON, VRU_TYPES, ActorStates, ActorType
+from sim.types import HORIZON, ActorStates, ActorType
 
 __all__ = ["ReplayConfig", "ReplayError", "replay", "build_parser", "main"]
 
@@ -135,7 +135,7 @@ def _focus_xy(gt: ActorStates, hdmap) -> np.ndarray:
 def _vrus_near(tracks, focus_xy: np.ndarray, radius_m: float) -> tuple[list, np.ndarray]:
     """Ids of VRUs tracked now within radius_m of the focus (all if radius_m <= 0), nearest
     first, and their (K,) distances."""
-    now = tracks.valid[-1] & np.isin(tracks.actor_type, [int(t) for t in VRU_TYPES])
+    now = tracks.valid[-1] & tracks.is_vru
     cols = np.flatnonzero(now)
     dist = np.linalg.norm(tracks.xy_m[-1, cols] - focus_xy, axis=1)
     if radius_m > 0:

@@ -115,7 +115,7 @@ def render_frame(shard, frame: int, actor: str | None, cfg: R.RasterConfig,
             raise CliError(f"--actor {actor!r}: not tracked at frame {frame}")
         ids = [actor]
     else:
-        vru = np.isin(tracks.actor_type, [int(t) for t in VRU_TYPES]) & tracks.valid[-1]
+        vru = tracks.is_vru & tracks.valid[-1]
         ids = list(tracks.actor_ids[vru])
         if not ids:
             raise CliError(f"--frame {frame}: no VRU tracked in shard {shard.name}")

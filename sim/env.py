@@ -338,9 +338,8 @@ class VRUHarnessEnv(gym.Env):
 
     def _info(self, vru_hits: list, other_hits: list) -> dict:
         actors, ego = self.tick.actors, self.ego
-        vru = np.isin(actors.actor_type, [int(t) for t in VRU_TYPES])
-        vru_states = dataclasses.replace(actors, **{f.name: getattr(actors, f.name)[vru]
-                                                    for f in dataclasses.fields(actors)})
+        vru = actors.is_vru
+        vru_states = actors.select(vru)
         gap, ttc = vru_safety(ego, vru_states)
         conflict = (gap <= self.config.conflict_dist_m) | (ttc < self.config.conflict_ttc_s)
         return {"t_s": self.t_s, "frame": self.frame, "ego_s_m": ego.s_m,

@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from sim.types import DT_S, ActorType, Prediction, PredictionContext, VRU_TYPES
+from sim.types import DT_S, ActorType, Prediction, PredictionContext
 
 __all__ = ["PlannerConfig", "DEFAULT_PLANNER", "FMNET_PLANNER", "PlanResult", "PredictivePlanner"]
 
@@ -108,7 +108,7 @@ class PredictivePlanner:
 
     def _predict(self, context: PredictionContext, ego, t_s: float) -> bool:
         tracks = context.tracks
-        vru = np.isin(tracks.actor_type, [int(t) for t in VRU_TYPES]) & tracks.valid[-1]
+        vru = tracks.is_vru & tracks.valid[-1]
         near = np.linalg.norm(tracks.xy_m[-1] - ego.xy_m, axis=1) <= self.config.radius_m
         cols = np.flatnonzero(vru & near)
         ids = list(tracks.actor_ids[cols])

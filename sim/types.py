@@ -49,6 +49,11 @@ class ActorType(enum.IntEnum):
 VRU_TYPES = (ActorType.PEDESTRIAN, ActorType.BICYCLE)
 
 
+def is_vru(actor_type) -> np.ndarray:
+    """(N,) bool: True where an int8 ActorType array holds a pedestrian or a bicycle."""
+    return np.isin(np.asarray(actor_type), [int(t) for t in VRU_TYPES])
+
+
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     """Wrap angles to (-pi, pi]."""
     a = np.mod(np.asarray(angle_rad, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
@@ -94,6 +99,16 @@ class ActorStates:
     @property
     def num(self) -> int:
         return int(self.actor_ids.shape[0])
+
+    @property
+    def is_vru(self) -> np.ndarray:
+        """(N,) bool: pedestrians and bicycles."""
+        return is_vru(self.actor_type)
+
+    def select(self, mask) -> "ActorStates":
+        """The actors where `mask` ((N,) bool or an index array) is set, in order."""
+        return dataclasses.replace(self, **{f.name: getattr(self, f.name)[mask]
+                                            for f in dataclasses.fields(self)})
 
     def validate(self) -> None:
         """Raise ValueError if shapes disagree."""
@@ -160,6 +175,11 @@ class Tracks:
     @property
     def num_ticks(self) -> int:
         return int(self.t_s.shape[0])
+
+    @property
+    def is_vru(self) -> np.ndarray:
+        """(N,) bool: pedestrians and bicycles."""
+        return is_vru(self.actor_type)
 
     def index_of(self, actor_ids) -> np.ndarray:
         """(K,) int64 column indices of the given ids; raises KeyError for an unknown id."""
