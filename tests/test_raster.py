@@ -427,7 +427,7 @@ def _write_toy_shard(tmp_path) -> pathlib.Path:
 
 
 def test_cli_frame_and_sheet_on_a_shard(tmp_path, capsys):
-    from predictor.raster_cli import main
+    from predictor.raster.__main__ import main
 
     data = _write_toy_shard(tmp_path / "data")
     out = tmp_path / "f.png"
@@ -454,7 +454,7 @@ def test_cli_frame_and_sheet_on_a_shard(tmp_path, capsys):
 
 @pytest.mark.slow  # imports torch through the predictor registry
 def test_cli_draws_a_predictor_in_blue(tmp_path):
-    from predictor.raster_cli import PRED_RGB, main
+    from predictor.raster.__main__ import PRED_RGB, main
 
     data = _write_toy_shard(tmp_path / "data")
     out = tmp_path / "p.png"

@@ -24,6 +24,9 @@ from tqdm import tqdm
 from predictor import raster as R
 from sim.types import VRU_TYPES
 
+__all__ = ["CliError", "build_parser", "draw_path", "render_frame", "tile", "contact_sheet", "run",
+           "main", "GT_RGB", "PRED_RGB"]
+
 GT_RGB = (0, 255, 0)
 PRED_RGB = (40, 120, 255)
 
