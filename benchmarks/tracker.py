@@ -10,13 +10,17 @@ them less than wall time would; the ratio is the number to compare across machin
 from __future__ import annotations
 
 import argparse
+import pathlib
 import sys
 import time
 
 import numpy as np
 
-from sim import tracker as T
-from sim.types import ActorStates, ActorType
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # this checkout's sim
+
+from sim import tracker as T  # noqa: E402
+from sim import ukf as U  # noqa: E402
+from sim.types import ActorStates, ActorType  # noqa: E402
 
 
 def synthetic_frames(n: int, ticks: int, *, seed: int) -> list[tuple[float, ActorStates]]:
@@ -36,7 +40,7 @@ def synthetic_frames(n: int, ticks: int, *, seed: int) -> list[tuple[float, Acto
     for k in range(ticks):
         frames.append((k * 0.1, ActorStates(ids, types, x[:, :2].copy(), x[:, 2].copy(),
                                             x[:, 3].copy(), length, width)))
-        x = T.motion_model(x, 0.1)
+        x = U.motion_model(x, 0.1)
     return frames
 
 
@@ -64,11 +68,11 @@ def time_filterpy(frames, ticks: int) -> float:
     types = s0.actor_type.astype(int)
     filters = []
     for i, t in enumerate(types):
-        f = UnscentedKalmanFilter(6, 3, 0.1, T.measurement_model, T.motion_model,
+        f = UnscentedKalmanFilter(6, 3, 0.1, U.measurement_model, U.motion_model,
                                   MerweScaledSigmaPoints(6, cfg.ukf_alpha, cfg.ukf_beta, cfg.ukf_kappa),
-                                  x_mean_fn=T.state_mean, z_mean_fn=T.meas_mean,
-                                  residual_x=T.state_residual, residual_z=T.meas_residual,
-                                  state_add=T.state_add)
+                                  x_mean_fn=U.state_mean, z_mean_fn=U.meas_mean,
+                                  residual_x=U.state_residual, residual_z=U.meas_residual,
+                                  state_add=U.state_add)
         f.x = np.array([*s0.xy_m[i], s0.heading_rad[i], 0.0, 0.0, 0.0])
         f.P, f.Q, f.R = trk._P0[t].copy(), q[t], trk._R[t]
         filters.append(f)

@@ -1,4 +1,5 @@
-"""Tests of sim.tracker: CTRA model, batched UKF vs filterpy, perception, tracker life cycle,
+"""Tests of sim.tracker, sim.ukf and sim.perception: CTRA model, batched UKF vs filterpy,
+perception, tracker life cycle,
 determinism, tracking accuracy on synthetic and SUMO trajectories."""
 
 from __future__ import annotations
@@ -10,7 +11,9 @@ import subprocess
 import numpy as np
 import pytest
 
+from sim import perception as P
 from sim import tracker as T
+from sim import ukf as U
 from sim.types import ActorStates, ActorType, sumo_angle_to_heading, wrap_angle
 
 PED, BIKE, VEH, EGO = (int(t) for t in ActorType)
@@ -37,7 +40,7 @@ def ctra_truth(x0, ticks, dt_s=0.1, *, yaw_rate_fn=None, accel_fn=None) -> np.nd
         if accel_fn is not None:
             x[4] = accel_fn(k * dt_s)
         out.append(x.copy())
-        x = T.motion_model(x, dt_s)
+        x = U.motion_model(x, dt_s)
     return np.array(out)
 
 
@@ -55,7 +58,7 @@ def test_motion_model_matches_numerical_integral(yaw_rate):
     # dt 0.1 s puts yaw rate 1e-3 on the series / closed-form switch (|phi| = 1e-4).
     x = np.array([3.0, -2.0, 2.9, 7.0, -1.5, yaw_rate])
     for dt_s in (0.1, 1.5):
-        out = T.motion_model(x, dt_s)
+        out = U.motion_model(x, dt_s)
         np.testing.assert_allclose(out[:2], _integrate(x, dt_s), atol=1e-7)
         assert out[2] == pytest.approx(float(wrap_angle(2.9 + yaw_rate * dt_s)))
         assert out[3] == pytest.approx(7.0 - 1.5 * dt_s)
@@ -65,19 +68,19 @@ def test_motion_model_matches_numerical_integral(yaw_rate):
 def test_motion_model_is_vectorised_and_continuous_at_switch():
     rng = np.random.default_rng(1)
     x = rng.normal(size=(4, 5, 6))
-    batched = T.motion_model(x, 0.1)
-    single = np.array([[T.motion_model(x[i, j], 0.1) for j in range(5)] for i in range(4)])
+    batched = U.motion_model(x, 0.1)
+    single = np.array([[U.motion_model(x[i, j], 0.1) for j in range(5)] for i in range(4)])
     np.testing.assert_array_equal(batched, single)
     lo, hi = x[0, 0].copy(), x[0, 0].copy()
     lo[5], hi[5] = 1e-3 - 1e-12, 1e-3 + 1e-12
-    assert np.abs(T.motion_model(lo, 0.1) - T.motion_model(hi, 0.1))[:2].max() < 1e-12
+    assert np.abs(U.motion_model(lo, 0.1) - U.motion_model(hi, 0.1))[:2].max() < 1e-12
 
 
 def test_residual_and_mean_wrap_heading():
     a, b = np.array([0, 0, np.pi - 0.1, 0, 0, 0]), np.array([0, 0, -np.pi + 0.1, 0, 0, 0])
-    assert T.state_residual(a, b)[2] == pytest.approx(-0.2)
+    assert U.state_residual(a, b)[2] == pytest.approx(-0.2)
     sig = np.array([[0, 0, np.pi - 0.1], [0, 0, -np.pi + 0.1]])
-    assert abs(abs(T.meas_mean(sig, np.array([0.5, 0.5]))[2]) - np.pi) < 1e-12
+    assert abs(abs(U.meas_mean(sig, np.array([0.5, 0.5]))[2]) - np.pi) < 1e-12
 
 
 # --------------------------------------------------------------------------- UKF vs filterpy
@@ -91,10 +94,10 @@ def test_merwe_points_match_filterpy():
     p = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(6)
     x = rng.normal(size=(3, 6))
     ref = MerweScaledSigmaPoints(6, alpha=0.3, beta=2.0, kappa=1.0)
-    wm, wc = T.merwe_weights(6, 0.3, 2.0, 1.0)
+    wm, wc = U.merwe_weights(6, 0.3, 2.0, 1.0)
     np.testing.assert_allclose(wm, ref.Wm, rtol=1e-14)
     np.testing.assert_allclose(wc, ref.Wc, rtol=1e-14)
-    ours = T.merwe_sigma_points(x, p, 0.3, 1.0)
+    ours = U.merwe_sigma_points(x, p, 0.3, 1.0)
     for i in range(3):
         np.testing.assert_allclose(ours[i], ref.sigma_points(x[i], p[i]), atol=1e-12)
 
@@ -111,28 +114,28 @@ def test_batched_ukf_matches_filterpy(alpha, beta, kappa):
     x0 = np.array([[0, 0, 3.1, 1.3, 0.1, 0.4], [5, 1, -3.0, 5.0, 0.5, -0.3],
                    [-4, 2, 0.5, 10.0, -1.0, 0.2], [1, 1, -1.0, 0.8, 0.0, -1.0],
                    [9, -3, 3.0, 12.0, 0.3, 0.05]], float)
-    q_all = T.process_noise(dt_s, cfg.per_type("jerk_std_mps3"), cfg.per_type("yaw_accel_std_rps2"),
+    q_all = U.process_noise(dt_s, cfg.per_type("jerk_std_mps3"), cfg.per_type("yaw_accel_std_rps2"),
                             cfg.per_type("pos_std_mps"))[types]
     r_std = np.stack([cfg.per_type("pos_noise_m"), cfg.per_type("pos_noise_m"),
                       cfg.per_type("heading_noise_rad")], axis=1)[types]
     r_all = np.einsum("ni,ij->nij", r_std ** 2, np.eye(3))
     p0 = np.einsum("ni,ij->nij", np.tile([0.2, 0.2, 0.3, 3.0, 1.0, 0.5], (n, 1)) ** 2, np.eye(6))
-    ukf = T.BatchedUKF(x0 + rng.normal(size=x0.shape) * 0.1, p0.copy(), alpha=alpha, beta=beta,
+    ukf = U.BatchedUKF(x0 + rng.normal(size=x0.shape) * 0.1, p0.copy(), alpha=alpha, beta=beta,
                        kappa=kappa)
     refs = []
     for i in range(n):
         pts = MerweScaledSigmaPoints(6, alpha=alpha, beta=beta, kappa=kappa)
-        f = UnscentedKalmanFilter(6, 3, dt_s, T.measurement_model, T.motion_model, pts,
-                                  x_mean_fn=T.state_mean, z_mean_fn=T.meas_mean,
-                                  residual_x=T.state_residual, residual_z=T.meas_residual,
-                                  state_add=T.state_add)
+        f = UnscentedKalmanFilter(6, 3, dt_s, U.measurement_model, U.motion_model, pts,
+                                  x_mean_fn=U.state_mean, z_mean_fn=U.meas_mean,
+                                  residual_x=U.state_residual, residual_z=U.meas_residual,
+                                  state_add=U.state_add)
         f.x, f.P, f.Q, f.R = ukf.x[i].copy(), p0[i].copy(), q_all[i], r_all[i]
         refs.append(f)
     truth = x0.copy()
     n_masked = 0
     for _ in range(steps):
-        truth = T.motion_model(truth, dt_s)
-        z = T.measurement_model(truth) + rng.normal(size=(n, 3)) * r_std
+        truth = U.motion_model(truth, dt_s)
+        z = U.measurement_model(truth) + rng.normal(size=(n, 3)) * r_std
         z[:, 2] = wrap_angle(z[:, 2])
         mask = rng.random(n) > 0.2
         n_masked += int((~mask).sum())
@@ -164,7 +167,7 @@ def test_perception_noise_dropouts_ego_and_range():
     xy = np.zeros((n, 2))
     xy[:, 0] = np.linspace(0, 100, n)
     states = make_states([f"a{i}" for i in range(n)], types, xy, np.full(n, 3.1))
-    det = T.Perception(T.TRACKER_DEFAULT, seed=0).detect(states)
+    det = P.Perception(T.TRACKER_DEFAULT, seed=0).detect(states)
     det.validate()
     assert not det.valid[types == EGO].any()
     assert abs(1 - det.valid[types != EGO].mean() - 0.05) < 0.01
@@ -175,7 +178,7 @@ def test_perception_noise_dropouts_ego_and_range():
         m = det.valid & (types == t)
         assert np.std(det.xy_m[m] - xy[m]) == pytest.approx(pos, rel=0.05)
         assert np.std(wrap_angle(det.heading_rad[m] - 3.1)) == pytest.approx(head, rel=0.05)
-    ranged = T.Perception(T.TrackerConfig(sensor_range_m=30.0, dropout_prob=0.0), seed=0)
+    ranged = P.Perception(T.TrackerConfig(sensor_range_m=30.0, dropout_prob=0.0), seed=0)
     det = ranged.detect(states, ego_xy_m=np.array([0.0, 0.0]))
     np.testing.assert_array_equal(det.valid, (xy[:, 0] <= 30.0) & (types != EGO))
 
@@ -300,8 +303,8 @@ def test_innovation_gate_resets_position_after_a_jump():
 
 def test_fast_wrap_matches_types_convention():
     a = np.concatenate([np.linspace(-20, 20, 10001), [np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 0.0]])
-    np.testing.assert_allclose(T._wrap(a), wrap_angle(a), atol=1e-12)
-    assert T._wrap(np.array([-np.pi]))[0] == np.pi
+    np.testing.assert_allclose(U._wrap(a), wrap_angle(a), atol=1e-12)
+    assert U._wrap(np.array([-np.pi]))[0] == np.pi
 
 
 def test_step_rejects_bad_input():
