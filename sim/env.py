@@ -93,11 +93,10 @@ class ScenarioSource:
     def __init__(self, name: str, duration_s: float):
         from sim.netbuild import build_network
         from sim.scenario import load_scenario
-        from sim.tracker import TrackerConfig
 
         self.scenario = dataclasses.replace(load_scenario(name), duration_s=float(duration_s))
         self.net_file = build_network(self.scenario)
-        self.tracker_config = TrackerConfig(**dataclasses.asdict(self.scenario.tracker))
+        self.tracker_config = self.scenario.tracker
 
     def inputs(self, seed: int, workdir: Path):
         from sim.demand import build_demand

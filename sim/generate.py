@@ -178,8 +178,7 @@ def _open_world(job: ShardJob, workdir: Path, duration_s: float | None):
     inputs = build_demand(scenario, net_file, seed=job.seed, workdir=workdir,
                           end_s=duration_s or scenario.duration_s)
     hdmap = load_hdmap(net_file)
-    tracker_cfg = TrackerConfig(**dataclasses.asdict(scenario.tracker))
-    return SumoWorld(inputs, seed=job.seed), hdmap, tracker_cfg, scenario.duration_s
+    return SumoWorld(inputs, seed=job.seed), hdmap, scenario.tracker, scenario.duration_s
 
 
 def generate_shard(job: ShardJob) -> ShardSummary:

@@ -2,12 +2,15 @@
 
 A scenario names a road network (a `.net.xml` file or a generator recipe: netgenerate grid /
 spider / rand, or plain-XML nodes and edges for netconvert), the demand (pedestrians, bicycles and
-vehicles per hour and their behaviour), SUMO options and the synthetic-sensor noise of the
-tracker. The format is documented field by field in docs/scenarios.md.
+vehicles per hour and their behaviour), SUMO options and the tracker settings (its `[tracker]`
+table fills a `sim.tracker_config.TrackerConfig`: sensor noise, dropouts, filter tuning). The
+format is documented field by field in docs/scenarios.md. The specs are checked dataclasses
+(sim.checked: coercion, range checks, TOML tables).
 
-Every validation failure raises `ScenarioError` whose message is one line naming the file and the
-dotted field, e.g. ``scenarios/x.toml: demand.bicycles_per_hour: must be >= 0, got -3``. CLIs wrap
-their work in `die_on_scenario_error()` to print that line to stderr and exit with status 2.
+Every validation failure raises `ScenarioError` (= `sim.checked.CheckedError`) whose message is
+one line naming the file and the dotted field, e.g.
+``scenarios/x.toml: demand.bicycles_per_hour: must be >= 0, got -3``. CLIs wrap their work in
+`die_on_scenario_error()` to print that line to stderr and exit with status 2.
 
 Built-in scenarios live in scenarios/*.toml and are looked up by file stem (`load_scenario`,
 `list_scenarios`); `scenario_for_net` wraps any user network with the default demand.
@@ -18,16 +21,15 @@ import dataclasses
 import hashlib
 import json
 import sys
-import tomllib
-import types
-import typing
 from pathlib import Path
+
+from sim.checked import Checked, CheckedError, from_table, read_toml, spec
+from sim.tracker_config import TRACKER_DEFAULT, TrackerConfig
 
 __all__ = [
     "DEFAULT_SCENARIO",
     "DEFAULT_DEMAND",
     "DEFAULT_SUMO",
-    "DEFAULT_TRACKER",
     "SCENARIO_DIR",
     "ConnectionSpec",
     "CrossingSpec",
@@ -42,7 +44,6 @@ __all__ = [
     "ScenarioError",
     "SpiderSpec",
     "SumoSpec",
-    "TrackerSettings",
     "die_on_scenario_error",
     "list_scenarios",
     "load_scenario",
@@ -55,125 +56,41 @@ DEFAULT_SCENARIO = "urban_grid"
 GENERATORS = ("grid", "spider", "rand", "netconvert")
 
 
-class ScenarioError(ValueError):
-    """A scenario is invalid. str() is one line: ``<source>: <dotted.field>: <reason>``."""
-
-    def __init__(self, reason: str, *, field: str = "", source: str = ""):
-        self.reason = " ".join(str(reason).split())
-        self.field = field
-        self.source = source
-        super().__init__(": ".join(p for p in (source, field, self.reason) if p))
-
-    def located(self, *, prefix: str = "", source: str = "") -> "ScenarioError":
-        """The same error with `prefix.` put before the field and/or the source file set."""
-        field = ".".join(p for p in (prefix, self.field) if p).replace(".[", "[")
-        return ScenarioError(self.reason, field=field, source=source or self.source)
-
-
-def _spec(default=dataclasses.MISSING, **checks):
-    """A dataclass field with range/choice checks (ge, gt, le, lt, choices) run on construction."""
-    return dataclasses.field(default=default, metadata=checks)
-
-
-def _type_name(tp) -> str:
-    if typing.get_origin(tp) is tuple:
-        return f"list of {_type_name(typing.get_args(tp)[0])}"
-    if isinstance(tp, types.UnionType):
-        return " or ".join(_type_name(a) for a in typing.get_args(tp))
-    return {type(None): "none", Path: "path"}.get(tp, getattr(tp, "__name__", str(tp)))
-
-
-def _coerce(value, tp):
-    """Return `value` as type `tp` (int -> float, list -> tuple) or raise TypeError."""
-    if isinstance(tp, types.UnionType):
-        for arg in typing.get_args(tp):
-            with contextlib.suppress(TypeError):
-                return _coerce(value, arg)
-        raise TypeError
-    if typing.get_origin(tp) is tuple:
-        if not isinstance(value, (tuple, list)):
-            raise TypeError
-        return tuple(_coerce(v, typing.get_args(tp)[0]) for v in value)
-    if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
-        return float(value)
-    if tp is int and isinstance(value, int) and not isinstance(value, bool):
-        return value
-    if tp is type(None) and value is None:
-        return None
-    if tp not in (float, int, type(None)) and isinstance(value, tp):
-        return value
-    raise TypeError
-
-
-def _check_value(value, checks: dict, shown) -> None:
-    """Raise ScenarioError (no field) if `value` violates a ge/gt/le/lt/choices check; the
-    message quotes `shown` (the value as the user wrote it)."""
-    bounds = {"ge": (">=", lambda a, b: a >= b), "gt": (">", lambda a, b: a > b),
-              "le": ("<=", lambda a, b: a <= b), "lt": ("<", lambda a, b: a < b)}
-    for key, (sym, ok) in bounds.items():
-        if key in checks and value is not None and not ok(value, checks[key]):
-            raise ScenarioError(f"must be {sym} {checks[key]}, got {shown!r}")
-    if "choices" in checks and value not in checks["choices"]:
-        valid = ", ".join(repr(c) for c in checks["choices"])
-        raise ScenarioError(f"must be one of {valid}, got {shown!r}")
-
-
-class _Checked:
-    """Mixin: type-check, coerce and range-check every field, then run `_cross_check`."""
-
-    def __post_init__(self):
-        hints = typing.get_type_hints(type(self))
-        for f in dataclasses.fields(self):
-            raw = getattr(self, f.name)
-            try:
-                value = _coerce(raw, hints[f.name])
-            except TypeError:
-                got = f"{type(raw).__name__} {raw!r}"
-                raise ScenarioError(f"must be {_type_name(hints[f.name])}, got {got}",
-                                    field=f.name) from None
-            object.__setattr__(self, f.name, value)
-            try:
-                _check_value(value, f.metadata, raw)
-            except ScenarioError as e:
-                raise e.located(prefix=f.name) from None
-        self._cross_check()
-
-    def _cross_check(self) -> None:
-        """Checks across fields; raise ScenarioError(field=...)."""
+ScenarioError = CheckedError  # the error of every checked spec (sim.checked); one class
 
 
 # ----------------------------------------------------------------------------- network
 
 
 @dataclasses.dataclass(frozen=True)
-class GridSpec(_Checked):
+class GridSpec(Checked):
     """netgenerate --grid: `number` x `number` junctions `length_m` apart, with dead-end arms of
     `attach_length_m` (0 = none) on the outer junctions."""
 
-    number: int = _spec(3, ge=2)
-    length_m: float = _spec(120.0, gt=0)
-    attach_length_m: float = _spec(60.0, ge=0)
+    number: int = spec(3, ge=2)
+    length_m: float = spec(120.0, gt=0)
+    attach_length_m: float = spec(60.0, ge=0)
 
 
 @dataclasses.dataclass(frozen=True)
-class SpiderSpec(_Checked):
+class SpiderSpec(Checked):
     """netgenerate --spider: `arms` radial roads, `circles` rings `radius_m` apart."""
 
-    arms: int = _spec(5, ge=3)
-    circles: int = _spec(2, ge=1)
-    radius_m: float = _spec(80.0, gt=0)
+    arms: int = spec(5, ge=3)
+    circles: int = spec(2, ge=1)
+    radius_m: float = spec(80.0, gt=0)
     omit_center: bool = False
-    attach_length_m: float = _spec(0.0, ge=0)
+    attach_length_m: float = spec(0.0, ge=0)
 
 
 @dataclasses.dataclass(frozen=True)
-class RandSpec(_Checked):
+class RandSpec(Checked):
     """netgenerate --rand: `iterations` edges added between nodes min..max distance apart."""
 
-    iterations: int = _spec(30, ge=1)
-    min_distance_m: float = _spec(60.0, gt=0)
-    max_distance_m: float = _spec(150.0, gt=0)
-    seed: int = _spec(1, ge=0)
+    iterations: int = spec(30, ge=1)
+    min_distance_m: float = spec(60.0, gt=0)
+    max_distance_m: float = spec(150.0, gt=0)
+    seed: int = spec(1, ge=0)
 
     def _cross_check(self):
         if self.max_distance_m < self.min_distance_m:
@@ -182,48 +99,48 @@ class RandSpec(_Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class NodeSpec(_Checked):
+class NodeSpec(Checked):
     """A plain-XML node (netconvert) at (x_m, y_m). `type` is a SUMO node type; "" takes the
     network default (traffic_light when network.traffic_lights = "all", else netconvert's)."""
 
     id: str
     x_m: float
     y_m: float
-    type: str = _spec("", choices=(
+    type: str = spec("", choices=(
         "", "priority", "traffic_light", "right_before_left", "allway_stop", "priority_stop",
         "traffic_light_right_on_red", "dead_end", "unregulated"))
 
 
 @dataclasses.dataclass(frozen=True)
-class EdgeSpec(_Checked):
+class EdgeSpec(Checked):
     """A plain-XML edge from node `from_node` to `to_node`; lanes=0 means network.lanes."""
 
     id: str
     from_node: str
     to_node: str
-    lanes: int = _spec(0, ge=0)
-    speed_mps: float = _spec(0.0, ge=0)  # 0 = network.speed_mps
+    lanes: int = spec(0, ge=0)
+    speed_mps: float = spec(0.0, ge=0)  # 0 = network.speed_mps
 
 
 @dataclasses.dataclass(frozen=True)
-class CrossingSpec(_Checked):
+class CrossingSpec(Checked):
     """A pedestrian crossing at `node` across `edges`; priority=True makes an unsignalised
     crossing a zebra (vehicles yield)."""
 
     node: str
     edges: tuple[str, ...]
     priority: bool = False
-    width_m: float = _spec(4.0, gt=0)
+    width_m: float = spec(4.0, gt=0)
 
 
 @dataclasses.dataclass(frozen=True)
-class ConnectionSpec(_Checked):
+class ConnectionSpec(Checked):
     """An explicit lane-to-lane connection (optional; netconvert guesses the rest)."""
 
     from_edge: str
     to_edge: str
-    from_lane: int = _spec(0, ge=0)
-    to_lane: int = _spec(0, ge=0)
+    from_lane: int = spec(0, ge=0)
+    to_lane: int = spec(0, ge=0)
 
 
 def _check_options(args: tuple[str, ...], field: str = "extra_args") -> None:
@@ -244,7 +161,7 @@ def _unique_ids(ids: list[str], field: str) -> set[str]:
 
 
 @dataclasses.dataclass(frozen=True)
-class PlainSpec(_Checked):
+class PlainSpec(Checked):
     """Plain-XML input for generator = "netconvert": nodes, edges, crossings, connections."""
 
     nodes: tuple[NodeSpec, ...] = ()
@@ -279,30 +196,30 @@ def _known(ids: set[str], kind: str, value: str, field: str) -> None:
 
 
 @dataclasses.dataclass(frozen=True)
-class NetworkSpec(_Checked):
+class NetworkSpec(Checked):
     """Where the road network comes from: `net_file`, or `generator` with its parameters plus the
     realism options passed to netgenerate/netconvert (sidewalks, crossings, bike lanes, TLS).
     Speeds in m/s, widths and lengths in metres."""
 
     net_file: Path | None = None
-    generator: str = _spec("", choices=("",) + GENERATORS)
-    lanes: int = _spec(2, ge=1)
-    lane_width_m: float = _spec(3.2, gt=0)
-    speed_mps: float = _spec(13.89, gt=0)
+    generator: str = spec("", choices=("",) + GENERATORS)
+    lanes: int = spec(2, ge=1)
+    lane_width_m: float = spec(3.2, gt=0)
+    speed_mps: float = spec(13.89, gt=0)
     sidewalks: bool = True
-    sidewalk_width_m: float = _spec(2.0, gt=0)
+    sidewalk_width_m: float = spec(2.0, gt=0)
     crossings: bool = True
-    crossing_width_m: float = _spec(4.0, gt=0)
+    crossing_width_m: float = spec(4.0, gt=0)
     bike_lanes: bool = True
-    bike_lane_width_m: float = _spec(1.5, gt=0)
-    traffic_lights: str = _spec("all", choices=("all", "guess", "none"))
-    tls_type: str = _spec("static", choices=("static", "actuated"))
-    tls_cycle_s: int = _spec(0, ge=0)  # 0 = SUMO's default (90 s)
-    tls_layout: str = _spec("opposites", choices=("opposites", "incoming"))
+    bike_lane_width_m: float = spec(1.5, gt=0)
+    traffic_lights: str = spec("all", choices=("all", "guess", "none"))
+    tls_type: str = spec("static", choices=("static", "actuated"))
+    tls_cycle_s: int = spec(0, ge=0)  # 0 = SUMO's default (90 s)
+    tls_layout: str = spec("opposites", choices=("opposites", "incoming"))
     tls_ignore_internal_jam: bool = True
-    left_turn_lanes: int = _spec(0, ge=0)
+    left_turn_lanes: int = spec(0, ge=0)
     turnarounds: bool = False
-    corner_detail: int = _spec(5, ge=0)
+    corner_detail: int = spec(5, ge=0)
     extra_args: tuple[str, ...] = ()
     grid: GridSpec = GridSpec()
     spider: SpiderSpec = SpiderSpec()
@@ -329,7 +246,7 @@ class NetworkSpec(_Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class DemandSpec(_Checked):
+class DemandSpec(Checked):
     """Traffic demand (randomTrips.py) and behaviour (vTypes).
 
     Rates are departures per hour over [0, duration_s]. `*_speed_dev` is the deviation of SUMO's
@@ -338,36 +255,36 @@ class DemandSpec(_Checked):
     honours: they still enter a crossing whose red started less than that many seconds ago).
     """
 
-    pedestrians_per_hour: float = _spec(1200.0, ge=0)
-    bicycles_per_hour: float = _spec(900.0, ge=0)
-    vehicles_per_hour: float = _spec(600.0, ge=0)
-    min_trip_distance_m: float = _spec(50.0, ge=0)
-    vehicle_fringe_factor: float = _spec(5.0, ge=1)
+    pedestrians_per_hour: float = spec(1200.0, ge=0)
+    bicycles_per_hour: float = spec(900.0, ge=0)
+    vehicles_per_hour: float = spec(600.0, ge=0)
+    min_trip_distance_m: float = spec(50.0, ge=0)
+    vehicle_fringe_factor: float = spec(5.0, ge=1)
     random_depart: bool = True
-    ped_speed_dev: float = _spec(0.1, ge=0, le=1)
-    bike_speed_dev: float = _spec(0.15, ge=0, le=1)
-    veh_speed_dev: float = _spec(0.1, ge=0, le=1)
-    jm_crossing_gap_m: float = _spec(8.0, ge=0)
-    ped_impatience: float = _spec(0.1, ge=0, le=1)
-    ped_red_violation_prob: float = _spec(0.05, ge=0, le=1)
-    ped_red_violation_window_s: float = _spec(30.0, gt=0)
-    bike_max_speed_mps: float = _spec(6.0, gt=0)
-    bike_lat_alignment: str = _spec("right", choices=(
+    ped_speed_dev: float = spec(0.1, ge=0, le=1)
+    bike_speed_dev: float = spec(0.15, ge=0, le=1)
+    veh_speed_dev: float = spec(0.1, ge=0, le=1)
+    jm_crossing_gap_m: float = spec(8.0, ge=0)
+    ped_impatience: float = spec(0.1, ge=0, le=1)
+    ped_red_violation_prob: float = spec(0.05, ge=0, le=1)
+    ped_red_violation_window_s: float = spec(30.0, gt=0)
+    bike_max_speed_mps: float = spec(6.0, gt=0)
+    bike_lat_alignment: str = spec("right", choices=(
         "right", "center", "left", "arbitrary", "nice", "compact"))
-    bike_min_gap_lat_m: float = _spec(0.3, ge=0)
-    bike_max_speed_lat_mps: float = _spec(1.0, gt=0)
+    bike_min_gap_lat_m: float = spec(0.3, ge=0)
+    bike_max_speed_lat_mps: float = spec(1.0, gt=0)
 
 
 @dataclasses.dataclass(frozen=True)
-class SumoSpec(_Checked):
+class SumoSpec(Checked):
     """SUMO run options. lateral_resolution_m > 0 turns on the sublane model (bicycles move
     laterally); time_to_teleport_s = -1 never teleports jammed vehicles."""
 
-    lateral_resolution_m: float = _spec(0.8, gt=0)
-    pedestrian_model: str = _spec("striping", choices=("striping", "nonInteracting"))
+    lateral_resolution_m: float = spec(0.8, gt=0)
+    pedestrian_model: str = spec("striping", choices=("striping", "nonInteracting"))
     collision_check_junctions: bool = True
-    collision_action: str = _spec("warn", choices=("none", "warn", "teleport", "remove"))
-    time_to_teleport_s: float = _spec(300.0, ge=-1)
+    collision_action: str = spec("warn", choices=("none", "warn", "teleport", "remove"))
+    time_to_teleport_s: float = spec(300.0, ge=-1)
     ignore_route_errors: bool = True
     extra_args: tuple[str, ...] = ()
 
@@ -375,39 +292,22 @@ class SumoSpec(_Checked):
         _check_options(self.extra_args)
 
 
-@dataclasses.dataclass(frozen=True)
-class TrackerSettings(_Checked):
-    """Synthetic perception noise; the same field names as `sim.tracker.TrackerConfig`.
-    Positions in metres (1 sigma), headings in radians (1 sigma), dropout probability per tick,
-    sensor_range_m = 0 means unlimited."""
-
-    ped_pos_noise_m: float = _spec(0.15, ge=0)
-    bike_pos_noise_m: float = _spec(0.2, ge=0)
-    veh_pos_noise_m: float = _spec(0.3, ge=0)
-    ped_heading_noise_rad: float = _spec(0.35, ge=0)
-    bike_heading_noise_rad: float = _spec(0.15, ge=0)
-    veh_heading_noise_rad: float = _spec(0.05, ge=0)
-    dropout_prob: float = _spec(0.05, ge=0, lt=1)
-    sensor_range_m: float = _spec(0.0, ge=0)
-
-
 DEFAULT_DEMAND = DemandSpec()
 DEFAULT_SUMO = SumoSpec()
-DEFAULT_TRACKER = TrackerSettings()
 
 
 @dataclasses.dataclass(frozen=True)
-class Scenario(_Checked):
-    """One scenario: network, demand, SUMO options and tracker noise; duration in seconds."""
+class Scenario(Checked):
+    """One scenario: network, demand, SUMO options and tracker settings; duration in seconds."""
 
     name: str
     description: str = ""
-    duration_s: float = _spec(600.0, gt=0)
-    step_length_s: float = _spec(0.1, ge=0.1, le=0.1)
+    duration_s: float = spec(600.0, gt=0)
+    step_length_s: float = spec(0.1, ge=0.1, le=0.1)
     network: NetworkSpec = NetworkSpec(generator="grid")
     demand: DemandSpec = DEFAULT_DEMAND
     sumo: SumoSpec = DEFAULT_SUMO
-    tracker: TrackerSettings = DEFAULT_TRACKER
+    tracker: TrackerConfig = TRACKER_DEFAULT
 
     def _cross_check(self):
         if not self.name or any(c in self.name for c in "/\\ \t"):
@@ -429,43 +329,6 @@ class Scenario(_Checked):
 # ----------------------------------------------------------------------------- loading
 
 
-def _from_table(cls, table, prefix: str, base_dir: Path):
-    """Build dataclass `cls` from a TOML table; raise ScenarioError naming the dotted field."""
-    if not isinstance(table, dict):
-        raise ScenarioError(f"must be a table, got {type(table).__name__}", field=prefix)
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    kwargs = {}
-    for key, value in table.items():
-        where = f"{prefix}.{key}" if prefix else key
-        if key not in names:
-            raise ScenarioError(f"unknown key (valid: {', '.join(names)})", field=where)
-        kwargs[key] = _convert(value, hints[key], where, base_dir)
-    try:
-        return cls(**kwargs)
-    except ScenarioError as e:
-        raise e.located(prefix=prefix) from None
-    except TypeError as e:  # a required field is missing
-        missing = str(e).split("argument")[-1].strip(": ")
-        raise ScenarioError(f"missing required key {missing}", field=prefix) from None
-
-
-def _convert(value, tp, where: str, base_dir: Path):
-    """TOML value -> field value: tables to dataclasses, arrays to tuples, paths resolved."""
-    if dataclasses.is_dataclass(tp):
-        return _from_table(tp, value, where, base_dir)
-    if typing.get_origin(tp) is tuple:
-        (elem,) = typing.get_args(tp)[:1]
-        if not isinstance(value, list):
-            raise ScenarioError(f"must be {_type_name(tp)}, got {type(value).__name__} "
-                                f"{value!r}", field=where)
-        return tuple(_convert(v, elem, f"{where}[{i}]", base_dir) for i, v in enumerate(value))
-    if tp == (Path | None) and isinstance(value, str):
-        path = Path(value).expanduser()
-        return path if path.is_absolute() else (base_dir / path).resolve()
-    return value
-
-
 def _check_generator_tables(network) -> None:
     """[network.grid] etc. only next to the matching generator (a typo guard)."""
     if not isinstance(network, dict):
@@ -477,27 +340,17 @@ def _check_generator_tables(network) -> None:
                                 field=f"network.{sub}")
 
 
-def _read_toml(path: Path) -> dict:
-    try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"invalid TOML: {e}", source=str(path)) from None
-    except OSError as e:
-        raise ScenarioError(f"cannot read: {e.strerror}", source=str(path)) from None
-
-
 def load_scenario_file(path: Path | str) -> Scenario:
     """Load and validate one scenario TOML; `name` defaults to the file stem.
 
     Raises ScenarioError (one line, naming the file and dotted field).
     """
     path = Path(path)
-    data = _read_toml(path)
+    data = read_toml(path)
     data.setdefault("name", path.stem)
     try:
         _check_generator_tables(data.get("network"))
-        return _from_table(Scenario, data, "", path.resolve().parent)
+        return from_table(Scenario, data, "", path.resolve().parent)
     except ScenarioError as e:
         raise e.located(source=_display(path)) from None
 
@@ -532,7 +385,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 def scenario_for_net(net_path: Path | str, *, duration_s: float = 600.0) -> Scenario:
     """A scenario around a user `.net.xml` (e.g. an OSM import) with the default demand, SUMO
-    options and tracker noise. Raises ScenarioError if the file does not exist."""
+    options and tracker settings. Raises ScenarioError if the file does not exist."""
     path = Path(net_path).expanduser().resolve()
     stem = path.name.removesuffix(".xml").removesuffix(".net").replace(" ", "_") or "net"
     try:

@@ -8,10 +8,10 @@ records the one it was tracked with.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
+from sim.checked import Checked, spec
 from sim.types import ActorType
 from sim.ukf import STATE_DIM
 
@@ -21,8 +21,13 @@ _TYPES = (ActorType.PEDESTRIAN, ActorType.BICYCLE, ActorType.VEHICLE)
 _PREFIX = {ActorType.PEDESTRIAN: "ped", ActorType.BICYCLE: "bike", ActorType.VEHICLE: "veh"}
 
 
+def _nonneg(default: float):
+    """A finite float field >= 0."""
+    return spec(default, ge=0, finite=True)
+
+
 @dataclasses.dataclass(frozen=True)
-class TrackerConfig:
+class TrackerConfig(Checked):
     """Perception noise and filter settings (stds in the named units; 1-sigma).
 
     Perception: `*_pos_noise_m` per-axis position noise, `*_heading_noise_rad` heading noise,
@@ -39,51 +44,39 @@ class TrackerConfig:
     Life cycle: a track dies at its `max_missed_ticks`-th consecutive missed detection or when its
     actor leaves; it is reported valid once it has `min_updates_valid` detections (birth counts).
     `ukf_alpha`, `ukf_beta`, `ukf_kappa`: Merwe sigma-point parameters.
+    Construction coerces ints to floats and checks every field (finite, >= 0; dropout_prob < 1;
+    counts >= 1; ukf_alpha > 0; ukf_kappa > -6); raises sim.checked.CheckedError (a ValueError)
+    whose one-line message names the field.
     """
 
-    ped_pos_noise_m: float = 0.15
-    bike_pos_noise_m: float = 0.2
-    veh_pos_noise_m: float = 0.3
-    ped_heading_noise_rad: float = 0.35
-    bike_heading_noise_rad: float = 0.15
-    veh_heading_noise_rad: float = 0.05
-    dropout_prob: float = 0.05
-    sensor_range_m: float = 0.0
-    ped_jerk_std_mps3: float = 1.0
-    bike_jerk_std_mps3: float = 1.5
-    veh_jerk_std_mps3: float = 2.0
-    ped_yaw_accel_std_rps2: float = 2.0
-    bike_yaw_accel_std_rps2: float = 1.0
-    veh_yaw_accel_std_rps2: float = 0.6
-    ped_pos_std_mps: float = 0.1
-    bike_pos_std_mps: float = 0.1
-    veh_pos_std_mps: float = 0.1
-    ped_init_speed_std_mps: float = 1.5
-    bike_init_speed_std_mps: float = 4.0
-    veh_init_speed_std_mps: float = 8.0
-    init_accel_std_mps2: float = 1.0
-    init_yaw_rate_std_rps: float = 0.5
-    reset_nis: float = 30.0
-    max_missed_ticks: int = 5
-    min_updates_valid: int = 2
-    ukf_alpha: float = 1.0
-    ukf_beta: float = 2.0
-    ukf_kappa: float = 0.0
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if f.type == "int":
-                if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                    raise ValueError(f"TrackerConfig.{f.name}: expected an integer >= 1, got {v!r}")
-            elif not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                raise ValueError(f"TrackerConfig.{f.name}: expected a finite number, got {v!r}")
-            elif v < 0 and f.name != "ukf_kappa":
-                raise ValueError(f"TrackerConfig.{f.name}: must be >= 0, got {v!r}")
-        if not self.dropout_prob < 1.0:
-            raise ValueError(f"TrackerConfig.dropout_prob: must be < 1, got {self.dropout_prob}")
-        if self.ukf_alpha <= 0 or STATE_DIM + self.ukf_kappa <= 0:
-            raise ValueError("TrackerConfig.ukf_alpha must be > 0 and ukf_kappa > -6")
+    ped_pos_noise_m: float = _nonneg(0.15)
+    bike_pos_noise_m: float = _nonneg(0.2)
+    veh_pos_noise_m: float = _nonneg(0.3)
+    ped_heading_noise_rad: float = _nonneg(0.35)
+    bike_heading_noise_rad: float = _nonneg(0.15)
+    veh_heading_noise_rad: float = _nonneg(0.05)
+    dropout_prob: float = spec(0.05, ge=0, lt=1)
+    sensor_range_m: float = _nonneg(0.0)
+    ped_jerk_std_mps3: float = _nonneg(1.0)
+    bike_jerk_std_mps3: float = _nonneg(1.5)
+    veh_jerk_std_mps3: float = _nonneg(2.0)
+    ped_yaw_accel_std_rps2: float = _nonneg(2.0)
+    bike_yaw_accel_std_rps2: float = _nonneg(1.0)
+    veh_yaw_accel_std_rps2: float = _nonneg(0.6)
+    ped_pos_std_mps: float = _nonneg(0.1)
+    bike_pos_std_mps: float = _nonneg(0.1)
+    veh_pos_std_mps: float = _nonneg(0.1)
+    ped_init_speed_std_mps: float = _nonneg(1.5)
+    bike_init_speed_std_mps: float = _nonneg(4.0)
+    veh_init_speed_std_mps: float = _nonneg(8.0)
+    init_accel_std_mps2: float = _nonneg(1.0)
+    init_yaw_rate_std_rps: float = _nonneg(0.5)
+    reset_nis: float = _nonneg(30.0)
+    max_missed_ticks: int = spec(5, ge=1)
+    min_updates_valid: int = spec(2, ge=1)
+    ukf_alpha: float = spec(1.0, gt=0, finite=True)
+    ukf_beta: float = _nonneg(2.0)
+    ukf_kappa: float = spec(0.0, gt=-STATE_DIM, finite=True)  # n + kappa > 0
 
     def per_type(self, field: str) -> np.ndarray:
         """(4,) float64 of `{ped,bike,veh}_{field}` indexed by ActorType; 0 for EGO.

@@ -13,12 +13,12 @@ from sim.scenario import (
     NetworkSpec,
     Scenario,
     ScenarioError,
-    TrackerSettings,
     die_on_scenario_error,
     list_scenarios,
     load_scenario,
     scenario_for_net,
 )
+from sim.tracker_config import TRACKER_DEFAULT, TrackerConfig
 
 
 def _write(tmp_path, text: str, name: str = "x.toml"):
@@ -212,18 +212,34 @@ def test_code_construction_validates_too():
     assert DemandSpec(vehicles_per_hour=5).vehicles_per_hour == 5.0  # int coerced to float
 
 
-def test_tracker_settings_fields_and_defaults():
-    names = [f.name for f in dataclasses.fields(TrackerSettings)]
-    assert names == ["ped_pos_noise_m", "bike_pos_noise_m", "veh_pos_noise_m",
-                     "ped_heading_noise_rad", "bike_heading_noise_rad", "veh_heading_noise_rad",
-                     "dropout_prob", "sensor_range_m"]
-    t = TrackerSettings()
-    assert (t.ped_pos_noise_m, t.bike_pos_noise_m, t.veh_pos_noise_m) == (0.15, 0.2, 0.3)
-    assert (t.ped_heading_noise_rad, t.bike_heading_noise_rad, t.veh_heading_noise_rad) == (
-        0.35, 0.15, 0.05)
-    assert (t.dropout_prob, t.sensor_range_m) == (0.05, 0.0)
-    with pytest.raises(ScenarioError, match="dropout_prob: must be < 1"):
-        TrackerSettings(dropout_prob=1.0)
+def test_tracker_table_fills_the_tracker_config(tmp_path):
+    assert load_scenario(DEFAULT_SCENARIO).tracker.__class__ is TrackerConfig
+    assert Scenario(name="x").tracker == TRACKER_DEFAULT
+    path = _write(tmp_path, """
+        [tracker]
+        ped_pos_noise_m = 0.25
+        dropout_prob = 0
+        max_missed_ticks = 3
+    """)
+    t = sc.load_scenario_file(path).tracker
+    assert (t.ped_pos_noise_m, t.dropout_prob, t.max_missed_ticks) == (0.25, 0.0, 3)
+    assert isinstance(t.dropout_prob, float)  # int coerced, so meta.json writes 0.0
+    assert t == dataclasses.replace(TRACKER_DEFAULT, ped_pos_noise_m=0.25, dropout_prob=0.0,
+                                    max_missed_ticks=3)
+
+
+def test_tracker_table_errors_name_file_and_field(tmp_path):
+    path = _write(tmp_path, "[tracker]\ndropout_prob = 1.0\n")
+    assert _error_line(path) == f"{path}: tracker.dropout_prob: must be < 1, got 1.0"
+    path = _write(tmp_path, "[tracker]\nmax_missed_ticks = 2.5\n")
+    assert _error_line(path) == f"{path}: tracker.max_missed_ticks: must be int, got float 2.5"
+    path = _write(tmp_path, "[tracker]\nreset_nis = inf\n")
+    assert _error_line(path) == f"{path}: tracker.reset_nis: must be finite, got inf"
+    path = _write(tmp_path, "[tracker]\nped_noise_m = 0.1\n")
+    line = _error_line(path)
+    assert line.startswith(f"{path}: tracker.ped_noise_m: unknown key (valid: ped_pos_noise_m,")
+    with pytest.raises(ScenarioError, match="^dropout_prob: must be < 1, got 1.0$"):
+        TrackerConfig(dropout_prob=1.0)
 
 
 def test_scenario_for_net(tmp_path):

@@ -155,8 +155,10 @@ def test_batched_ukf_matches_filterpy(alpha, beta, kappa):
 def test_config_validation():
     for bad in ({"ped_pos_noise_m": -0.1}, {"dropout_prob": 1.0}, {"max_missed_ticks": 0},
                 {"min_updates_valid": 1.5}, {"veh_jerk_std_mps3": float("nan")},
-                {"sensor_range_m": True}, {"ukf_alpha": 0.0}):
-        with pytest.raises(ValueError, match="TrackerConfig"):
+                {"sensor_range_m": True}, {"ukf_alpha": 0.0}, {"ukf_kappa": -6.0},
+                {"reset_nis": float("inf")}):
+        (field,) = bad
+        with pytest.raises(ValueError, match=f"^{field}: must be "):
             T.TrackerConfig(**bad)
     assert T.TrackerConfig(sensor_range_m=50).sensor_range_m == 50
 
