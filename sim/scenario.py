@@ -15,8 +15,8 @@ one line naming the file and the dotted field, e.g.
 Built-in scenarios live in scenarios/*.toml and are looked up by file stem (`load_scenario`,
 `list_scenarios`); `scenario_for_net` wraps any user network with the default demand.
 
-(A little over 400 lines: one module holds every table of the format, in the order of
-docs/scenarios.md, plus its loader and `python -m sim.scenario`.)
+Length: a little over 400 lines, because one module holds every table of the format, in the
+order of docs/scenarios.md, plus its loader and `python -m sim.scenario`.
 """
 
 import contextlib
