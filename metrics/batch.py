@@ -37,8 +37,10 @@ def parse_seeds(items: list[str]) -> list[int]:
 
 
 def validate(scenarios: list[str], predictors: list[str]) -> None:
-    """Load every scenario and build every predictor once; raise BatchInputError (one line)."""
-    from predictor.registry import PredictorSpecError, make_predictor
+    """Load every scenario and build every predictor once (`predictor.registry.make_predictors`:
+    a name given twice is refused, runs, tables and .rrd files being keyed by it); raise
+    BatchInputError (one line)."""
+    from predictor.registry import PredictorSpecError, make_predictors
     from sim.scenario import ScenarioError, load_scenario
 
     for s in scenarios:
@@ -46,19 +48,10 @@ def validate(scenarios: list[str], predictors: list[str]) -> None:
             load_scenario(s)
         except ScenarioError as e:
             raise BatchInputError(f"--scenarios: {e}") from None
-    names = [p.split("=", 1)[0] for p in predictors]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:  # runs, tables and .rrd files are keyed by predictor name
-        raise BatchInputError(f"--predictors: {', '.join(dupes)} given more than once; compare "
-                              "two checkpoints of one kind in separate batches")
-    for p in predictors:
-        try:
-            make_predictor(p)
-        except PredictorSpecError as e:
-            raise BatchInputError(f"--predictors: {e}") from None
-        except Exception as e:  # a checkpoint of the wrong kind, unreadable run.json, ...
-            msg = " ".join(str(e).split())
-            raise BatchInputError(f"--predictors: {p}: {type(e).__name__}: {msg}") from None
+    try:
+        make_predictors(predictors)
+    except PredictorSpecError as e:
+        raise BatchInputError(f"--predictors: {e}") from None
 
 
 def _run_one(spec: RunSpec) -> RunResult:
@@ -245,7 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=120.0, help="ego driving seconds per run")
     p.add_argument("--warmup", type=float, default=30.0, help="SUMO seconds before the ego enters")
     p.add_argument("--predict-hz", type=float, default=None,
-                   help="planner prediction rate (default 10 Hz, 2 Hz for fmnet)")
+                   help="planner prediction rate (default: the predictor's own predict_hz, "
+                        "10 Hz; 2 Hz for fmnet)")
     p.add_argument("--rrd-dir", type=Path, default=None, help="write one Rerun .rrd per run here")
     return p
 

@@ -1,7 +1,8 @@
 """One closed-loop run: a predictor drives the ego planner in the SUMO env; per-run metrics.
 
 `run_closed_loop(RunSpec(...))` builds the env (`sim.env`), the predictor
-(`predictor.registry.make_predictor`) and the planner (`sim.planner`), drives one episode and
+(`predictor.registry.make_predictors`) and the planner (`sim.planner`, calling the predictor at
+the spec's `predict_hz` or else at the predictor's own `predict_hz`), drives one episode and
 returns a `RunResult`:
 
 - online prediction accuracy: every prediction the planner made is scored once its 6 s future has
@@ -16,13 +17,13 @@ returns a `RunResult`:
 
 The `oracle` predictor is a *replay oracle*: the same scenario and seed is first run with the
 constant-velocity planner, recording every VRU's ground truth per frame; the closed-loop oracle
-then answers from that recording. VRUs in SUMO barely react to the ego, so the replayed future is
-close to, but not exactly, the true one; where an actor's recorded future is missing the last
-recorded position is held, and `oracle_fill_frac` reports the fraction of steps so filled. Its
-online ADE shows how far the replay is from the true future.
+is then bound (`OraclePredictor.with_truth`) to that recording (`RecordedFuture`). VRUs in SUMO
+barely react to the ego, so the replayed future is close to, but not exactly, the true one; where
+an actor's recorded future is missing the oracle holds the last position, and `oracle_fill_frac`
+reports the fraction of steps so filled. Its online ADE shows how far the replay is from the
+true future.
 
-`recorder`: any object with optional `on_reset(env)`, `on_tick(env, plan_result, planner)` and
-`close()` methods (e.g. a Rerun logger); called from the run loop.
+`recorder`: a `Recorder` (e.g. `RerunRecorder`, writing a Rerun .rrd) called from the run loop.
 """
 
 from __future__ import annotations
@@ -30,27 +31,36 @@ from __future__ import annotations
 import collections
 import dataclasses
 import time
+from typing import Protocol
 
 import numpy as np
 
 from metrics.displacement import ade, fde
+from predictor.baselines.oracle import OraclePredictor
+from predictor.registry import spec_label
 from sim.types import HORIZON, ActorType
 
-__all__ = ["RunSpec", "RunResult", "OnlineScorer", "RerunRecorder", "run_closed_loop",
-           "HARD_BRAKE_MPS2", "default_predict_hz"]
+__all__ = ["RunSpec", "RunResult", "Recorder", "OnlineScorer", "RecordedFuture", "RerunRecorder",
+           "run_closed_loop", "HARD_BRAKE_MPS2"]
 
 HARD_BRAKE_MPS2 = 4.0
 
 
-def default_predict_hz(spec: str) -> float:
-    """10 Hz for the cheap predictors, 2 Hz for raster CNNs (fmnet=...)."""
-    return 2.0 if spec.split("=", 1)[0].strip() == "fmnet" else 10.0
+class Recorder(Protocol):
+    """What the run loop calls: `on_reset(env)` once after the env's reset, `on_tick(env,
+    plan_result, planner)` after every step, `close()` once when the run ends (also on error)."""
+
+    def on_reset(self, env) -> None: ...
+
+    def on_tick(self, env, plan_result, planner) -> None: ...
+
+    def close(self) -> None: ...
 
 
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
     """One closed-loop run. duration_s: ego driving time (s); warmup_s before the ego enters;
-    predict_hz: planner prediction rate (None: `default_predict_hz`)."""
+    predict_hz: planner prediction rate (None: the predictor's own, `predict_hz_of`)."""
 
     scenario: str
     seed: int
@@ -62,8 +72,7 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        name = self.predictor.split("=", 1)[0]
-        return f"{self.scenario}_s{self.seed:03d}_{name}"
+        return f"{self.scenario}_s{self.seed:03d}_{spec_label(self.predictor)}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,10 +160,30 @@ class _Tally:
         self._braking = hard
 
 
-def _replay_oracle(spec: RunSpec, env_config):
-    """(oracle bound to a recorded first pass, fill counter) -- see the module docstring."""
+@dataclasses.dataclass(frozen=True)
+class RecordedFuture:
+    """FutureSource (predictor.baselines.oracle) over a recording {frame: {VRU id: (2,) xy}}:
+    the future of a context is read at env.frame + 1 .. + HORIZON of the running `env`."""
+
+    record: dict
+    env: object
+
+    def future_xy(self, context, actor_ids) -> tuple[np.ndarray, np.ndarray]:
+        frame = self.env.frame
+        xy = np.zeros((len(actor_ids), HORIZON, 2))
+        valid = np.zeros((len(actor_ids), HORIZON), bool)
+        for h in range(HORIZON):
+            at = self.record.get(frame + h + 1, {})
+            for k, a in enumerate(actor_ids):
+                if a in at:
+                    xy[k, h], valid[k, h] = at[a], True
+        return xy, valid
+
+
+def _record_first_pass(spec: RunSpec, env_config) -> dict:
+    """{frame: {VRU id: (2,) xy}} of the spec's scenario and seed driven by the cv planner, up to
+    HORIZON + 1 frames past its end (see the module docstring)."""
     from predictor.baselines.cv import ConstantVelocityPredictor
-    from predictor.registry import make_predictor
     from sim.env import VRUHarnessEnv
     from sim.planner import PlannerConfig, PredictivePlanner
 
@@ -177,36 +206,16 @@ def _replay_oracle(spec: RunSpec, env_config):
             record[tick.frame] = dict(zip(a.actor_ids[vru], a.xy_m[vru]))
     finally:
         env.close()
-    counts = {"filled": 0, "total": 0}
-    return make_predictor("oracle"), record, counts
+    return record
 
 
-def _oracle_future_fn(record: dict, counts: dict, env):
-    def future_fn(context, ids):
-        frame = env.frame
-        tracks = context.tracks
-        cols = tracks.index_of(ids)
-        out = np.zeros((len(ids), HORIZON, 2))
-        for k, a in enumerate(ids):
-            last = tracks.xy_m[-1, cols[k]]
-            for h in range(HORIZON):
-                p = record.get(frame + h + 1, {}).get(a)
-                if p is None:
-                    counts["filled"] += 1
-                else:
-                    last = p
-                out[k, h] = last
-            counts["total"] += HORIZON
-        return out
-    return future_fn
-
-
-def run_closed_loop(spec: RunSpec, *, recorder=None, progress: bool = False) -> RunResult:
+def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
+                    progress: bool = False) -> RunResult:
     """Drive one episode; see the module docstring. Raises PredictorSpecError, ScenarioError,
-    WorldError as the parts do."""
+    WorldError as the parts do; `recorder.close()` is called in every case."""
     import torch
 
-    from predictor.registry import make_predictor
+    from predictor.registry import make_predictors, predict_hz_of
     from sim.env import EnvConfig, VRUHarnessEnv
     from sim.planner import PlannerConfig, PredictivePlanner
 
@@ -216,29 +225,29 @@ def run_closed_loop(spec: RunSpec, *, recorder=None, progress: bool = False) -> 
     torch.set_num_threads(1)
     env_config = EnvConfig(scenario=spec.scenario, episode_s=spec.duration_s,
                            warmup_s=spec.warmup_s)
-    is_oracle = spec.predictor.strip() == "oracle"
-    if is_oracle:
-        oracle, record, counts = _replay_oracle(spec, env_config)
-    predictor = None if is_oracle else make_predictor(spec.predictor)
-    hz = spec.predict_hz or default_predict_hz(spec.predictor)
-    env = VRUHarnessEnv(env_config)
+    env = None
     try:
+        (predictor,) = make_predictors([spec.predictor]).values()
+        is_oracle = isinstance(predictor, OraclePredictor)
+        record = _record_first_pass(spec, env_config) if is_oracle else None
+        hz = spec.predict_hz or predict_hz_of(predictor)
+        env = VRUHarnessEnv(env_config)
         if is_oracle:
-            predictor = oracle.bind(_oracle_future_fn(record, counts, env))
+            predictor = predictor.with_truth(RecordedFuture(record, env))
         planner = PredictivePlanner(predictor, PlannerConfig(predict_hz=hz))
-        return _drive(spec, env, planner, recorder, progress, hz,
-                      counts if is_oracle else None)
+        return _drive(spec, env, planner, recorder, progress, hz)
     finally:
-        env.close()
-        if recorder is not None and hasattr(recorder, "close"):
+        if env is not None:
+            env.close()
+        if recorder is not None:
             recorder.close()
 
 
-def _drive(spec, env, planner, recorder, progress, hz, oracle_counts) -> RunResult:
+def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
     from tqdm import tqdm
 
     env.reset(seed=spec.seed)
-    if recorder is not None and hasattr(recorder, "on_reset"):
+    if recorder is not None:
         recorder.on_reset(env)
     scorer, tally = OnlineScorer(), _Tally()
     ticks, n_vrus, start = 0, [], time.perf_counter()
@@ -257,7 +266,7 @@ def _drive(spec, env, planner, recorder, progress, hz, oracle_counts) -> RunResu
             scorer.observe(env.frame, env.tick.actors)
             scorer.score_ready(env.frame)
             tally.add(info)
-            if recorder is not None and hasattr(recorder, "on_tick"):
+            if recorder is not None:
                 recorder.on_tick(env, planner.last_result, planner)
             ticks += 1
             bar.update(1)
@@ -267,7 +276,7 @@ def _drive(spec, env, planner, recorder, progress, hz, oracle_counts) -> RunResu
     preds = scorer.table()
     metrics = {
         "run_id": spec.run_id, "scenario": spec.scenario, "seed": spec.seed,
-        "predictor": spec.predictor.split("=", 1)[0], "predictor_spec": spec.predictor,
+        "predictor": spec_label(spec.predictor), "predictor_spec": spec.predictor,
         "predict_hz": hz, "ticks": ticks, "sim_s": sim_s, "wall_s": wall_s,
         "rtf": sim_s / wall_s if wall_s > 0 else float("nan"),
         "vru_collisions": len(tally.vru_hits), "other_collisions": len(tally.other_hits),
@@ -281,8 +290,8 @@ def _drive(spec, env, planner, recorder, progress, hz, oracle_counts) -> RunResu
         "mean_vrus_per_call": float(np.mean(n_vrus)) if n_vrus else 0.0,
         "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else float("nan"),
         "latency_p99_ms": float(np.quantile(lat, 0.99) * 1e3) if lat.size else float("nan"),
-        "oracle_fill_frac": (oracle_counts["filled"] / max(oracle_counts["total"], 1)
-                             if oracle_counts else float("nan")),
+        "oracle_fill_frac": (planner.predictor.fill_fraction
+                             if isinstance(planner.predictor, OraclePredictor) else float("nan")),
     }
     for label in ("all", "pedestrian", "bicycle"):
         sel = np.ones(len(preds["ade_m"]), bool) if label == "all" else preds["actor_type"] == label
@@ -334,17 +343,20 @@ class RerunRecorder:
         return np.array(chosen, dtype=object), batch.images
 
     def on_tick(self, env, plan_result, planner) -> None:
+        from metrics.palette import predictor_rgb
+
         preds, rasters = {}, None
         context = env.prediction_context()
         pred = planner.last_prediction
+        name = planner.predictor.name
         if pred is not None and pred.num:
-            preds[planner.predictor.name] = (pred.actor_ids.astype(object), pred.xy_m)
+            preds[name] = (pred.actor_ids.astype(object), pred.xy_m)
             rasters = self._rasters(env, context, list(pred.actor_ids), pred.xy_m[:, 0])
         self._ticks += 1
         self._rec.on_tick(env.t_s, env.tick.actors, tracked=context.tracks,
                           ego_xy_m=tuple(env.ego.xy_m), ego_heading_rad=env.ego.heading_rad,
                           planned_speed_mps=env.ego.speed_mps, predictions=preds,
-                          rasters=rasters, scalars={"ego/accel_mps2": plan_result.accel_mps2})
+                          prediction_rgb={name: predictor_rgb(name)}, rasters=rasters, scalars={"ego/accel_mps2": plan_result.accel_mps2})
 
     def close(self) -> None:
         if self._rec is not None:

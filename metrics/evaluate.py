@@ -82,13 +82,10 @@ def select_shards(cfg: EvalConfig) -> list[Path]:
 
 
 def _bind(predictors: dict, shard, frame: int) -> dict:
-    """Bind oracles to this shard's ground truth at this frame."""
-    out = {}
-    for name, p in predictors.items():
-        if hasattr(p, "bind") and getattr(p, "name", "") == "oracle":
-            p = p.bind(lambda ctx, ids, _s=shard, _f=frame: _s.future(_f, ids)[0])
-        out[name] = p
-    return out
+    """The predictors with every oracle bound to this shard's ground truth at this frame."""
+    from predictor.baselines.oracle import ShardFuture, bind_truth
+
+    return bind_truth(predictors, ShardFuture(shard, frame))
 
 
 def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dict:
@@ -287,19 +284,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def make_predictors(specs) -> dict:
-    """{label: predictor} from specs; raises EvalError for a bad spec (before any work)."""
-    from predictor.registry import make_predictor
+    """{label: predictor} (`predictor.registry.make_predictors`: label = NAME, a name given twice
+    is refused); raises EvalError (one line) for a bad spec, before any work."""
+    from predictor.registry import PredictorSpecError, make_predictors as make
 
-    out = {}
-    for spec in specs:
-        label = spec.split("=", 1)[0]
-        if label in out:
-            label = spec
-        try:
-            out[label] = make_predictor(spec)
-        except Exception as e:  # bad spec, missing or foreign checkpoint: one line, no traceback
-            raise EvalError(f"--predictors {spec}: {e}") from None
-    return out
+    try:
+        return make(specs)
+    except PredictorSpecError as e:
+        raise EvalError(f"--predictors: {e}") from None
 
 
 def main(argv=None) -> int:

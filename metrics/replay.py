@@ -64,24 +64,14 @@ class ReplayConfig:
 # ----------------------------------------------------------------------------- input checks
 
 def _make_predictors(specs) -> dict:
-    """{entity name: predictor}; the name is the spec's NAME, suffixed _2, _3 when repeated."""
-    from predictor.registry import PredictorSpecError, make_predictor, parse_spec
+    """{entity name: predictor} (`predictor.registry.make_predictors`: the name is the spec's
+    NAME, a name given twice is refused); raises ReplayError (one line)."""
+    from predictor.registry import PredictorSpecError, make_predictors
 
-    out = {}
-    for spec in specs:
-        try:
-            name, _ = parse_spec(spec)
-            predictor = make_predictor(spec)
-        except PredictorSpecError as e:
-            raise ReplayError(f"--predictors: {e}") from None
-        except Exception as e:  # a checkpoint of the wrong kind, unreadable run.json, ...
-            raise ReplayError(f"--predictors: {spec}: {type(e).__name__}: "
-                              f"{' '.join(str(e).split())}") from None
-        key, k = name, 2
-        while key in out:
-            key, k = f"{name}_{k}", k + 1
-        out[key] = predictor
-    return out
+    try:
+        return make_predictors(specs)
+    except PredictorSpecError as e:
+        raise ReplayError(f"--predictors: {e}") from None
 
 
 def _open_shard(cfg: ReplayConfig):
@@ -144,36 +134,21 @@ def _vrus_near(tracks, focus_xy: np.ndarray, radius_m: float) -> tuple[list, np.
     return list(tracks.actor_ids[cols[order]]), dist[order]
 
 
-def _bind_oracle(predictor, shard, frame: int, now_xy: dict):
-    """An oracle answering from the shard's truth; missing future steps hold the last known
-    position so drawn trajectories never jump to the origin."""
-    def future_fn(ctx, ids):
-        xy, valid = shard.future(frame, ids)
-        return _hold_last(xy, valid, np.array([now_xy[a] for a in ids]).reshape(-1, 2))
-
-    return predictor.bind(future_fn)
-
-
-def _hold_last(xy: np.ndarray, valid: np.ndarray, start_xy: np.ndarray) -> np.ndarray:
-    """Fill invalid steps of (K, H, 2) with the last valid position (or start_xy (K, 2))."""
-    out = xy.copy()
-    last = start_xy.astype(np.float64).copy()
-    for h in range(xy.shape[1]):
-        last = np.where(valid[:, h, None], xy[:, h], last)
-        out[:, h] = last
-    return out
-
-
 def _score(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, float, int]:
-    """Mean ADE and FDE (m) over the predictions whose future is complete, and their count."""
-    full = valid.all(axis=1)
+    """Mean ADE and FDE (m, `metrics.displacement`) over the predictions whose future is
+    complete, and their count (nan, nan, 0 when none is)."""
+    from metrics.displacement import ade, fde
+
+    e_ade, full = ade(pred, gt, valid)
     if not full.any():
         return float("nan"), float("nan"), 0
-    err = np.linalg.norm(pred[full] - gt[full], axis=-1)  # (M, 60)
-    return float(err.mean()), float(err[:, -1].mean()), int(full.sum())
+    e_fde, _ = fde(pred, gt, valid)
+    return float(e_ade[full].mean()), float(e_fde[full].mean()), int(full.sum())
 
 
 def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
+    from metrics.palette import predictor_rgb
+    from predictor.baselines.oracle import ShardFuture, bind_truth
     from sim import rerun_log as rp
 
     cols = ctx.tracks.index_of(ids)
@@ -181,13 +156,11 @@ def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
     gt, valid = shard.future(frame, ids)  # (K, 60, 2), (K, 60)
     rp.log_future(rec, t_s, ids, np.concatenate([now_xy[:, None], gt], 1),
                   np.concatenate([np.ones((len(ids), 1), bool), valid], 1))
-    for name, p in predictors.items():
-        if getattr(p, "name", "") == "oracle" and hasattr(p, "bind"):
-            p = _bind_oracle(p, shard, frame, dict(zip(ids, now_xy)))
+    for name, p in bind_truth(predictors, ShardFuture(shard, frame)).items():
         t0 = time.perf_counter()
         pred = np.asarray(p.predict(ctx, ids), dtype=np.float64).reshape(len(ids), HORIZON, 2)
         latency_s = time.perf_counter() - t0
-        rp.log_predictions(rec, t_s, name, ids, pred, start_xy_m=now_xy)
+        rp.log_predictions(rec, t_s, name, ids, pred, rgb=predictor_rgb(name), start_xy_m=now_xy)
         ade, fde, n = _score(pred, gt, valid)
         rp.log_scalar(rec, t_s, f"ade_m/{name}", ade)
         rp.log_scalar(rec, t_s, f"fde_m/{name}", fde)
@@ -206,6 +179,7 @@ def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
     {name: {"ade_m", "fde_m", "n"}}}. Raises ReplayError on bad input (before writing)."""
     from tqdm import tqdm
 
+    from metrics.palette import predictor_rgb
     from sim import rerun_log as rp
 
     predictors, shard, frames, rasterizer = _check_inputs(cfg)
@@ -216,7 +190,7 @@ def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
                            blueprint=rp.default_blueprint(bounds_m=bounds))
     rp.log_map(rec, shard.hdmap)
     for name in predictors:
-        rgb = np.array(rp.predictor_rgb(name))
+        rgb = np.array(predictor_rgb(name))
         for key, label, shade in (("ade_m", "ADE", 1.0), ("fde_m", "FDE", 0.55),
                                   ("latency_ms", "latency ms", 1.0)):
             rp.log_series_style(rec, f"{key}/{name}", name=f"{label} {name}",

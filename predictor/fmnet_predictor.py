@@ -59,8 +59,11 @@ class FMNetPredictor:
     run_dir_or_ckpt: run directory (loads best.pt) or a checkpoint file next to its run.json.
     device: torch device string; batch_size: targets per forward pass.
     Attributes: name (the arch), actor_type (trained on), raster_config, model,
-    last_latency_s (wall seconds of the last `predict`: rasterize + forward + transform).
+    last_latency_s (wall seconds of the last `predict`: rasterize + forward + transform),
+    predict_hz (2: the closed loop's real-time target rate for a raster CNN on a CPU).
     """
+
+    predict_hz = 2.0
 
     def __init__(self, run_dir_or_ckpt, *, device: str = "cpu", batch_size: int = 64):
         from predictor.models.checkpoint import load_checkpoint

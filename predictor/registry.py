@@ -6,8 +6,16 @@ when the spec is a bare name). Factories that need a path call `require_path`, t
 none call `reject_arg`; both raise `PredictorSpecError`. The built-in modules are imported lazily
 on first lookup so that importing the registry stays cheap and import cycles cannot form.
 
-The "oracle" factory returns an *unbound* `OraclePredictor`: the evaluator, which owns the ground
-truth, binds it with `OraclePredictor.bind(future_fn)` before calling `predict`.
+`make_predictors(specs)` builds several at once for a command: {label: predictor} with label =
+the spec's NAME (`spec_label`); a label given twice is refused before anything is built, since
+tables, run ids and recordings are keyed by it.
+
+The rate a predictor wants to be called at is its own `predict_hz` attribute; `predict_hz_of`
+reads it, with DEFAULT_PREDICT_HZ (10 Hz: every 0.1 s tick) for a predictor that sets none.
+
+The "oracle" factory returns an *unbound* `OraclePredictor`: the caller, which owns the ground
+truth, binds it with `OraclePredictor.with_truth(source)` (see predictor.baselines.oracle)
+before calling `predict`.
 """
 
 from __future__ import annotations
@@ -22,6 +30,10 @@ __all__ = [
     "PredictorSpecError",
     "register_predictor",
     "make_predictor",
+    "make_predictors",
+    "spec_label",
+    "predict_hz_of",
+    "DEFAULT_PREDICT_HZ",
     "list_predictors",
     "parse_spec",
     "require_path",
@@ -34,6 +46,8 @@ Factory = Callable[[str | None], Predictor]
 # exist yet (written by another part of the project); a missing one is skipped, nothing else is.
 _BUILTIN_MODULES = ("predictor.baselines", "predictor.fmnet_predictor")
 _OPTIONAL_MODULES = frozenset({"predictor.fmnet_predictor"})
+
+DEFAULT_PREDICT_HZ = 10.0  # Hz; every tick of the 10 Hz simulation
 
 _FACTORIES: dict[str, Factory] = {}
 _builtins_loaded = False
@@ -104,6 +118,50 @@ def make_predictor(spec: str) -> Predictor:
     if arg is not None and not Path(arg).exists():
         raise PredictorSpecError(f"predictor {name!r}: path {arg!r} does not exist")
     return _FACTORIES[name](arg)
+
+
+def spec_label(spec: str) -> str:
+    """The label of a spec in tables, run ids and recordings: its NAME ("fmnet=runs/x" -> "fmnet").
+
+    Raises PredictorSpecError for an empty spec.
+    """
+    return parse_spec(spec)[0]
+
+
+def make_predictors(specs) -> dict[str, Predictor]:
+    """{label: predictor} for the specs, in their order; label = `spec_label(spec)`.
+
+    Raises PredictorSpecError (one line) for a label given twice (checked before anything is
+    built), for what `make_predictor` rejects, and for a predictor that fails to load (e.g. a
+    checkpoint of the wrong kind): then the message is "SPEC: ErrorType: message".
+    """
+    specs = [str(s) for s in specs]
+    first: dict[str, str] = {}
+    for spec in specs:
+        label = spec_label(spec)
+        if label in first:
+            raise PredictorSpecError(
+                f"predictor {label!r} given more than once ({first[label]!r}, {spec!r}): tables, "
+                f"run ids and recordings are keyed by the name; compare two of one kind in "
+                f"separate runs")
+        first[label] = spec
+    return {label: _build(spec) for label, spec in first.items()}
+
+
+def _build(spec: str) -> Predictor:
+    try:
+        return make_predictor(spec)
+    except PredictorSpecError:
+        raise
+    except Exception as e:  # a checkpoint of the wrong kind, unreadable run.json, ...
+        msg = " ".join(str(e).split())
+        raise PredictorSpecError(f"{spec}: {type(e).__name__}: {msg}") from e
+
+
+def predict_hz_of(predictor: Predictor) -> float:
+    """The rate (Hz) a predictor wants to be called at: its `predict_hz` attribute, or
+    DEFAULT_PREDICT_HZ when it sets none."""
+    return float(getattr(predictor, "predict_hz", DEFAULT_PREDICT_HZ))
 
 
 def require_path(name: str, arg: str | None) -> Path:

@@ -1,6 +1,7 @@
 """Rerun logging: one module of `log_*` functions writing a simulation to an `.rrd` file.
 
-Arrays in, Rerun entities out; nothing here knows of models (imports only numpy, rerun, sim.*).
+Arrays in, Rerun entities out; nothing here knows of models (imports only numpy, rerun, sim.*):
+predictions are logged under the names and in the colours their caller gives.
 All time-varying data goes on ONE timeline, `sim_time` (seconds, a duration). The static map is
 logged once with `static=True`. Everything is logged in the world frame (SUMO metres, x east,
 y north); the entity `world` carries one static `Transform3D(scale=(1, -1, 1))` so that Rerun's
@@ -28,6 +29,7 @@ Closed-loop API (`ClosedLoopRecorder`), for a runner that calls it once per tick
                     tracked=tracks,                  # Tracks window or None
                     ego_xy_m=(x, y), ego_heading_rad=h, planned_speed_mps=v,
                     predictions={"fmnet": (ids, xy_m)},   # (K,) ids, (K, 60, 2) world xy
+                    prediction_rgb={"fmnet": (0, 230, 120)},  # a colour per predictions name
                     rasters=(ids, images),           # optional, (N, 3, n, n) uint8
                     scalars={"ego/accel_mps2": a})   # logged under metrics/
     rec.close()                                      # or use it as a context manager
@@ -37,7 +39,6 @@ Notes: docs/replay.md.
 
 from __future__ import annotations
 
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +70,6 @@ __all__ = [
     "log_scalar",
     "log_series_style",
     "raster_path",
-    "predictor_rgb",
     "read_recording",
     "ClosedLoopRecorder",
 ]
@@ -81,22 +81,11 @@ TYPE_RGB = {ActorType.PEDESTRIAN: (230, 80, 80), ActorType.BICYCLE: (80, 160, 23
 MAP_RGB = {"road": (110, 110, 110), "junction": (110, 110, 110), "walkingarea": (80, 80, 130),
            "sidewalk": (80, 80, 130), "crosswalk": (200, 200, 200), "bike_lane": (130, 60, 130),
            "centerlines": (120, 105, 50), "stop_lines": (200, 50, 50)}
-_PREDICTOR_RGB = {"cv": (255, 150, 0), "ukf": (0, 200, 255), "fmnet": (0, 230, 120),
-                  "social_lstm": (200, 90, 255), "oracle": (190, 190, 255)}
-_EXTRA_RGB = ((255, 100, 180), (150, 255, 80), (80, 120, 255), (255, 230, 90), (90, 255, 230))
 FUTURE_RGB = (255, 255, 0)
 TRACKED_RGB = (0, 255, 255)
 # Line radii in UI points (negative = independent of zoom), so a 0.5 m pedestrian stays visible.
 _R_MAP, _R_LANE, _R_ACTOR, _R_TRACK, _R_PRED, _R_FUTURE, _R_ROUTE = (
     rr.components.Radius.ui_points(r) for r in (0.5, 0.4, 1.5, 1.0, 1.5, 0.75, 3.0))
-
-
-def predictor_rgb(name: str) -> tuple[int, int, int]:
-    """A stable colour per predictor name (fixed for the built-ins, hashed for others)."""
-    base = name.split("=")[0]
-    if base in _PREDICTOR_RGB:
-        return _PREDICTOR_RGB[base]
-    return _EXTRA_RGB[zlib.crc32(name.encode()) % len(_EXTRA_RGB)]
 
 
 def raster_path(actor_id: str) -> str:
@@ -275,10 +264,12 @@ def log_tracks(rec: rr.RecordingStream, t_s: float, tracks: Tracks, *,
 
 
 def log_predictions(rec: rr.RecordingStream, t_s: float, predictor_name: str, actor_ids,
-                    xy_m: np.ndarray, *, start_xy_m: np.ndarray | None = None) -> None:
-    """Log one predictor's trajectories to world/predictions/{predictor_name}: one strip per
-    actor through its (H, 2) world points; `start_xy_m` (K, 2), when given, is prepended so the
-    strip starts at the actor. Raises ValueError if xy_m is not (K, H, 2) for K ids."""
+                    xy_m: np.ndarray, *, rgb: tuple[int, int, int],
+                    start_xy_m: np.ndarray | None = None) -> None:
+    """Log one predictor's trajectories to world/predictions/{predictor_name} in colour `rgb`
+    (0..255): one strip per actor through its (H, 2) world points; `start_xy_m` (K, 2), when
+    given, is prepended so the strip starts at the actor. Raises ValueError if xy_m is not
+    (K, H, 2) for K ids."""
     ids = [str(a) for a in actor_ids]
     xy_m = np.asarray(xy_m, dtype=np.float64)
     if xy_m.ndim != 3 or xy_m.shape[0] != len(ids) or xy_m.shape[2] != 2:
@@ -291,7 +282,7 @@ def log_predictions(rec: rr.RecordingStream, t_s: float, predictor_name: str, ac
         return
     if start_xy_m is not None:
         xy_m = np.concatenate([np.asarray(start_xy_m, np.float64).reshape(-1, 1, 2), xy_m], axis=1)
-    rec.log(path, rr.LineStrips2D(list(xy_m), colors=predictor_rgb(predictor_name), radii=_R_PRED,
+    rec.log(path, rr.LineStrips2D(list(xy_m), colors=tuple(rgb), radii=_R_PRED,
                                   labels=ids, show_labels=False, draw_order=30.0))
 
 
@@ -411,17 +402,18 @@ class ClosedLoopRecorder:
     def on_tick(self, t_s: float, actors: ActorStates, tracked: Tracks | None = None, *,
                 ego_xy_m=None, ego_heading_rad: float = 0.0,
                 planned_speed_mps: float = float("nan"),
-                predictions: dict | None = None, rasters: tuple | None = None,
-                scalars: dict | None = None) -> None:
-        """Log one tick at sim_time `t_s` (s). predictions: {name: (ids (K,), xy_m (K, H, 2))};
-        rasters: (ids (N,), images (N, 3, n, n) uint8); scalars: {path under metrics/: value}."""
+                predictions: dict | None = None, prediction_rgb: dict | None = None,
+                rasters: tuple | None = None, scalars: dict | None = None) -> None:
+        """Log one tick at sim_time `t_s` (s). predictions: {name: (ids (K,), xy_m (K, H, 2))},
+        drawn in prediction_rgb[name] (0..255 RGB; KeyError if a name has none); rasters:
+        (ids (N,), images (N, 3, n, n) uint8); scalars: {path under metrics/: value}."""
         log_actors(self.rec, t_s, actors)
         if tracked is not None:
             log_tracks(self.rec, t_s, tracked)
         if ego_xy_m is not None:
             log_ego(self.rec, t_s, ego_xy_m, ego_heading_rad, planned_speed_mps)
         for name, (ids, xy) in (predictions or {}).items():
-            log_predictions(self.rec, t_s, name, ids, xy)
+            log_predictions(self.rec, t_s, name, ids, xy, rgb=(prediction_rgb or {})[name])
         if rasters is not None:
             self._log_rasters(t_s, *rasters)
         for path, value in (scalars or {}).items():

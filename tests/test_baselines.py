@@ -6,6 +6,7 @@ import pytest
 from predictor import registry
 from predictor.baselines import (ConstantVelocityPredictor, OraclePredictor,
                                  UKFRolloutPredictor)
+from predictor.baselines.oracle import ShardFuture, bind_truth
 from predictor.baselines.ukf_rollout import PURE_MODEL, UKFRolloutConfig
 from predictor.registry import (PredictorSpecError, list_predictors, make_predictor,
                                 register_predictor)
@@ -94,22 +95,97 @@ def test_ukf_rollout_constant_accel_straight_and_stop_at_zero_speed():
         UKFRolloutConfig(horizon=0)
 
 
-def test_oracle_returns_what_it_is_bound_to():
+class DictFuture:
+    """A FutureSource over {id: ((H, 2) xy, (H,) valid)}."""
+
+    def __init__(self, truth):
+        self.truth = truth
+        self.calls = 0
+
+    def future_xy(self, context, actor_ids):
+        self.calls += 1
+        return (np.stack([self.truth[a][0] for a in actor_ids]).reshape(-1, HORIZON, 2),
+                np.stack([self.truth[a][1] for a in actor_ids]).reshape(-1, HORIZON))
+
+
+def test_oracle_returns_the_truth_it_is_bound_to():
     ctx = make_context([[0, 0], [1, 1]], [0, 0], [1, 1])
-    truth = {"a0": np.full((HORIZON, 2), 3.0), "a1": np.arange(HORIZON * 2.0).reshape(HORIZON, 2)}
+    ok = np.ones(HORIZON, bool)
+    truth = {"a0": (np.full((HORIZON, 2), 3.0), ok),
+             "a1": (np.arange(HORIZON * 2.0).reshape(HORIZON, 2), ok)}
     unbound = make_predictor("oracle")
-    with pytest.raises(RuntimeError, match="bind"):
+    with pytest.raises(RuntimeError, match="with_truth"):
         unbound.predict(ctx, ["a0"])
-    bound = unbound.bind(lambda c, ids: np.stack([truth[a] for a in ids]))
+    bound = unbound.with_truth(DictFuture(truth))
     assert not unbound.is_bound and bound.is_bound
     np.testing.assert_array_equal(bound.predict(ctx, ["a1", "a0"]),
-                                  np.stack([truth["a1"], truth["a0"]]))
+                                  np.stack([truth["a1"][0], truth["a0"][0]]))
+    assert bound.fill_fraction == 0.0 and unbound.fill_fraction == 0.0
+    with pytest.raises(TypeError, match="future_xy"):
+        unbound.with_truth(lambda c, ids: None)
+
+
+def test_oracle_holds_the_last_position_and_counts_the_fill():
+    ctx = make_context([[5.0, 6.0], [1.0, 1.0]], [0, 0], [1, 1])
+    xy = np.arange(HORIZON * 2.0).reshape(HORIZON, 2)
+    gap = np.ones(HORIZON, bool)
+    gap[10:20] = False   # 10 steps missing in the middle
+    gap[50:] = False     # and the last 10 (the actor left)
+    none = np.zeros(HORIZON, bool)
+    oracle = OraclePredictor().with_truth(DictFuture({"a0": (xy, gap), "a1": (xy, none)}))
+    out = oracle.predict(ctx, ["a0", "a1"])
+    np.testing.assert_array_equal(out[0, :10], xy[:10])
+    np.testing.assert_array_equal(out[0, 10:20], np.repeat(xy[9:10], 10, axis=0))
+    np.testing.assert_array_equal(out[0, 20:50], xy[20:50])
+    np.testing.assert_array_equal(out[0, 50:], np.repeat(xy[49:50], 10, axis=0))
+    np.testing.assert_array_equal(out[1], np.full((HORIZON, 2), 1.0))  # held at the track now
+    assert oracle.fill_fraction == pytest.approx((20 + HORIZON) / (2 * HORIZON))
+    oracle.predict(ctx, ["a0"])
+    assert oracle.fill_fraction == pytest.approx((20 + HORIZON + 20) / (3 * HORIZON))
+    assert oracle.with_truth(DictFuture({})).fill_fraction == 0.0  # a new binding starts afresh
+
+
+def test_oracle_rejects_bad_ids_and_bad_sources():
+    ctx = make_context([[0, 0], [1, 1]], [0, 0], [1, 1], valid_now=[True, False])
+    ok = (np.zeros((HORIZON, 2)), np.ones(HORIZON, bool))
+    oracle = OraclePredictor().with_truth(DictFuture({"a0": ok, "a1": ok}))
+    with pytest.raises(ValueError, match="a1"):
+        oracle.predict(ctx, ["a0", "a1"])
+    with pytest.raises(KeyError):
+        oracle.predict(ctx, ["nope"])
+
+    class Short:
+        def future_xy(self, context, ids):
+            return np.zeros((len(ids), 5, 2)), np.ones((len(ids), 5), bool)
+
+    with pytest.raises(ValueError, match="shape"):
+        OraclePredictor().with_truth(Short()).predict(ctx, ["a0"])
+
+
+def test_bind_truth_binds_only_oracles_and_shard_future_reads_the_frame():
+    seen = []
+
+    class FakeShard:
+        def future(self, frame, ids):
+            seen.append((frame, list(ids)))
+            return np.full((len(ids), HORIZON, 2), float(frame)), np.ones((len(ids), HORIZON), bool)
+
+    cv = ConstantVelocityPredictor()
+    bound = bind_truth({"cv": cv, "oracle": make_predictor("oracle")}, ShardFuture(FakeShard(), 7))
+    assert bound["cv"] is cv and bound["oracle"].is_bound
+    ctx = make_context([[0, 0]], [0], [1])
+    np.testing.assert_array_equal(bound["oracle"].predict(ctx, ["a0"]), np.full((1, HORIZON, 2), 7.0))
+    assert seen == [(7, ["a0"])]
+
+
+def test_deprecated_bind_and_from_lookup_still_answer():
+    """Kept for predictor/raster_cli.py only (see OraclePredictor.bind)."""
+    ctx = make_context([[0, 0]], [0], [1])
+    bound = OraclePredictor().bind(lambda c, ids: np.full((len(ids), HORIZON, 2), 2.0))
+    np.testing.assert_array_equal(bound.predict(ctx, ["a0"]), np.full((1, HORIZON, 2), 2.0))
     looked = OraclePredictor.from_lookup(
         lambda frame, ids: (np.full((len(ids), HORIZON, 2), float(frame)), None), lambda c: 7)
     np.testing.assert_array_equal(looked.predict(ctx, ["a0"]), np.full((1, HORIZON, 2), 7.0))
-    bad = unbound.bind(lambda c, ids: np.zeros((len(ids), 5, 2)))
-    with pytest.raises(ValueError, match="shape"):
-        bad.predict(ctx, ["a0"])
 
 
 def test_registry_builtins_and_errors(tmp_path):

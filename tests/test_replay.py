@@ -21,6 +21,7 @@ from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
 from sim.types import HISTORY, HORIZON, ActorStates, ActorType, Tracks
 
 RERUN = str(Path(sys.executable).parent / "rerun")
+CV_RGB = (1, 2, 3)
 
 
 # ----------------------------------------------------------------------------- fixtures in code
@@ -87,8 +88,12 @@ def test_box_outlines_nose_points_along_heading():
 
 
 def test_predictor_colours_are_stable_and_distinct():
-    assert rp.predictor_rgb("cv") != rp.predictor_rgb("ukf")
-    assert rp.predictor_rgb("fmnet_2") == rp.predictor_rgb("fmnet_2")
+    from metrics.palette import EXTRA_RGB, PREDICTOR_RGB, predictor_rgb
+
+    builtins = [predictor_rgb(n) for n in ("cv", "ukf", "fmnet", "social_lstm", "oracle")]
+    assert len(set(builtins)) == 5 and predictor_rgb("fmnet=runs/x") == PREDICTOR_RGB["fmnet"]
+    assert predictor_rgb("my_model") == predictor_rgb("my_model") in EXTRA_RGB
+    assert not hasattr(rp, "predictor_rgb")  # sim takes colours from its caller
 
 
 # ----------------------------------------------------------------------------- round trip
@@ -107,7 +112,7 @@ def recording(tmp_path_factory):
     for k, t_s in enumerate((1.1, 1.2)):
         rp.log_actors(rec, t_s, actors())
         rp.log_tracks(rec, t_s, tracks(t_s))
-        rp.log_predictions(rec, t_s, "cv", ["ped/0", "bike_1"], pred + k)
+        rp.log_predictions(rec, t_s, "cv", ["ped/0", "bike_1"], pred + k, rgb=CV_RGB)
         rp.log_future(rec, t_s, ["ped/0", "bike_1"], pred, future_valid)
         rp.log_ego(rec, t_s, (10.0, -2.0), 0.0, 5.0 + k)
         rp.log_rasters(rec, t_s, ["ped/0"], np.full((1, 3, 16, 12), 7 * (k + 1), np.uint8))
@@ -160,6 +165,8 @@ def test_logged_values_read_back(recording):
     assert column(ents["/metrics/ego/planned_speed_mps"], "Scalars:scalars") == [[5.0], [6.0]]
     cv = column(ents["/world/predictions/cv"], "LineStrips2D:strips")
     np.testing.assert_allclose(np.array(cv[1][0], float)[0], [42.0, 1.0], atol=1e-5)
+    rgba = column(ents["/world/predictions/cv"], "LineStrips2D:colors")[0]
+    assert {c >> 8 for c in rgba} == {0x010203}  # the caller's colour, packed RGBA
     future = column(ents["/world/future"], "LineStrips2D:labels")
     assert future[0] == ["ped/0"]  # bike_1 had a single valid step
 
@@ -181,7 +188,7 @@ def test_blueprint_is_stored(recording):
 
 
 @pytest.mark.parametrize("call", [
-    lambda rec: rp.log_predictions(rec, 0.0, "cv", ["a"], np.zeros((2, HORIZON, 2))),
+    lambda rec: rp.log_predictions(rec, 0.0, "cv", ["a"], np.zeros((2, HORIZON, 2)), rgb=CV_RGB),
     lambda rec: rp.log_future(rec, 0.0, ["a"], np.zeros((1, HORIZON, 2)), np.ones((1, 5), bool)),
     lambda rec: rp.log_rasters(rec, 0.0, ["a"], np.zeros((1, 3, 8, 8), np.float32)),
     lambda rec: rp.log_rasters(rec, 0.0, ["a"], np.zeros((1, 8, 8, 3), np.uint8)),
@@ -204,6 +211,7 @@ def test_closed_loop_recorder_clears_departed_rasters(tmp_path):
         rec.log_route(np.array([[0.0, -2.0], [100.0, -2.0]]))
         rec.on_tick(0.1, actors(), tracks(0.1), ego_xy_m=(5.0, -2.0), ego_heading_rad=0.0,
                     planned_speed_mps=3.0, predictions={"fmnet": (["ped/0"], np.zeros((1, 60, 2)))},
+                    prediction_rgb={"fmnet": (0, 230, 120)},
                     rasters=(["ped/0", "bike_1"], img), scalars={"ego/accel_mps2": -1.0})
         rec.on_tick(0.2, actors(), None, rasters=(["ped/0"], img[:1]))
     verify(path)
@@ -294,3 +302,20 @@ def test_replay_of_a_generated_shard(shard_dir, tmp_path):
     n_at_20 = int((t.column("frame").to_numpy() == 20).sum())
     assert len(column(ents["/world/actors/gt"], "LineStrips2D:labels")[0]) == n_at_20
     assert "ADE" in res.stdout and json.dumps(str(rrd))[1:-1] in res.stdout
+
+
+def test_replay_score_counts_only_complete_futures():
+    from metrics.replay import _score
+
+    gt = np.zeros((3, HORIZON, 2))
+    pred = gt.copy()
+    pred[0, :, 0] = 1.0                              # 1 m off all along
+    pred[1, :, 1] = np.linspace(0.0, 2.0, HORIZON)   # 0 -> 2 m
+    pred[2] = 100.0                                  # incomplete future: not counted
+    valid = np.ones((3, HORIZON), bool)
+    valid[2, -1] = False
+    ade_m, fde_m, n = _score(pred, gt, valid)
+    assert n == 2
+    assert ade_m == pytest.approx((1.0 + 1.0) / 2) and fde_m == pytest.approx((1.0 + 2.0) / 2)
+    assert _score(pred[2:], gt[2:], valid[2:])[2] == 0
+    assert np.isnan(_score(pred[2:], gt[2:], valid[2:])[0])

@@ -36,10 +36,12 @@ def current_columns(tracks: Tracks, actor_ids) -> np.ndarray:
 class ConstantVelocityPredictor:
     """xy(t_now + (h+1) dt) = xy_now + vel_now * (h+1) dt, from the tracked state at index -1.
 
-    `last_latency_s` holds the wall time of the latest `predict` call in seconds.
+    `last_latency_s` holds the wall time of the latest `predict` call in seconds; `predict_hz`
+    (10) is the rate it is meant to be called at: every tick, it is cheap.
     """
 
     name = "cv"
+    predict_hz = 10.0
 
     def __init__(self, *, horizon: int = HORIZON, dt_s: float = DT_S):
         if horizon < 1 or dt_s <= 0:

@@ -1,82 +1,153 @@
 """Ground-truth oracle: returns the true future, an upper bound for every metric.
 
-A `PredictionContext` carries no future, so the oracle must be given one. The registry's "oracle"
-factory builds an *unbound* oracle; the evaluator, which owns the ground truth, binds it:
+A `PredictionContext` carries no future, so the oracle must be handed one. The one way to do it
+is a `FutureSource`: an object whose `future_xy(context, actor_ids)` returns the true centroids
+(K, H, 2) and their mask (K, H) for the H ticks after the context's current tick. The registry's
+"oracle" factory builds an *unbound* oracle; whoever owns the ground truth binds it:
 
-    oracle = make_predictor("oracle").bind(future_fn)
-    # future_fn(context, actor_ids) -> (K, H, 2) world xy at t_now + (h+1) dt
+    oracle = make_predictor("oracle").with_truth(ShardFuture(shard, frame))   # a dataset shard
+    predictors = bind_truth(predictors, ShardFuture(shard, frame))            # every oracle
 
-e.g. with a dataset shard at frame f:
-    oracle.bind(lambda ctx, ids: shard.future(f, ids)[0])
-or `OraclePredictor.from_lookup(shard.future, frame_of)` where frame_of(context) -> frame.
-Calling `predict` on an unbound oracle raises RuntimeError.
+(the closed loop binds it to a recording of a first pass, `metrics.closed_loop`). Where the truth
+is missing (the actor left, the recording ended) the oracle holds the last known position,
+starting at the tracked position now, so a trajectory never jumps to the origin;
+`fill_fraction` is the fraction of steps so filled since the oracle was bound. Calling `predict`
+on an unbound oracle raises RuntimeError.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from typing import Callable
+from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 
+from predictor.baselines.cv import current_columns
 from predictor.registry import register_predictor, reject_arg
 from sim.types import HORIZON, PredictionContext
 
-__all__ = ["OraclePredictor", "FutureFn"]
+__all__ = ["FutureSource", "ShardFuture", "OraclePredictor", "bind_truth", "hold_last"]
 
-FutureFn = Callable[[PredictionContext, list], np.ndarray]
+
+@runtime_checkable
+class FutureSource(Protocol):
+    """Ground truth an oracle answers from."""
+
+    def future_xy(self, context: PredictionContext, actor_ids: list) -> tuple[np.ndarray, np.ndarray]:
+        """(xy (K, H, 2) float world metres, valid (K, H) bool) of the K ids at t_now + (h+1) dt;
+        xy is ignored where valid is False."""
+        ...
+
+
+@dataclasses.dataclass(frozen=True)
+class ShardFuture:
+    """FutureSource of a dataset shard (`sim.dataset.Shard`) whose context is at `frame`."""
+
+    shard: Any
+    frame: int
+
+    def future_xy(self, context: PredictionContext, actor_ids: list) -> tuple[np.ndarray, np.ndarray]:
+        return self.shard.future(int(self.frame), list(actor_ids))
+
+
+def hold_last(xy: np.ndarray, valid: np.ndarray, start_xy: np.ndarray) -> np.ndarray:
+    """(K, H, 2) copy of xy whose invalid steps hold the last valid position (or start_xy (K, 2))."""
+    out = np.array(xy, dtype=np.float64)
+    last = np.asarray(start_xy, dtype=np.float64).reshape(-1, 2).copy()
+    for h in range(out.shape[1]):
+        last = np.where(valid[:, h, None], out[:, h], last)
+        out[:, h] = last
+    return out
 
 
 class OraclePredictor:
-    """Predicts by asking `future_fn(context, actor_ids)` for the ground truth.
+    """Predicts the ground truth of a `FutureSource` (see the module docstring).
 
-    future_fn must return (K, horizon, 2) float world-frame centroids for the K ids.
-    `bind` returns a new, bound oracle; this one stays as it was.
+    `with_truth` returns a new, bound oracle with fresh fill counters; this one stays as it was.
+    Attributes: horizon (steps), predict_hz (10: every tick), last_latency_s, fill_fraction.
     """
 
     name = "oracle"
+    predict_hz = 10.0
 
-    def __init__(self, future_fn: FutureFn | None = None, *, horizon: int = HORIZON):
-        self._future_fn = future_fn
+    def __init__(self, source: FutureSource | None = None, *, horizon: int = HORIZON):
+        if source is not None and not isinstance(source, FutureSource):
+            raise TypeError(f"source must have future_xy(context, ids), got {type(source).__name__}")
+        self._source = source
         self.horizon = horizon
         self.last_latency_s = float("nan")
+        self._filled = 0
+        self._steps = 0
 
     @property
     def is_bound(self) -> bool:
-        return self._future_fn is not None
+        return self._source is not None
 
-    def bind(self, future_fn: FutureFn) -> "OraclePredictor":
-        """A new oracle answering from `future_fn(context, actor_ids) -> (K, H, 2)`."""
-        if not callable(future_fn):
-            raise TypeError(f"future_fn must be callable, got {type(future_fn).__name__}")
-        return OraclePredictor(future_fn, horizon=self.horizon)
+    @property
+    def fill_fraction(self) -> float:
+        """Fraction of predicted steps filled by holding a position (0.0 before any step)."""
+        return self._filled / max(self._steps, 1)
+
+    def with_truth(self, source: FutureSource) -> "OraclePredictor":
+        """A new oracle answering from `source`. Raises TypeError if it has no `future_xy`."""
+        return OraclePredictor(source, horizon=self.horizon)
+
+    def bind(self, future_fn: Callable) -> "OraclePredictor":
+        """Deprecated: `future_fn(context, ids) -> (K, H, 2)` (all valid). Kept only for
+        predictor/raster_cli.py until it calls `with_truth(ShardFuture(shard, frame))`."""
+        return self.with_truth(_CallableFuture(future_fn))
 
     @classmethod
-    def from_lookup(cls, future: Callable, frame_of: Callable[[PredictionContext], int], *,
+    def from_lookup(cls, future: Callable, frame_of: Callable, *,
                     horizon: int = HORIZON) -> "OraclePredictor":
-        """Bind to `future(frame, actor_ids) -> xy (K, H, 2) or (xy, valid)` (e.g. Shard.future),
-        with `frame_of(context)` giving the frame of a context."""
-        def future_fn(context, actor_ids):
-            got = future(frame_of(context), actor_ids)
+        """Deprecated twin of `with_truth(ShardFuture(shard, frame))`, kept only for
+        predictor/raster_cli.py: `future(frame_of(context), ids) -> (xy, valid)`."""
+        def future_fn(context, ids):
+            got = future(frame_of(context), ids)
             return got[0] if isinstance(got, tuple) else got
-        return cls(future_fn, horizon=horizon)
+        return cls(_CallableFuture(future_fn), horizon=horizon)
 
     def predict(self, context: PredictionContext, actor_ids) -> np.ndarray:
-        """(K, H, 2) float64 ground truth.
+        """(K, H, 2) float64 ground truth, missing steps held (module docstring).
 
-        Raises RuntimeError if unbound, ValueError if future_fn returns another shape.
+        Raises RuntimeError if unbound, KeyError / ValueError for an id not tracked / not tracked
+        now, ValueError if the source returns other shapes.
         """
-        if self._future_fn is None:
-            raise RuntimeError("oracle is not bound to a ground truth: evaluators must call "
-                               "OraclePredictor.bind(future_fn) first")
+        if self._source is None:
+            raise RuntimeError("oracle is not bound to a ground truth: call "
+                               "OraclePredictor.with_truth(source) first")
         start = time.perf_counter()
         ids = list(actor_ids)
-        out = np.asarray(self._future_fn(context, ids), dtype=np.float64)
-        if out.shape != (len(ids), self.horizon, 2):
-            raise ValueError(f"oracle future_fn returned shape {out.shape}, "
-                             f"expected {(len(ids), self.horizon, 2)}")
+        cols = current_columns(context.tracks, ids)
+        xy, valid = self._source.future_xy(context, ids)
+        xy, valid = np.asarray(xy, dtype=np.float64), np.asarray(valid, dtype=bool)
+        want = (len(ids), self.horizon)
+        if xy.shape != (*want, 2) or valid.shape != want:
+            raise ValueError(f"oracle source returned shapes {xy.shape}, {valid.shape}; "
+                             f"expected {(*want, 2)}, {want}")
+        out = hold_last(xy, valid, context.tracks.xy_m[-1, cols])
+        self._filled += int((~valid).sum())
+        self._steps += int(valid.size)
         self.last_latency_s = time.perf_counter() - start
         return out
+
+
+@dataclasses.dataclass(frozen=True)
+class _CallableFuture:
+    """FutureSource of a function returning only xy (every step valid)."""
+
+    fn: Callable
+
+    def future_xy(self, context, actor_ids):
+        xy = np.asarray(self.fn(context, list(actor_ids)), dtype=np.float64)
+        return xy, np.ones(xy.shape[:2], dtype=bool)
+
+
+def bind_truth(predictors: dict, source: FutureSource) -> dict:
+    """{label: predictor} with every OraclePredictor bound to `source`; the others unchanged."""
+    return {label: p.with_truth(source) if isinstance(p, OraclePredictor) else p
+            for label, p in predictors.items()}
 
 
 @register_predictor("oracle")

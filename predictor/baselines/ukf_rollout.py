@@ -78,9 +78,11 @@ def rollout(state: np.ndarray, config: UKFRolloutConfig = DEFAULT) -> np.ndarray
 
 
 class UKFRolloutPredictor:
-    """CTRA rollout from the current tracked state; `last_latency_s` times each `predict`."""
+    """CTRA rollout from the current tracked state; `last_latency_s` times each `predict`;
+    `predict_hz` (10): called every tick, it is cheap."""
 
     name = "ukf"
+    predict_hz = 10.0
 
     def __init__(self, config: UKFRolloutConfig = DEFAULT):
         self.config = config
