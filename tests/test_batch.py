@@ -2,12 +2,15 @@
 and an end-to-end tiny batch (SUMO) producing Parquet, the Markdown table and plots."""
 
 import json
+import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
-from metrics.batch import BatchInputError, main, parse_seeds
+from metrics.batch import BatchInputError, main, markdown_table, parse_seeds, summarize_runs
+from metrics.closed_loop import RunResult, RunSpec
 
 
 def test_parse_seeds_ranges_and_lists():
@@ -42,6 +45,48 @@ def test_wrong_kind_of_checkpoint_exits_2(tmp_path, capsys):
     assert rc == 2 and err.startswith("metrics.batch: --predictors:") and "\n" not in err
 
 
+def test_a_predictor_name_given_twice_exits_2(tmp_path, capsys):
+    rc = main(["--out", str(tmp_path / "o"), "--predictors", "cv", "ukf", " cv"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "'cv' given more than once" in err and "\n" not in err
+
+
+def run_result(predictor: str, seed: int, preds: dict, lat_ms, **metrics) -> RunResult:
+    base = {"predictor": predictor, "vru_collisions": 0, "other_collisions": 0, "conflicts": 0,
+            "hard_brakes": 0, "min_vru_gap_m": np.inf, "completed": False,
+            "travel_time_s": float("nan"), "mean_speed_mps": 1.0, "sim_s": 10.0, "wall_s": 1.0}
+    table = {k: np.asarray(preds.get(k, []), dtype=object if k == "actor_type" else float)
+             for k in ("actor_type", "ade_m", "fde_m")}
+    return RunResult(RunSpec("urban_grid", seed, predictor), base | metrics, table,
+                     np.asarray(lat_ms, float) / 1e3)
+
+
+def test_summary_pools_predictions_and_aggregates_runs():
+    cv1 = run_result("cv", 0, {"actor_type": ["pedestrian", "pedestrian", "bicycle"],
+                               "ade_m": [1.0, 2.0, 3.0], "fde_m": [2.0, 4.0, 6.0]}, [1, 2, 3],
+                     vru_collisions=1, conflicts=2, hard_brakes=1, min_vru_gap_m=0.5,
+                     completed=True, travel_time_s=40.0, mean_speed_mps=2.0, sim_s=10.0,
+                     wall_s=2.0)
+    cv2 = run_result("cv", 1, {"actor_type": ["pedestrian"], "ade_m": [4.0], "fde_m": [8.0]},
+                     [4], conflicts=1, hard_brakes=2, min_vru_gap_m=1.5, mean_speed_mps=5.0,
+                     sim_s=30.0, wall_s=2.0)
+    ukf = run_result("ukf", 0, {}, [], min_vru_gap_m=3.0)
+    cv, uk = summarize_runs([cv1, ukf, cv2])
+    assert (cv["predictor"], cv["runs"], uk["predictor"], uk["runs"]) == ("cv", 2, "ukf", 1)
+    assert cv["ade_pedestrian_m"] == pytest.approx(7 / 3)  # pooled, not a mean of run means
+    assert cv["fde_pedestrian_m"] == pytest.approx(14 / 3) and cv["n_pedestrian"] == 3
+    assert cv["ade_bicycle_m"] == 3.0 and cv["n_bicycle"] == 1
+    assert (cv["vru_collisions"], cv["conflicts"], cv["hard_brakes"]) == (1, 3, 3)
+    assert cv["min_vru_gap_m"] == 0.5 and cv["completed"] == 1 and cv["travel_time_s"] == 40.0
+    assert cv["mean_speed_mps"] == pytest.approx((2.0 * 10 + 5.0 * 30) / 40)  # time-weighted
+    assert cv["latency_median_ms"] == pytest.approx(2.5) and cv["rtf"] == pytest.approx(10.0)
+    assert np.isnan(uk["ade_pedestrian_m"]) and uk["n_pedestrian"] == 0
+    assert np.isnan(uk["travel_time_s"]) and np.isnan(uk["latency_p99_ms"])
+    lines = markdown_table([cv, uk]).splitlines()
+    assert lines[2].startswith("| cv | 2 | 2.33 | 4.67 | 3.00 | 6.00 | 1 | 3 | 0.50 | 3 | 1 | 40.0 |")
+    assert lines[3].startswith("| ukf | 1 | nan | nan | nan | nan | 0 | 0 | 3.00 | 0 | 0 | nan |")
+
+
 def test_cli_help_and_no_traceback():
     out = subprocess.run([sys.executable, "-m", "metrics.batch", "--out", "/tmp/x",
                           "--predictors", "bogus"], capture_output=True, text=True, timeout=120)
@@ -59,15 +104,37 @@ def test_end_to_end_tiny_batch(tmp_path):
                "--rrd-dir", str(out / "rrd")])
     assert rc == 0
     runs = pq.read_table(out / "runs.parquet").to_pydict()
-    assert runs["predictor"] == ["cv", "ukf"]
-    for k in ("vru_collisions", "conflicts", "min_vru_gap_m", "hard_brakes", "latency_p99_ms",
-              "rtf", "ade_pedestrian_m", "travel_time_s"):
-        assert k in runs
+    assert runs["predictor"] == ["cv", "ukf"] and runs["predict_hz"] == [10.0, 10.0]
+    assert runs["run_id"] == ["urban_grid_s000_cv", "urban_grid_s000_ukf"]
     assert all(r > 0 for r in runs["rtf"]) and all(t == 80 for t in runs["ticks"])
-    preds = pq.read_table(out / "predictions.parquet")
-    assert set(preds.column_names) >= {"run_id", "actor_type", "ade_m", "fde_m"}
+    for i in range(2):
+        assert runs["sim_s"][i] == pytest.approx(8.0, abs=0.05)
+        for k in ("vru_collisions", "other_collisions", "conflicts", "hard_brakes"):
+            assert isinstance(runs[k][i], int) and runs[k][i] >= 0, k
+        assert runs["conflict_ticks"][i] >= (runs["conflicts"][i] > 0)
+        assert runs["min_vru_gap_m"][i] > 0 and runs["max_decel_mps2"][i] >= 0
+        assert runs["completed"][i] is False and math.isnan(runs["travel_time_s"][i])
+        assert runs["distance_m"][i] == pytest.approx(runs["mean_speed_mps"][i] * runs["sim_s"][i])
+        assert 0 < runs["latency_median_ms"][i] <= runs["latency_p99_ms"][i] < 1000
+        assert runs["predict_calls"][i] == len(runs["latencies_s"][i]) <= 80
+        assert math.isnan(runs["oracle_fill_frac"][i])
+    preds = pq.read_table(out / "predictions.parquet").to_pydict()
+    for i, run_id in enumerate(runs["run_id"]):
+        mine = [k for k, r in enumerate(preds["run_id"]) if r == run_id]
+        assert runs["n_scored_all"][i] == len(mine)
+        assert all(preds["predictor"][k] == runs["predictor"][i] for k in mine)
+        assert all(0 <= preds["frame"][k] for k in mine)
+        assert all(0 <= preds["ade_m"][k] < 50 and 0 <= preds["fde_m"][k] < 100 for k in mine)
+        ped = [preds["ade_m"][k] for k in mine if preds["actor_type"][k] == "pedestrian"]
+        want = sum(ped) / len(ped) if ped else float("nan")
+        assert runs["n_scored_pedestrian"][i] == len(ped)
+        assert runs["ade_pedestrian_m"][i] == pytest.approx(want, nan_ok=True)
     md = (out / "summary.md").read_text()
-    assert "| cv |" in md and "| ukf |" in md
+    for i, name in enumerate(runs["predictor"]):
+        row = next(ln for ln in md.splitlines() if ln.startswith(f"| {name} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[1] == "1" and cells[2] == f"{runs['ade_pedestrian_m'][i]:.2f}"
+        assert cells[6] == str(runs["vru_collisions"][i]) and cells[9] == str(runs["hard_brakes"][i])
     assert sorted(p.name for p in (out / "rrd").glob("*.rrd")) == [
         "urban_grid_s000_cv.rrd", "urban_grid_s000_ukf.rrd"]
     from sim.rerun_log import read_recording

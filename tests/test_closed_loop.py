@@ -1,0 +1,205 @@
+"""The closed-loop run (metrics.closed_loop): online scoring, hard-brake / safety tally, the
+replay oracle's fill fraction, the Recorder protocol and the predictor's own prediction rate.
+
+Scorer, tally and oracle tests build their inputs in code; the run-loop tests drive a short real
+SUMO episode (marked `sumo`, `slow`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from metrics.closed_loop import (HARD_BRAKE_MPS2, OnlineScorer, RecordedFuture, RunSpec, _Tally,
+                                 run_closed_loop)
+from predictor.baselines import ConstantVelocityPredictor, OraclePredictor
+from predictor.registry import PredictorSpecError
+from sim.types import HISTORY, HORIZON, ActorStates, ActorType, PredictionContext, SignalStates, Tracks
+
+P, B, V = ActorType.PEDESTRIAN, ActorType.BICYCLE, ActorType.VEHICLE
+
+
+def states(frame: int, present: dict) -> ActorStates:
+    """Actors {id: type} at x = frame * 0.1 m (y = 0), i.e. moving at 1 m/s along x."""
+    ids = list(present)
+    n = len(ids)
+    return ActorStates(np.array(ids, dtype=object), np.array([present[a] for a in ids], np.int8),
+                       np.tile([frame * 0.1, 0.0], (n, 1)).reshape(n, 2), np.zeros(n), np.ones(n),
+                       np.ones(n), np.ones(n))
+
+
+def prediction(f0: int, ids, offset_m: float) -> np.ndarray:
+    """(K, H, 2) truth of `states` after f0, shifted by offset_m along y."""
+    x = (f0 + 1 + np.arange(HORIZON)) * 0.1
+    xy = np.stack([x, np.full(HORIZON, offset_m)], axis=1)
+    return np.repeat(xy[None], len(ids), axis=0)
+
+
+# ----------------------------------------------------------------------------- online scorer
+
+def test_scorer_scores_a_prediction_only_once_its_future_is_observed():
+    scorer = OnlineScorer()
+    both = {"p": P, "b": B}
+    scorer.observe(0, states(0, both))
+    scorer.add(0, ["p", "b"], np.array([P, B], np.int8), prediction(0, ["p", "b"], 0.0))
+    scorer.add(0, [], np.zeros(0, np.int8), np.zeros((0, HORIZON, 2)))  # nothing to queue
+    for f in range(1, HORIZON):
+        scorer.observe(f, states(f, both))
+        if f == 1:
+            scorer.add(1, ["p"], np.array([P], np.int8), prediction(1, ["p"], 0.5))
+        scorer.score_ready(f)
+        assert scorer.rows["ade_m"] == [], f"scored at frame {f} before frame {HORIZON}"
+    scorer.observe(HORIZON, states(HORIZON, both))
+    scorer.score_ready(HORIZON)
+    assert scorer.rows["actor_id"] == ["p", "b"]  # frame 1's prediction needs frame 61
+    scorer.observe(HORIZON + 1, states(HORIZON + 1, both))
+    scorer.score_ready(HORIZON + 1)
+    table = scorer.table()
+    assert list(table["actor_id"]) == ["p", "b", "p"]
+    assert list(table["actor_type"]) == ["pedestrian", "bicycle", "pedestrian"]
+    assert table["frame"].dtype == np.int64 and list(table["frame"]) == [0, 0, 1]
+    np.testing.assert_allclose(table["ade_m"], [0.0, 0.0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(table["fde_m"], [0.0, 0.0, 0.5], atol=1e-12)
+
+
+def test_scorer_values_and_masks_for_actors_that_leave():
+    scorer = OnlineScorer()
+    ids = ["p", "gone", "car"]
+    pred = prediction(0, ids, 0.0)
+    pred[0, :, 1] = np.linspace(0.0, 3.0, HORIZON)  # drifts off sideways up to 3 m
+    scorer.add(0, ids, np.array([P, P, V], np.int8), pred)
+    later = prediction(30, ["p"], 2.0)
+    scorer.add(30, ["p"], np.array([P], np.int8), later)  # its future ends after the last frame
+    for f in range(1, HORIZON + 21):  # the episode ends at frame 80
+        present = {"p": P, "car": V} if f > 40 else {"p": P, "gone": P, "car": V}
+        scorer.observe(f, states(f, present))
+        scorer.score_ready(f)
+    table = scorer.table()
+    assert list(table["actor_id"]) == ["p"]  # "gone" left at frame 41, "car" is no VRU
+    assert table["ade_m"][0] == pytest.approx(1.5) and table["fde_m"][0] == pytest.approx(3.0)
+    assert len(scorer._pending) == 1  # frame 30's prediction waits for frame 90, never observed
+
+
+# ----------------------------------------------------------------------------- tally
+
+def info(accel: float, gap: float = 10.0, ttc: float = np.inf, vru=(), other=(), conflict=()):
+    return {"ego_accel_mps2": accel, "min_vru_gap_m": gap, "min_vru_ttc_s": ttc,
+            "vru_collisions": list(vru), "other_collisions": list(other),
+            "conflict_ids": list(conflict)}
+
+
+def test_tally_counts_each_episode_of_hard_braking_once():
+    tally = _Tally()
+    # braking episodes: [-5, -5], [-4.5], [-6]; -4.0 is not above the threshold
+    for a in (-1.0, -5.0, -5.0, -2.0, -4.5, -3.0, -HARD_BRAKE_MPS2, -6.0, -6.0, 1.0):
+        tally.add(info(a))
+    assert tally.hard_brakes == 3
+    assert tally.max_decel == 6.0
+
+
+def test_tally_collisions_conflicts_and_minima():
+    tally = _Tally()
+    tally.add(info(0.0, gap=3.0, ttc=4.0, conflict=["p1"]))
+    tally.add(info(0.0, gap=0.4, ttc=0.5, conflict=["p1", "p2"], vru=["p2"]))
+    tally.add(info(0.0, gap=2.0, other=["car9"], vru=["p2"]))
+    assert tally.vru_hits == {"p2"} and tally.other_hits == {"car9"}
+    assert tally.conflict_ids == {"p1", "p2"} and tally.conflict_ticks == 2
+    assert tally.min_gap == 0.4 and tally.min_ttc == 0.5
+    assert tally.hard_brakes == 0 and tally.max_decel == 0.0
+
+
+# ----------------------------------------------------------------------------- replay oracle
+
+class FakeEnv:
+    frame = 100
+
+
+def tracks_now(xy_now: dict) -> PredictionContext:
+    ids = list(xy_now)
+    t, n = HISTORY + 1, len(ids)
+    xy = np.repeat(np.array([xy_now[a] for a in ids], float)[None], t, axis=0)
+    tr = Tracks(np.array(ids, dtype=object), np.full(n, P, np.int8), np.ones(n), np.ones(n),
+                np.arange(t) * 0.1, np.ones((t, n), bool), xy, np.zeros((t, n, 2)),
+                np.zeros((t, n, 2)), np.zeros((t, n)), np.zeros((t, n)))
+    return PredictionContext(None, tr, SignalStates.empty())
+
+
+def test_replay_oracle_reads_the_recording_and_reports_its_fill_fraction():
+    env = FakeEnv()
+    # "a" recorded for 40 of the 60 future frames (then it left), "b" never recorded
+    record = {f: {"a": np.array([float(f), 1.0])} for f in range(101, 141)}
+    record[150] = {"c": np.array([0.0, 0.0])}
+    oracle = OraclePredictor().with_truth(RecordedFuture(record, env))
+    ctx = tracks_now({"a": (7.0, 7.0), "b": (3.0, 4.0)})
+    out = oracle.predict(ctx, ["a", "b"])
+    np.testing.assert_array_equal(out[0, :40, 0], np.arange(101, 141))
+    np.testing.assert_array_equal(out[0, 40:], np.tile([140.0, 1.0], (20, 1)))  # held
+    np.testing.assert_array_equal(out[1], np.tile([3.0, 4.0], (HORIZON, 1)))  # held at the track
+    assert oracle.fill_fraction == pytest.approx((20 + 60) / 120)
+    env.frame = 120  # the source follows the env's frame
+    out = oracle.predict(ctx, ["a"])
+    np.testing.assert_array_equal(out[0, :20, 0], np.arange(121, 141))
+    assert oracle.fill_fraction == pytest.approx((20 + 60 + 40) / 180)
+
+
+# ----------------------------------------------------------------------------- run loop (SUMO)
+
+class ListRecorder:
+    """A Recorder noting what the run loop calls."""
+
+    def __init__(self):
+        self.calls = []
+
+    def on_reset(self, env) -> None:
+        self.calls.append("reset")
+
+    def on_tick(self, env, plan_result, planner) -> None:
+        self.calls.append(("tick", planner.last_result.predicted))
+
+    def close(self) -> None:
+        self.calls.append("close")
+
+
+def test_recorder_is_closed_when_the_predictor_is_bad():
+    rec = ListRecorder()
+    with pytest.raises(PredictorSpecError, match="nope"):
+        run_closed_loop(RunSpec("urban_grid", 0, "nope"), recorder=rec)
+    assert rec.calls == ["close"]
+
+
+class FiveHz(ConstantVelocityPredictor):
+    name = "cv5"
+    predict_hz = 5.0
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_run_loop_calls_the_recorder_and_uses_the_predictors_rate(monkeypatch):
+    from predictor import registry
+
+    monkeypatch.setattr(registry, "_FACTORIES", dict(registry._FACTORIES))
+    registry.register_predictor("_cv5")(lambda arg: FiveHz())
+    rec = ListRecorder()
+    res = run_closed_loop(RunSpec("urban_grid", 0, "_cv5", duration_s=4.0, warmup_s=5.0),
+                          recorder=rec)
+    m = res.metrics
+    ticks = [c for c in rec.calls if c[0] == "tick"]
+    assert rec.calls[0] == "reset" and rec.calls[-1] == "close" and len(ticks) == m["ticks"] == 40
+    assert m["predict_hz"] == 5.0 and m["predictor"] == "_cv5" and res.spec.run_id.endswith("_cv5")
+    calls = sum(1 for _, predicted in ticks if predicted)
+    assert calls == m["predict_calls"] == res.latencies_s.size and calls <= 20
+    assert np.isnan(m["oracle_fill_frac"])
+    fixed = run_closed_loop(RunSpec("urban_grid", 0, "_cv5", 2.0, 5.0, predict_hz=10.0))
+    assert fixed.metrics["predict_hz"] == 10.0  # the spec's rate wins
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_replay_oracle_run_beats_cv_online():
+    cv = run_closed_loop(RunSpec("urban_grid", 0, "cv", duration_s=10.0, warmup_s=30.0)).metrics
+    oracle = run_closed_loop(RunSpec("urban_grid", 0, "oracle", duration_s=10.0,
+                                     warmup_s=30.0)).metrics
+    assert oracle["predict_hz"] == 10.0 and 0.0 <= oracle["oracle_fill_frac"] < 0.5
+    assert oracle["n_scored_all"] > 0 and cv["n_scored_all"] > 0
+    assert oracle["ade_all_m"] < 0.5 * cv["ade_all_m"]
+    assert np.isfinite(oracle["fde_all_m"])
