@@ -356,7 +356,8 @@ class RerunRecorder:
         self._rec.on_tick(env.t_s, env.tick.actors, tracked=context.tracks,
                           ego_xy_m=tuple(env.ego.xy_m), ego_heading_rad=env.ego.heading_rad,
                           planned_speed_mps=env.ego.speed_mps, predictions=preds,
-                          prediction_rgb={name: predictor_rgb(name)}, rasters=rasters, scalars={"ego/accel_mps2": plan_result.accel_mps2})
+                          prediction_rgb={name: predictor_rgb(name)}, rasters=rasters,
+                          scalars={"ego/accel_mps2": plan_result.accel_mps2})
 
     def close(self) -> None:
         if self._rec is not None:

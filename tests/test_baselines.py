@@ -174,7 +174,8 @@ def test_bind_truth_binds_only_oracles_and_shard_future_reads_the_frame():
     bound = bind_truth({"cv": cv, "oracle": make_predictor("oracle")}, ShardFuture(FakeShard(), 7))
     assert bound["cv"] is cv and bound["oracle"].is_bound
     ctx = make_context([[0, 0]], [0], [1])
-    np.testing.assert_array_equal(bound["oracle"].predict(ctx, ["a0"]), np.full((1, HORIZON, 2), 7.0))
+    np.testing.assert_array_equal(bound["oracle"].predict(ctx, ["a0"]),
+                                  np.full((1, HORIZON, 2), 7.0))
     assert seen == [(7, ["a0"])]
 
 

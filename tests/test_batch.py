@@ -83,7 +83,8 @@ def test_summary_pools_predictions_and_aggregates_runs():
     assert np.isnan(uk["ade_pedestrian_m"]) and uk["n_pedestrian"] == 0
     assert np.isnan(uk["travel_time_s"]) and np.isnan(uk["latency_p99_ms"])
     lines = markdown_table([cv, uk]).splitlines()
-    assert lines[2].startswith("| cv | 2 | 2.33 | 4.67 | 3.00 | 6.00 | 1 | 3 | 0.50 | 3 | 1 | 40.0 |")
+    assert lines[2].startswith(
+        "| cv | 2 | 2.33 | 4.67 | 3.00 | 6.00 | 1 | 3 | 0.50 | 3 | 1 | 40.0 |")
     assert lines[3].startswith("| ukf | 1 | nan | nan | nan | nan | 0 | 0 | 3.00 | 0 | 0 | nan |")
 
 
@@ -134,7 +135,8 @@ def test_end_to_end_tiny_batch(tmp_path):
         row = next(ln for ln in md.splitlines() if ln.startswith(f"| {name} |"))
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert cells[1] == "1" and cells[2] == f"{runs['ade_pedestrian_m'][i]:.2f}"
-        assert cells[6] == str(runs["vru_collisions"][i]) and cells[9] == str(runs["hard_brakes"][i])
+        assert cells[6] == str(runs["vru_collisions"][i])
+        assert cells[9] == str(runs["hard_brakes"][i])
     assert sorted(p.name for p in (out / "rrd").glob("*.rrd")) == [
         "urban_grid_s000_cv.rrd", "urban_grid_s000_ukf.rrd"]
     from sim.rerun_log import read_recording

@@ -14,7 +14,8 @@ from metrics.closed_loop import (HARD_BRAKE_MPS2, OnlineScorer, RecordedFuture, 
                                  run_closed_loop)
 from predictor.baselines import ConstantVelocityPredictor, OraclePredictor
 from predictor.registry import PredictorSpecError
-from sim.types import HISTORY, HORIZON, ActorStates, ActorType, PredictionContext, SignalStates, Tracks
+from sim.types import (HISTORY, HORIZON, ActorStates, ActorType, PredictionContext, SignalStates,
+                       Tracks)
 
 P, B, V = ActorType.PEDESTRIAN, ActorType.BICYCLE, ActorType.VEHICLE
 

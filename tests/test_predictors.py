@@ -26,7 +26,8 @@ MODELS = Path(__file__).resolve().parent.parent / "models"
 SPECS = {"cv": "cv", "ukf": "ukf", "oracle": "oracle",
          "fmnet": f"fmnet={MODELS / 'fmnet_pedestrian'}",
          "social_lstm": f"social_lstm={MODELS / 'social_lstm'}"}
-RATES_HZ = {"cv": 10.0, "ukf": 10.0, "oracle": 10.0, "fmnet": 2.0, "social_lstm": DEFAULT_PREDICT_HZ}
+RATES_HZ = {"cv": 10.0, "ukf": 10.0, "oracle": 10.0, "fmnet": 2.0,
+            "social_lstm": DEFAULT_PREDICT_HZ}  # social_lstm sets none: the registry's default
 
 # id, type, xy at the current tick (m), velocity (m/s), valid at the current tick
 ACTORS = [("ped_a", ActorType.PEDESTRIAN, (30.0, 5.0), (1.3, 0.0), True),
@@ -137,7 +138,8 @@ def test_make_predictors_labels_are_names_in_order():
 def test_make_predictors_refuses_a_name_twice_before_building(monkeypatch):
     built = []
     monkeypatch.setattr(registry, "_FACTORIES", dict(registry._FACTORIES))
-    registry.register_predictor("_counted")(lambda arg: built.append(arg) or ConstantVelocityPredictor())
+    registry.register_predictor("_counted")(
+        lambda arg: built.append(arg) or ConstantVelocityPredictor())
     with pytest.raises(PredictorSpecError, match=r"'_counted' given more than once") as e:
         make_predictors(["_counted", "cv", "_counted"])
     assert built == [] and "\n" not in str(e.value)

@@ -34,7 +34,8 @@ __all__ = ["FutureSource", "ShardFuture", "OraclePredictor", "bind_truth", "hold
 class FutureSource(Protocol):
     """Ground truth an oracle answers from."""
 
-    def future_xy(self, context: PredictionContext, actor_ids: list) -> tuple[np.ndarray, np.ndarray]:
+    def future_xy(self, context: PredictionContext,
+                  actor_ids: list) -> tuple[np.ndarray, np.ndarray]:
         """(xy (K, H, 2) float world metres, valid (K, H) bool) of the K ids at t_now + (h+1) dt;
         xy is ignored where valid is False."""
         ...
@@ -47,12 +48,14 @@ class ShardFuture:
     shard: Any
     frame: int
 
-    def future_xy(self, context: PredictionContext, actor_ids: list) -> tuple[np.ndarray, np.ndarray]:
+    def future_xy(self, context: PredictionContext,
+                  actor_ids: list) -> tuple[np.ndarray, np.ndarray]:
         return self.shard.future(int(self.frame), list(actor_ids))
 
 
 def hold_last(xy: np.ndarray, valid: np.ndarray, start_xy: np.ndarray) -> np.ndarray:
-    """(K, H, 2) copy of xy whose invalid steps hold the last valid position (or start_xy (K, 2))."""
+    """(K, H, 2) copy of xy whose invalid steps hold the last valid position, or start_xy (K, 2)
+    before the first valid one."""
     out = np.array(xy, dtype=np.float64)
     last = np.asarray(start_xy, dtype=np.float64).reshape(-1, 2).copy()
     for h in range(out.shape[1]):
@@ -73,7 +76,8 @@ class OraclePredictor:
 
     def __init__(self, source: FutureSource | None = None, *, horizon: int = HORIZON):
         if source is not None and not isinstance(source, FutureSource):
-            raise TypeError(f"source must have future_xy(context, ids), got {type(source).__name__}")
+            raise TypeError(f"source must have future_xy(context, ids), "
+                            f"got {type(source).__name__}")
         self._source = source
         self.horizon = horizon
         self.last_latency_s = float("nan")
