@@ -179,16 +179,6 @@ def test_bind_truth_binds_only_oracles_and_shard_future_reads_the_frame():
     assert seen == [(7, ["a0"])]
 
 
-def test_deprecated_bind_and_from_lookup_still_answer():
-    """Kept for predictor/raster_cli.py only (see OraclePredictor.bind)."""
-    ctx = make_context([[0, 0]], [0], [1])
-    bound = OraclePredictor().bind(lambda c, ids: np.full((len(ids), HORIZON, 2), 2.0))
-    np.testing.assert_array_equal(bound.predict(ctx, ["a0"]), np.full((1, HORIZON, 2), 2.0))
-    looked = OraclePredictor.from_lookup(
-        lambda frame, ids: (np.full((len(ids), HORIZON, 2), float(frame)), None), lambda c: 7)
-    np.testing.assert_array_equal(looked.predict(ctx, ["a0"]), np.full((1, HORIZON, 2), 7.0))
-
-
 def test_registry_builtins_and_errors(tmp_path):
     names = list_predictors()
     for name in ("cv", "ukf", "oracle", "social_lstm"):

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -97,21 +97,6 @@ class OraclePredictor:
         """A new oracle answering from `source`. Raises TypeError if it has no `future_xy`."""
         return OraclePredictor(source, horizon=self.horizon)
 
-    def bind(self, future_fn: Callable) -> "OraclePredictor":
-        """Deprecated: `future_fn(context, ids) -> (K, H, 2)` (all valid). Kept only for
-        predictor/raster_cli.py until it calls `with_truth(ShardFuture(shard, frame))`."""
-        return self.with_truth(_CallableFuture(future_fn))
-
-    @classmethod
-    def from_lookup(cls, future: Callable, frame_of: Callable, *,
-                    horizon: int = HORIZON) -> "OraclePredictor":
-        """Deprecated twin of `with_truth(ShardFuture(shard, frame))`, kept only for
-        predictor/raster_cli.py: `future(frame_of(context), ids) -> (xy, valid)`."""
-        def future_fn(context, ids):
-            got = future(frame_of(context), ids)
-            return got[0] if isinstance(got, tuple) else got
-        return cls(_CallableFuture(future_fn), horizon=horizon)
-
     def predict(self, context: PredictionContext, actor_ids) -> np.ndarray:
         """(K, H, 2) float64 ground truth, missing steps held (module docstring).
 
@@ -135,17 +120,6 @@ class OraclePredictor:
         self._steps += int(valid.size)
         self.last_latency_s = time.perf_counter() - start
         return out
-
-
-@dataclasses.dataclass(frozen=True)
-class _CallableFuture:
-    """FutureSource of a function returning only xy (every step valid)."""
-
-    fn: Callable
-
-    def future_xy(self, context, actor_ids):
-        xy = np.asarray(self.fn(context, list(actor_ids)), dtype=np.float64)
-        return xy, np.ones(xy.shape[:2], dtype=bool)
 
 
 def bind_truth(predictors: dict, source: FutureSource) -> dict:

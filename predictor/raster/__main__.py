@@ -93,11 +93,10 @@ def _prediction(spec: str | None, shard, frame: int, ctx, ids) -> np.ndarray | N
     try:
         from predictor.registry import make_predictor  # lazy: torch-heavy, optional here
 
-        pred = make_predictor(spec)
-        if hasattr(pred, "bind"):  # the oracle answers from the shard's ground truth
-            from predictor.baselines.oracle import OraclePredictor
+        from predictor.baselines.oracle import ShardFuture, bind_truth
 
-            pred = OraclePredictor.from_lookup(shard.future, lambda _ctx: frame)
+        # the oracle answers from the shard's ground truth
+        pred = bind_truth({"p": make_predictor(spec)}, ShardFuture(shard, frame))["p"]
         return np.asarray(pred.predict(ctx, list(ids)))
     except (ImportError, ValueError, KeyError, OSError) as e:
         raise CliError(f"--predictor {spec!r}: {e}") from None
