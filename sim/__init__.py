@@ -18,6 +18,7 @@ from sim.types import (
     Predictor,
     SignalStates,
     Tracks,
+    World,
 )
 
 __all__ = [
@@ -32,4 +33,5 @@ __all__ = [
     "Predictor",
     "SignalStates",
     "Tracks",
+    "World",
 ]

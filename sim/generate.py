@@ -17,12 +17,16 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import pyarrow as pa
 
-from sim.dataset import Shard, is_complete, write_shard
-from sim.types import ActorType, VRU_TYPES
+from sim.dataset import Shard, ShardWriter, is_complete, write_shard
+from sim.types import ActorType, VRU_TYPES, World
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sim.hdmap import HDMap
+    from sim.tracker import TrackerConfig
 
 __all__ = ["ShardJob", "ShardSummary", "generate_shard", "main", "run_jobs", "shard_name"]
 
@@ -66,65 +70,6 @@ def _versions() -> dict:
             "numpy": v("numpy"), "pyarrow": v("pyarrow"), "highway-env": v("highway-env")}
 
 
-_LABELS = np.array([t.label for t in ActorType], dtype=object)
-
-
-class _Columns:
-    """Accumulates per-tick arrays, concatenated once at the end."""
-
-    def __init__(self):
-        self.tracks: dict[str, list] = {}
-        self.signals: dict[str, list] = {}
-
-    @staticmethod
-    def _add(store, **cols):
-        for k, v in cols.items():
-            store.setdefault(k, []).append(v)
-
-    def add_tick(self, frame: int, t_s: float, actors, trk, signals) -> None:
-        n = actors.num
-        if n:
-            self._add(self.tracks, frame=np.full(n, frame, np.int64), t=np.full(n, t_s),
-                      actor_id=actors.actor_ids, actor_type=_LABELS[actors.actor_type],
-                      length=actors.length_m, width=actors.width_m, gt_x=actors.xy_m[:, 0],
-                      gt_y=actors.xy_m[:, 1], gt_heading=actors.heading_rad,
-                      gt_speed=actors.speed_mps, det_valid=trk.det_valid,
-                      det_x=trk.det_xy_m[:, 0], det_y=trk.det_xy_m[:, 1],
-                      det_heading=trk.det_heading_rad, trk_valid=trk.trk_valid,
-                      trk_x=trk.xy_m[:, 0], trk_y=trk.xy_m[:, 1], trk_vx=trk.vel_mps[:, 0],
-                      trk_vy=trk.vel_mps[:, 1], trk_ax=trk.acc_mps2[:, 0],
-                      trk_ay=trk.acc_mps2[:, 1], trk_heading=trk.heading_rad,
-                      trk_heading_rate=trk.heading_rate_rps)
-        m = len(signals.tls_id)
-        if m:
-            self._add(self.signals, frame=np.full(m, frame, np.int64), tls_id=signals.tls_id,
-                      link_index=signals.link_index, state=signals.state)
-
-    def tables(self) -> tuple[pa.Table, pa.Table]:
-        from sim.dataset import TRACK_COLUMNS
-
-        def table(store, names, types):
-            if not store:
-                return pa.table({k: pa.array([], type=types.get(k, pa.float64())) for k in names})
-            cols = {}
-            for k in names:
-                v = np.concatenate(store[k])
-                # object (string) columns: a list converts ~10x faster than an object array
-                cols[k] = pa.array(v.tolist() if v.dtype == object else v, type=types.get(k))
-            return pa.table(cols)
-
-        ttypes = {"frame": pa.int64(), "actor_id": pa.string(), "actor_type": pa.string(),
-                  "det_valid": pa.bool_(), "trk_valid": pa.bool_()}
-        stypes = {"frame": pa.int64(), "tls_id": pa.string(), "link_index": pa.int32(),
-                  "state": pa.string()}
-        tracks = table(self.tracks, TRACK_COLUMNS, ttypes)
-        for k in TRACK_COLUMNS:  # positions stay float64 (large OSM coordinates), the rest float32
-            if k not in ttypes and k not in ("gt_x", "gt_y", "det_x", "det_y", "trk_x", "trk_y"):
-                tracks = tracks.set_column(tracks.column_names.index(k), k,
-                                           tracks.column(k).cast(pa.float32()))
-        return tracks, table(self.signals, ("frame", "tls_id", "link_index", "state"), stypes)
-
-
 def _actor_counts(tracks: pa.Table) -> dict:
     """{actor type label: number of distinct actors} from a tracks table."""
     import pyarrow.compute as pc
@@ -159,7 +104,8 @@ def job_shard_name(job: ShardJob) -> str:
     return shard_name(job_scenario_name(job), job.seed)
 
 
-def _open_world(job: ShardJob, workdir: Path, duration_s: float | None):
+def _open_world(job: ShardJob, workdir: Path,
+                duration_s: float | None) -> tuple[World, "HDMap", "TrackerConfig", float]:
     """(world, hdmap, tracker config, default duration) for the job's backend."""
     from sim.sumo_map import load_hdmap
     from sim.tracker import TrackerConfig
@@ -199,25 +145,24 @@ def generate_shard(job: ShardJob) -> ShardSummary:
         duration = float(job.duration_s or default_duration)
         ticks = int(round(duration / 0.1))
         tracker = Tracker(tracker_cfg, seed=job.seed)
-        cols = _Columns()
+        writer = ShardWriter()
         with world, tqdm(total=ticks, desc=out_name, position=job.position, leave=True,
                          disable=not job.progress, unit="tick", dynamic_ncols=True) as bar:
             for _ in range(ticks):
                 tick = world.step()
                 trk = tracker.step(tick.t_s, tick.actors)
-                cols.add_tick(tick.frame, tick.t_s, tick.actors, trk, tick.signals)
+                writer.add_tick(tick.frame, tick.t_s, tick.actors, trk, tick.signals)
                 bar.update(1)
                 if tick.frame % 20 == 0:
                     bar.set_postfix(alive=tick.actors.num, refresh=False)
-            teleports = getattr(world, "teleports", 0)
-            collisions = getattr(world, "collisions", 0)
-        tracks, signals = cols.tables()
+            teleports, collisions = world.teleports, world.collisions
+        tracks, signals = writer.tables()
         actors = _actor_counts(tracks)
         meta = {"scenario": name, "seed": int(job.seed), "backend": job.backend,
                 "duration_s": duration, "ticks": ticks, "dt_s": 0.1, "versions": _versions(),
                 "net": str(job.net) if job.net else "", "counts": {
                     "actors": actors, "rows": tracks.num_rows, "teleports": int(teleports),
-                    "collisions": int(collisions) if isinstance(collisions, int) else len(collisions)},
+                    "collisions": int(collisions)},
                 "tracker": dataclasses.asdict(tracker_cfg)}
         path = write_shard(job.out_dir, out_name, hdmap, tracks, signals, meta)
     shard = Shard(path, hdmap, tracks, signals, meta)  # in memory: no re-read for the summary

@@ -211,7 +211,7 @@ def _make_env(env_id: str, config: HighwayConfig):
 
 
 class HighwayWorld:
-    """A running highway-env simulation with SumoWorld's interface.
+    """A running highway-env simulation with SumoWorld's interface (`sim.types.World`).
 
     `HighwayWorld(env_id, seed=...)`; `step()` advances 0.1 s and returns a `WorldTick` (actors
     sorted by id, all ActorType.VEHICLE; `SignalStates.empty()`). Attributes: `.hdmap`,

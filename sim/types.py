@@ -1,10 +1,10 @@
 """Shared data types of the harness: actor types, per-tick states, track windows, signals,
-the prediction context and the `Predictor` protocol.
+the prediction context, predictions and the `Predictor` and `World` protocols.
 
 Everything here is a frozen dataclass of NumPy arrays (one concept, one type). Shapes, dtypes and
-units are documented per field; frames follow docs/DESIGN conventions: world frame = SUMO network
-coordinates in metres (x east, y north), heading in radians counter-clockwise from +x, wrapped to
-(-pi, pi], positions are bounding-box centroids.
+units are documented per field, and every type checks them in `validate()`; frames follow
+docs/architecture.md: world frame = SUMO network coordinates in metres (x east, y north), heading
+in radians counter-clockwise from +x, wrapped to (-pi, pi], positions are bounding-box centroids.
 """
 
 from __future__ import annotations
@@ -17,6 +17,13 @@ import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.hdmap import HDMap
+    from sim.world import WorldTick
+
+__all__ = [
+    "DT_S", "HISTORY", "HORIZON", "VRU_TYPES", "ActorType", "ActorStates", "SignalStates",
+    "Tracks", "PredictionContext", "Prediction", "Predictor", "World", "is_vru", "wrap_angle",
+    "sumo_angle_to_heading", "check_row_shapes", "check_fields",
+]
 
 DT_S = 0.1  # tracker and prediction period (10 Hz)
 HORIZON = 60  # predicted steps (6 s)
@@ -76,6 +83,22 @@ def check_row_shapes(obj, *, vector_fields: tuple[str, ...]) -> None:
             raise ValueError(f"{type(obj).__name__}.{f.name}: shape {a.shape}, expected {want}")
 
 
+def check_fields(obj, spec: dict[str, tuple[tuple[int, ...], str]]) -> None:
+    """Check named array fields of `obj` against {field: (shape, dtype)}; dtype is a NumPy dtype
+    string ("float64", "int8", "bool", "object") or "str" for any fixed-width unicode.
+    Raises ValueError naming the class, the field and what it holds instead."""
+    cls = type(obj).__name__
+    for name, (shape, dtype) in spec.items():
+        a = getattr(obj, name)
+        if not isinstance(a, np.ndarray):
+            raise ValueError(f"{cls}.{name}: expected a NumPy array, got {type(a).__name__}")
+        if a.shape != shape:
+            raise ValueError(f"{cls}.{name}: shape {a.shape}, expected {shape}")
+        ok = a.dtype.kind == "U" if dtype == "str" else a.dtype == np.dtype(dtype)
+        if not ok:
+            raise ValueError(f"{cls}.{name}: dtype {a.dtype}, expected {dtype}")
+
+
 @dataclasses.dataclass(frozen=True)
 class ActorStates:
     """Ground-truth states of all actors at one tick (N actors).
@@ -110,9 +133,21 @@ class ActorStates:
         return dataclasses.replace(self, **{f.name: getattr(self, f.name)[mask]
                                             for f in dataclasses.fields(self)})
 
+    @property
+    def box_corners(self) -> np.ndarray:
+        """(N, 4, 2) float64 world corners of each box (sim.geometry.box_corners order)."""
+        from sim.geometry import box_corners
+
+        return box_corners(self.xy_m, self.heading_rad, self.length_m, self.width_m)
+
     def validate(self) -> None:
-        """Raise ValueError if shapes disagree."""
-        check_row_shapes(self, vector_fields=("xy_m",))
+        """Raise ValueError if a field's shape or dtype is not the documented one."""
+        n = self.num
+        spec = {"actor_ids": ((n,), "object"), "actor_type": ((n,), "int8"),
+                "xy_m": ((n, 2), "float64")}
+        spec.update({k: ((n,), "float64") for k in ("heading_rad", "speed_mps", "length_m",
+                                                    "width_m")})
+        check_fields(self, spec)
 
     @classmethod
     def empty(cls) -> "ActorStates":
@@ -131,6 +166,16 @@ class SignalStates:
     tls_id: np.ndarray
     link_index: np.ndarray
     state: np.ndarray
+
+    @property
+    def num(self) -> int:
+        return int(self.tls_id.shape[0])
+
+    def validate(self) -> None:
+        """Raise ValueError if a field's shape or dtype is not the documented one."""
+        n = self.num
+        check_fields(self, {"tls_id": ((n,), "object"), "link_index": ((n,), "int32"),
+                            "state": ((n,), "str")})
 
     def as_dict(self) -> dict[tuple[str, int], str]:
         """{(tls_id, link_index): state char}."""
@@ -189,15 +234,49 @@ class Tracks:
         except KeyError as e:
             raise KeyError(f"actor {e.args[0]!r} not in tracks") from None
 
+    # The current tick ("now", index T-1) of the window, per actor.
+    @property
+    def valid_now(self) -> np.ndarray:
+        """(N,) bool: tracked at the current tick."""
+        return self.valid[-1]
+
+    @property
+    def xy_now_m(self) -> np.ndarray:
+        """(N, 2) float64 centroids at the current tick."""
+        return self.xy_m[-1]
+
+    @property
+    def vel_now_mps(self) -> np.ndarray:
+        """(N, 2) float64 world-frame velocities at the current tick."""
+        return self.vel_mps[-1]
+
+    @property
+    def heading_now_rad(self) -> np.ndarray:
+        """(N,) float64 headings at the current tick."""
+        return self.heading_rad[-1]
+
+    @property
+    def t_now_s(self) -> float:
+        """Simulation time of the current tick (s)."""
+        return float(self.t_s[-1])
+
+    @property
+    def box_corners(self) -> np.ndarray:
+        """(T, N, 4, 2) float64 world corners of every tracked box (sim.geometry.box_corners);
+        invalid entries are corners of arbitrary values, read them with `valid`."""
+        from sim.geometry import box_corners
+
+        return box_corners(self.xy_m, self.heading_rad, self.length_m, self.width_m)
+
     def validate(self) -> None:
-        """Raise ValueError if shapes disagree."""
+        """Raise ValueError if a field's shape or dtype is not the documented one."""
         t, n = self.num_ticks, self.num_actors
-        want = {"actor_type": (n,), "length_m": (n,), "width_m": (n,), "valid": (t, n),
-                "xy_m": (t, n, 2), "vel_mps": (t, n, 2), "acc_mps2": (t, n, 2),
-                "heading_rad": (t, n), "heading_rate_rps": (t, n)}
-        for name, shape in want.items():
-            if getattr(self, name).shape != shape:
-                raise ValueError(f"Tracks.{name}: shape {getattr(self, name).shape}, expected {shape}")
+        f64 = "float64"
+        check_fields(self, {
+            "actor_ids": ((n,), "object"), "actor_type": ((n,), "int8"), "length_m": ((n,), f64),
+            "width_m": ((n,), f64), "t_s": ((t,), f64), "valid": ((t, n), "bool"),
+            "xy_m": ((t, n, 2), f64), "vel_mps": ((t, n, 2), f64), "acc_mps2": ((t, n, 2), f64),
+            "heading_rad": ((t, n), f64), "heading_rate_rps": ((t, n), f64)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -208,6 +287,13 @@ class PredictionContext:
     hdmap: "HDMap"
     tracks: Tracks
     signals: SignalStates
+
+    def validate(self) -> None:
+        """Raise ValueError if the map, the tracks or the signals are malformed (each one's own
+        `validate`)."""
+        self.hdmap.validate()
+        self.tracks.validate()
+        self.signals.validate()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,12 +316,13 @@ class Prediction:
         return int(self.actor_ids.shape[0])
 
     def validate(self) -> None:
-        """Raise ValueError if shapes disagree or positions are not finite."""
+        """Raise ValueError if a field's shape or dtype is not the documented one or positions
+        are not finite."""
         k = self.num
-        for name, want in (("actor_type", (k,)), ("width_m", (k,)), ("xy_m", (k, HORIZON, 2))):
-            if getattr(self, name).shape != want:
-                raise ValueError(f"Prediction.{name}: shape {getattr(self, name).shape}, "
-                                 f"expected {want}")
+        if not isinstance(self.t_s, float):
+            raise ValueError(f"Prediction.t_s: expected a float, got {type(self.t_s).__name__}")
+        check_fields(self, {"actor_ids": ((k,), "object"), "actor_type": ((k,), "int8"),
+                            "width_m": ((k,), "float64"), "xy_m": ((k, HORIZON, 2), "float64")})
         if not np.isfinite(self.xy_m).all():
             raise ValueError("Prediction.xy_m: non-finite positions")
 
@@ -257,4 +344,43 @@ class Predictor(Protocol):
         Returns (K, HORIZON, 2) float64 for the K requested ids (all must be valid at the current
         tick of `context.tracks`); step h is the position at t_now + (h+1) * DT_S.
         """
+        ...
+
+
+@runtime_checkable
+class World(Protocol):
+    """A running simulation that yields ground truth every 0.1 s: `sim.world.SumoWorld` and
+    `sim.highway.HighwayWorld`. What `sim.generate` relies on, and nothing more.
+
+    frame: int, frame number of the last tick (-1 before the first step).
+    teleports: int, actors the simulator teleported so far (SUMO jams; 0 where there are none).
+    collisions: int, actors the world removed after a crash so far (0 where the simulator
+    resolves collisions itself).
+    """
+
+    frame: int
+    teleports: int
+    collisions: int
+
+    @property
+    def t_s(self) -> float:
+        """Simulation time of the last tick (s)."""
+        ...
+
+    def step(self) -> "WorldTick":
+        """Advance one 0.1 s tick and return its ground truth."""
+        ...
+
+    def is_finished(self) -> bool:
+        """True when the world will not produce any more actors."""
+        ...
+
+    def close(self) -> None:
+        """End the simulation (idempotent)."""
+        ...
+
+    def __enter__(self) -> "World":
+        ...
+
+    def __exit__(self, *exc) -> None:
         ...

@@ -61,6 +61,10 @@ class SumoWorld:
     route files, additional files, extra options). Each `step()` advances 0.1 s and returns a
     `WorldTick`. Use as a context manager or call `close()`. Raises WorldError on SUMO failures.
     `max_teleports` bounds SUMO teleports (jams) before the run is declared broken.
+
+    Implements `sim.types.World`: `frame`, `t_s`, `teleports` (SUMO's starting teleports so far),
+    `collisions` (always 0: SUMO resolves collisions itself with its --collision.action, and the
+    world removes no actor; the closed-loop env reads SUMO's collision list directly).
     """
 
     def __init__(self, inputs, *, seed: int, max_teleports: int = 50, ego_id: str | None = None):
@@ -73,6 +77,7 @@ class SumoWorld:
         self.ego_id = ego_id
         self.frame = -1
         self.teleports = 0
+        self.collisions = 0
         self._meta: dict[str, tuple[int, float, float]] = {}  # id -> (type, length, width)
         self._traci = _libsumo()
         self._start()

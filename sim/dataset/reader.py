@@ -1,132 +1,33 @@
-"""Dataset shards: one folder per (scenario, seed) with map.parquet, tracks.parquet,
-signals.parquet and meta.json (schema: docs/dataset.md). Writing is atomic (temp folder + rename);
-reading gives PredictionContexts, ground-truth futures and the sample index.
+"""Reading shards: `Shard` holds one shard folder (map.parquet, tracks.parquet, signals.parquet,
+meta.json; docs/dataset.md) in memory and gives PredictionContexts, ground truth of a frame,
+ground-truth futures and the sample index. `open_shard` / `list_shards` find shards in a folder.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import os
-import shutil
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import shapely
 
-from sim.hdmap import Centerlines, HDMap, PolygonLayer, POLYGON_LAYERS, StopLines
-from sim.types import (DT_S, HISTORY, HORIZON, ActorStates, ActorType, PredictionContext, SignalStates,
-                       Tracks)
+from sim.dataset.map_table import map_from_table
+from sim.dataset.schema import SHARD_FILES, TRACK_COLUMNS
+from sim.hdmap import HDMap
+from sim.track_window import TrackRows, tracks_window
+from sim.types import DT_S, HISTORY, HORIZON, ActorStates, ActorType, PredictionContext, SignalStates
 
-__all__ = ["Shard", "ShardError", "Splits", "list_shards", "open_shard", "map_to_table", "map_from_table",
-           "shard_meta", "split_shards", "write_shard", "TRACK_COLUMNS"]
-
-TRACK_COLUMNS = ("frame", "t", "actor_id", "actor_type", "length", "width", "gt_x", "gt_y",
-                 "gt_heading", "gt_speed", "det_valid", "det_x", "det_y", "det_heading", "trk_valid",
-                 "trk_x", "trk_y", "trk_vx", "trk_vy", "trk_ax", "trk_ay", "trk_heading",
-                 "trk_heading_rate")
-_FILES = ("map.parquet", "tracks.parquet", "signals.parquet", "meta.json")
+__all__ = ["Shard", "ShardError", "is_complete", "list_shards", "open_shard"]
 
 
 class ShardError(RuntimeError):
     """A shard folder is missing a file or a column."""
 
 
-# ----------------------------------------------------------------------------- map <-> table
-
-def map_to_table(hdmap: HDMap) -> pa.Table:
-    """HDMap -> Arrow table (layer, element_id, geometry WKB, tls_id, link_index, kind, allows_*)."""
-    rows: dict[str, list] = {k: [] for k in ("layer", "element_id", "geometry", "tls_id",
-                                             "link_index", "kind", "allows_vehicle",
-                                             "allows_bicycle")}
-
-    def add(layer, eid, geom, tls="", link=-1, kind="", veh=False, bike=False):
-        for k, v in zip(rows, (layer, eid, shapely.to_wkb(geom), tls, link, kind, veh, bike)):
-            rows[k].append(v)
-
-    for name in POLYGON_LAYERS:
-        lay = hdmap.layer(name)
-        for p in range(lay.num):
-            add(name, lay.element_ids[p], shapely.Polygon(lay.polygon(p)), lay.tls_id[p],
-                int(lay.link_index[p]))
-    cl = hdmap.centerlines
-    for i in range(cl.num):
-        add("centerline", cl.lane_ids[i], shapely.LineString(cl.line(i)),
-            veh=bool(cl.allows_vehicle[i]), bike=bool(cl.allows_bicycle[i]))
-    sl = hdmap.stop_lines
-    for i in range(sl.num):
-        add("stop_line", sl.element_id[i], shapely.LineString(sl.xy_m[i]), sl.tls_id[i],
-            int(sl.link_index[i]), str(sl.kind[i]))
-    schema = pa.schema([("layer", pa.string()), ("element_id", pa.string()),
-                        ("geometry", pa.binary()), ("tls_id", pa.string()),
-                        ("link_index", pa.int32()), ("kind", pa.string()),
-                        ("allows_vehicle", pa.bool_()), ("allows_bicycle", pa.bool_())])
-    return pa.table(rows, schema=schema).replace_schema_metadata({"name": hdmap.name})
-
-
-def map_from_table(table: pa.Table) -> HDMap:
-    """Inverse of map_to_table."""
-    cols = table.to_pydict()
-    geoms = shapely.from_wkb(np.array(cols["geometry"], dtype=object))
-    layer = np.array(cols["layer"], dtype=object)
-    polys = {}
-    for name in POLYGON_LAYERS:
-        idx = np.flatnonzero(layer == name)
-        polys[name] = PolygonLayer.from_list(
-            [cols["element_id"][i] for i in idx],
-            [np.asarray(geoms[i].exterior.coords)[:-1] for i in idx],
-            [cols["tls_id"][i] for i in idx], [cols["link_index"][i] for i in idx])
-    idx = np.flatnonzero(layer == "centerline")
-    centerlines = Centerlines.from_list([cols["element_id"][i] for i in idx],
-                                        [np.asarray(geoms[i].coords) for i in idx],
-                                        [cols["allows_vehicle"][i] for i in idx],
-                                        [cols["allows_bicycle"][i] for i in idx])
-    idx = np.flatnonzero(layer == "stop_line")
-    stop_lines = (StopLines.from_list([np.asarray(geoms[i].coords) for i in idx],
-                                      [cols["tls_id"][i] for i in idx],
-                                      [cols["link_index"][i] for i in idx],
-                                      [cols["kind"][i] for i in idx],
-                                      [cols["element_id"][i] for i in idx])
-                  if len(idx) else StopLines.empty())
-    meta = table.schema.metadata or {}
-    return HDMap(polys, centerlines, stop_lines, name=meta.get(b"name", b"").decode())
-
-
-# ----------------------------------------------------------------------------- writing
-
-def write_shard(out_dir: Path, name: str, hdmap: HDMap, tracks: pa.Table, signals: pa.Table,
-                meta: dict) -> Path:
-    """Write one shard atomically: files go to a temp folder renamed to out_dir/name at the end.
-
-    Raises FileExistsError when the shard already exists (callers skip finished shards).
-    """
-    out_dir = Path(out_dir)
-    final = out_dir / name
-    if final.exists():
-        raise FileExistsError(f"{final}: shard exists")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / f".tmp-{name}"  # a stale one from a killed run is replaced
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
-        # Deterministic bytes: no timestamps in the files, fixed row order and compression.
-        pq.write_table(map_to_table(hdmap), tmp / "map.parquet", compression="zstd")
-        pq.write_table(tracks, tmp / "tracks.parquet", compression="zstd", row_group_size=1 << 20)
-        pq.write_table(signals, tmp / "signals.parquet", compression="zstd")
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return final
-
-
 def is_complete(shard_dir: Path) -> bool:
     """True when every shard file is present (a finished, renamed shard)."""
-    return all((Path(shard_dir) / f).is_file() for f in _FILES)
+    return all((Path(shard_dir) / f).is_file() for f in SHARD_FILES)
 
 
 def list_shards(data_dir: Path) -> list[Path]:
@@ -158,7 +59,6 @@ def open_shard(data_dir: str | Path, name: str | None = None) -> "Shard":
     return Shard.open(match[0])
 
 
-
 class Shard:
     """A read-only shard held in memory as NumPy columns sorted by (frame, actor)."""
 
@@ -174,7 +74,7 @@ class Shard:
     def open(cls, path: str | Path) -> "Shard":
         """Load a shard folder; raises ShardError naming the missing file or column."""
         path = Path(path)
-        for f in _FILES:
+        for f in SHARD_FILES:
             if not (path / f).is_file():
                 raise ShardError(f"{path}: missing {f}")
         tracks = pq.read_table(path / "tracks.parquet")
@@ -231,37 +131,18 @@ class Shard:
                             s["state"][a:b].astype("<U1"))
 
     def context(self, frame: int, history: int = HISTORY) -> PredictionContext:
-        """Context at `frame`: tracks of frames frame-history..frame for actors tracked at frame."""
-        c = self._col
-        now = self._rows(frame, frame)
-        alive = self._code[now][c["trk_valid"][now]]
-        rows = self._rows(frame - history, frame)
-        codes = self._code[rows]
-        keep = np.isin(codes, alive)
-        r = np.arange(rows.start, rows.stop)[keep]
-        col_of = np.full(len(self.actor_names), -1, dtype=np.int64)
-        col_of[alive] = np.arange(len(alive))
-        cols = col_of[self._code[r]]
-        ticks = c["frame"][r].astype(np.int64) - (frame - history)
-        t, n = history + 1, len(alive)
-
-        def grid(*names, fill=0.0):
-            out = np.full((t, n, len(names)), fill, dtype=np.float64)
-            for k, name in enumerate(names):
-                out[ticks, cols, k] = c[name][r]
-            return out
-
-        valid = np.zeros((t, n), dtype=bool)
-        valid[ticks, cols] = c["trk_valid"][r]
-        now_rows = np.arange(now.start, now.stop)[c["trk_valid"][now]]
-        tracks = Tracks(
-            actor_ids=self.actor_names[alive], actor_type=self._type_code[now_rows],
-            length_m=c["length"][now_rows].astype(np.float64),
-            width_m=c["width"][now_rows].astype(np.float64),
-            t_s=self.time_of(np.arange(frame - history, frame + 1)),
-            valid=valid, xy_m=grid("trk_x", "trk_y"), vel_mps=grid("trk_vx", "trk_vy"),
-            acc_mps2=grid("trk_ax", "trk_ay"), heading_rad=grid("trk_heading")[..., 0],
-            heading_rate_rps=grid("trk_heading_rate")[..., 0])
+        """Context at `frame`: tracks of frames frame-history..frame (`sim.track_window`) of the
+        actors tracked at frame, and the signals of frame."""
+        rows, c = self._rows(frame - history, frame), self._col
+        track_rows = TrackRows(
+            tick=c["frame"][rows].astype(np.int64) - (frame - history),
+            actor_ids=self.actor_names[self._code[rows]], actor_type=self._type_code[rows],
+            length_m=c["length"][rows], width_m=c["width"][rows], valid=c["trk_valid"][rows],
+            xy_m=np.stack([c["trk_x"][rows], c["trk_y"][rows]], -1),
+            vel_mps=np.stack([c["trk_vx"][rows], c["trk_vy"][rows]], -1),
+            acc_mps2=np.stack([c["trk_ax"][rows], c["trk_ay"][rows]], -1),
+            heading_rad=c["trk_heading"][rows], heading_rate_rps=c["trk_heading_rate"][rows])
+        tracks = tracks_window(self.time_of(np.arange(frame - history, frame + 1)), track_rows)
         return PredictionContext(self.hdmap, tracks, self.signals_at(frame))
 
     def ground_truth(self, frame: int) -> ActorStates:
@@ -345,66 +226,3 @@ def _run_length(flag: np.ndarray, reset: np.ndarray) -> np.ndarray:
     start = flag & (reset | ~prev)
     last_start = np.maximum.accumulate(np.where(start, idx, -1)) if n else idx
     return np.where(flag, idx - last_start + 1, 0).astype(np.int64)
-
-
-# ----------------------------------------------------------------------------- splits
-
-@dataclasses.dataclass(frozen=True)
-class Splits:
-    """Shard paths per split (sorted as given) with the seeds / scenarios that chose them."""
-
-    train: tuple
-    val: tuple
-    test: tuple
-
-    def as_json(self) -> dict:
-        """{split: [{"shard": name, "path": str, "scenario": .., "seed": ..}, ...]}."""
-        out = {}
-        for name in ("train", "val", "test"):
-            rows = []
-            for p in getattr(self, name):
-                meta = shard_meta(p)
-                rows.append({"shard": Path(p).name, "path": str(p), "scenario": meta.get("scenario"),
-                             "seed": meta.get("seed")})
-            out[name] = rows
-        return out
-
-
-def shard_meta(path) -> dict:
-    """A shard's meta.json as a dict. Raises ValueError naming the file if missing or malformed."""
-    f = Path(path) / "meta.json"
-    try:
-        meta = json.loads(f.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{f}: cannot read shard meta ({e})") from None
-    for key in ("scenario", "seed"):
-        if key not in meta:
-            raise ValueError(f"{f}: field {key!r} missing")
-    return meta
-
-
-def split_shards(shards: Sequence, val_seeds: Sequence[int] = (), test_seeds: Sequence[int] = (),
-                 test_scenarios: Sequence[str] = ()) -> Splits:
-    """Split shards by simulation seed, holding whole scenarios out for test.
-
-    A shard goes to test if its scenario is in `test_scenarios` or its seed in `test_seeds`, else
-    to val if its seed is in `val_seeds`, else to train; so no test shard and no shard of a test
-    scenario ever reaches training. Raises ValueError if val and test seeds overlap or the train
-    split ends up empty.
-    """
-    val_seeds, test_seeds = {int(s) for s in val_seeds}, {int(s) for s in test_seeds}
-    if val_seeds & test_seeds:
-        raise ValueError(f"seeds {sorted(val_seeds & test_seeds)} are in both val and test")
-    test_scen = set(test_scenarios)
-    train, val, test = [], [], []
-    for p in shards:
-        meta = shard_meta(p)
-        if meta["scenario"] in test_scen or int(meta["seed"]) in test_seeds:
-            test.append(p)
-        elif int(meta["seed"]) in val_seeds:
-            val.append(p)
-        else:
-            train.append(p)
-    if not train:
-        raise ValueError(f"no training shards left among {len(shards)} after the val/test split")
-    return Splits(tuple(train), tuple(val), tuple(test))
