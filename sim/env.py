@@ -12,8 +12,13 @@ Observation (Dict): "ego" (4,) float32 [speed_mps, accel_mps2, remaining_route_m
 [x_m, y_m, vx_mps, vy_mps, heading_rad, actor_type, length_m, width_m]; "mask" (K,) int8.
 Reward: metres progressed / 10, minus 10 per VRU collision. Terminated when the ego reaches the
 end of its route; truncated after `episode_s` seconds of ego driving. `info` holds the per-tick
-metrics (see `TickInfo`). Planners read `prediction_context()` (map, last HISTORY+1 tracked
-ticks, signals), `ego` and `route`.
+metrics: t_s, frame, ego_s_m, ego_speed_mps, ego_accel_mps2, min_vru_gap_m and min_vru_ttc_s
+(`vru_safety` over ground truth; inf without VRUs), conflict_ids, vru_collisions,
+other_collisions, route_length_m. Planners read `prediction_context()` (map, last HISTORY+1
+tracked ticks, signals), `ego` and `route`.
+
+`reset(seed=...)` follows Gymnasium: an int seeds the simulation (SUMO and tracker) and
+`np_random`; None draws the simulation seed from `np_random` (see `reset`).
 """
 
 from __future__ import annotations
@@ -23,13 +28,19 @@ import dataclasses
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
 
 from sim.ego import EgoRoute, pick_ego_route
-from sim.types import (DT_S, HISTORY, ActorType, PredictionContext, SignalStates, Tracks,
-                       VRU_TYPES)
+from sim.geometry import rotate_to_actor, to_actor_frame
+from sim.track_window import TrackRows, tracks_window
+from sim.types import DT_S, HISTORY, ActorType, PredictionContext, SignalStates, VRU_TYPES
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sim.tracker import Tracker, TrackedFrame
+    from sim.world import SumoWorld, WorldTick
 
 __all__ = ["ENV_ID", "EnvConfig", "DEFAULT_ENV", "QUICK_ENV", "EgoState", "VRUHarnessEnv",
            "ScenarioSource", "vru_safety", "check_env_determinism"]
@@ -130,7 +141,7 @@ def vru_safety(ego: EgoState, actors, *, horizon_s: float = 10.0) -> tuple[np.nd
         return np.zeros(0), np.zeros(0)
     c, s = np.cos(ego.heading_rad), np.sin(ego.heading_rad)
     rel = actors.xy_m - ego.xy_m  # (N, 2)
-    lon, lat = rel @ np.array([c, s]), rel @ np.array([-s, c])
+    lon, lat = rotate_to_actor(rel[None], [ego.heading_rad])[0].T  # ego frame
     dx = np.maximum(np.abs(lon) - ego.length_m / 2, 0.0)
     dy = np.maximum(np.abs(lat) - ego.width_m / 2, 0.0)
     gap = np.maximum(np.hypot(dx, dy) - actors.width_m / 2, 0.0)
@@ -178,21 +189,31 @@ class VRUHarnessEnv(gym.Env):
             "actors": gym.spaces.Box(-big, big, (k, _FEATURES), np.float32),
             "mask": gym.spaces.MultiBinary(k)})
         self._tmp = tempfile.TemporaryDirectory(prefix="vru-env-")
-        self._inputs: dict[int, object] = {}
-        self.world = None
+        self._inputs: dict[int, object] = {}  # simulation seed -> SUMO inputs (built once)
+        self._seed: int | None = None  # simulation seed of the current episode
+        self.world: SumoWorld | None = None
+        self.tracker: Tracker | None = None
         self.ego: EgoState | None = None
-        self.tick = None  # latest sim.world.WorldTick (ground truth)
-        self._frames: collections.deque = collections.deque(maxlen=HISTORY + 1)
+        self._last_ego: EgoState | None = None  # kept when the ego arrives and leaves SUMO
+        self.tick: WorldTick | None = None  # latest ground truth
+        self._frames: collections.deque = collections.deque(maxlen=HISTORY + 1)  # (t_s, trk, sig)
+        self.vru_collided: set[str] = set()
+        self._t0_s = 0.0  # time the ego entered
+        self.last_step_wall_s = 0.0  # wall time of the last step, kept out of info
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, *, seed: int | None = None, options=None):
-        """Restart SUMO with `seed` (default: 0 on the first reset, else the previous seed + 1),
-        warm up, insert the ego and return (obs, info). Raises WorldError on SUMO failures."""
+        """Restart SUMO, warm up, insert the ego and return (obs, info).
+
+        seed: the simulation seed (SUMO and the tracker); it also seeds `np_random`, as in
+        Gymnasium. None draws the simulation seed from `np_random`: a fresh random one on the
+        first reset, the continuation of the stream on later ones (never the same seed again by
+        construction). Raises WorldError on SUMO failures."""
         super().reset(seed=seed)
         from sim.tracker import Tracker
         from sim.world import SumoWorld, WorldError
 
-        self._seed = int(seed) if seed is not None else getattr(self, "_seed", -1) + 1
+        self._seed = int(seed) if seed is not None else int(self.np_random.integers(2 ** 31 - 1))
         self.close_world()
         if self._seed not in self._inputs:
             work = Path(self._tmp.name) / f"seed{self._seed}"
@@ -200,7 +221,8 @@ class VRUHarnessEnv(gym.Env):
         self.world = SumoWorld(self._inputs[self._seed], seed=self._seed, ego_id=EGO_ID)
         self.tracker = Tracker(self.source.tracker_config, seed=self._seed)
         self._frames.clear()
-        self.vru_collided: set[str] = set()
+        self.vru_collided = set()
+        self._last_ego = None
         warm = int(round(self.config.warmup_s / DT_S))
         for k in range(warm):
             self._advance(track=True)  # the tracker converges during the whole warm-up
@@ -216,7 +238,7 @@ class VRUHarnessEnv(gym.Env):
             raise WorldError(f"ego could not be inserted on {self.route.edges[0]} within "
                              f"{self.config.insert_timeout_s} s")
         traci.vehicle.setSpeedMode(EGO_ID, 0)
-        self._t0_s = self.tick.t_s
+        self._t0_s = float(self.tick.t_s)
         return self._obs(), self._info([], [])
 
     def close_world(self) -> None:
@@ -298,9 +320,24 @@ class VRUHarnessEnv(gym.Env):
 
     # ------------------------------------------------------------------ views
     def prediction_context(self) -> PredictionContext:
-        """Map + tracks of the last HISTORY+1 ticks (actors tracked now) + current signals."""
-        return PredictionContext(self.hdmap, _tracks_window(list(self._frames)),
-                                 self._frames[-1][2] if self._frames else SignalStates.empty())
+        """Map + tracks of the last HISTORY+1 ticks (actors tracked now; `sim.track_window`) +
+        current signals."""
+        frames = list(self._frames)
+        tracks = tracks_window(np.array([f[0] for f in frames]),
+                               TrackRows.from_frames([f[1] for f in frames]))
+        return PredictionContext(self.hdmap, tracks,
+                                 frames[-1][2] if frames else SignalStates.empty())
+
+    @property
+    def tracked(self) -> "TrackedFrame | None":
+        """The tracker's output at the current tick (None before the first reset)."""
+        return self._frames[-1][1] if self._frames else None
+
+    @property
+    def sim_seed(self) -> int | None:
+        """Simulation seed (SUMO and tracker) of the current episode; None before the first
+        reset."""
+        return self._seed
 
     @property
     def t_s(self) -> float:
@@ -324,12 +361,11 @@ class VRUHarnessEnv(gym.Env):
         keep = np.argsort(dist, kind="stable")[:cfg.k_nearest]
         keep = keep[dist[keep] <= cfg.obs_radius_m]
         rows = sel[keep]
-        c, s = np.cos(ego.heading_rad), np.sin(ego.heading_rad)
-        rot = np.array([[c, s], [-s, c]])  # world -> ego frame
         n = rows.size
         if n:
-            feats[:n, 0:2] = rel[keep] @ rot.T
-            feats[:n, 2:4] = trk.vel_mps[rows] @ rot.T
+            heading = [ego.heading_rad]
+            feats[:n, 0:2] = to_actor_frame(trk.xy_m[rows][None], ego.xy_m[None], heading)[0]
+            feats[:n, 2:4] = rotate_to_actor(trk.vel_mps[rows][None], heading)[0]
             feats[:n, 4] = np.angle(np.exp(1j * (trk.heading_rad[rows] - ego.heading_rad)))
             feats[:n, 5] = trk.actor_type[rows]
             feats[:n, 6], feats[:n, 7] = trk.length_m[rows], trk.width_m[rows]
@@ -349,28 +385,6 @@ class VRUHarnessEnv(gym.Env):
                 "conflict_ids": list(vru_states.actor_ids[conflict]),
                 "vru_collisions": list(vru_hits), "other_collisions": list(other_hits),
                 "route_length_m": self.route.length_m}
-
-
-def _tracks_window(frames: list) -> Tracks:
-    """Tracks (T <= HISTORY+1 ticks) of the actors tracked at the last frame."""
-    t_now, now, _ = frames[-1]
-    ids = now.actor_ids[now.trk_valid]
-    col = {a: i for i, a in enumerate(ids)}
-    t, n = len(frames), len(ids)
-    valid = np.zeros((t, n), bool)
-    xy, vel, acc = np.zeros((t, n, 2)), np.zeros((t, n, 2)), np.zeros((t, n, 2))
-    heading, rate = np.zeros((t, n)), np.zeros((t, n))
-    for k, (_, f, _) in enumerate(frames):
-        rows = np.array([r for r, a in enumerate(f.actor_ids) if a in col and f.trk_valid[r]],
-                        dtype=np.intp)
-        cols = np.array([col[a] for a in f.actor_ids[rows]], dtype=np.intp)
-        valid[k, cols] = True
-        xy[k, cols], vel[k, cols], acc[k, cols] = f.xy_m[rows], f.vel_mps[rows], f.acc_mps2[rows]
-        heading[k, cols], rate[k, cols] = f.heading_rad[rows], f.heading_rate_rps[rows]
-    sel = now.trk_valid
-    return Tracks(ids.copy(), now.actor_type[sel].astype(np.int8), now.length_m[sel].copy(),
-                  now.width_m[sel].copy(), np.array([fr[0] for fr in frames]), valid, xy, vel,
-                  acc, heading, rate)
 
 
 def check_env_determinism(env: VRUHarnessEnv, *, seed: int, steps: int = 20) -> None:

@@ -1,11 +1,16 @@
-"""The closed-loop env on the real default scenario (SUMO): env_checker, reset determinism, the
-ego route, collision bookkeeping and the prediction context."""
+"""The closed-loop env on the real default scenario (SUMO): env_checker, reset determinism and
+seeding, the ego route, the observation and info values, collision bookkeeping and the
+prediction context (against a shard of the same run)."""
+
+import dataclasses
 
 import numpy as np
 import pytest
 
+from sim.dataset import Shard, ShardWriter
 from sim.env import QUICK_ENV, EnvConfig, VRUHarnessEnv, check_env_determinism, vru_safety
-from sim.types import HISTORY, ActorStates, ActorType
+from sim.geometry import to_world_frame
+from sim.types import HISTORY, ActorStates, ActorType, Tracks
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -39,15 +44,111 @@ def test_route_passes_signalised_crossings(env):
 def test_step_moves_ego_and_exposes_context(env):
     obs, info = env.reset(seed=1)
     assert env.observation_space.contains(obs)
-    s0 = env.ego.s_m
+    s0, seen = env.ego.s_m, 0
     for _ in range(30):
+        s_before = env.ego.s_m
         obs, reward, term, trunc, info = env.step(np.array([2.0], np.float32))
+        assert reward == pytest.approx((env.ego.s_m - s_before) / 10.0)  # no VRU hit
+        seen += _check_obs(env, obs)
     assert env.ego.s_m - s0 > 3.0 and env.ego.speed_mps == pytest.approx(6.0, abs=0.3)
     ctx = env.prediction_context()
-    assert ctx.tracks.num_ticks == HISTORY + 1 and ctx.tracks.valid[-1].all()
+    ctx.validate()
+    assert ctx.tracks.num_ticks == HISTORY + 1 and ctx.tracks.valid_now.all()
     assert ActorType.EGO in set(ctx.tracks.actor_type.tolist())
-    for key in ("min_vru_gap_m", "min_vru_ttc_s", "conflict_ids", "vru_collisions", "ego_s_m"):
-        assert key in info
+    assert np.allclose(np.diff(ctx.tracks.t_s), 0.1) and ctx.tracks.t_now_s == env.t_s
+    _check_info(env, info)
+    while not seen and not (term or trunc):  # drive on until an actor is in observation range
+        obs, reward, term, trunc, info = env.step(np.array([0.5], np.float32))
+        seen += _check_obs(env, obs)
+    assert seen > 0
+
+
+def _check_info(env, info):
+    """Every info value against what it says it is, recomputed from the env's ground truth."""
+    assert (info["t_s"], info["frame"]) == (env.t_s, env.frame)
+    assert info["ego_s_m"] == env.ego.s_m and info["ego_speed_mps"] == env.ego.speed_mps
+    assert info["ego_accel_mps2"] == pytest.approx(2.0, abs=0.3)  # accelerating, below the limit
+    assert info["route_length_m"] == env.route.length_m
+    assert info["vru_collisions"] == [] and info["other_collisions"] == []
+    vru = env.tick.actors.select(env.tick.actors.is_vru)
+    assert vru.num > 0
+    gap, ttc = vru_safety(env.ego, vru)
+    assert info["min_vru_gap_m"] == gap.min() and info["min_vru_ttc_s"] == ttc.min()
+    far = np.linalg.norm(vru.xy_m - env.ego.xy_m, axis=1) - env.ego.length_m / 2 - vru.width_m
+    assert np.all(gap >= far - 1e-9)  # a gap is never shorter than centre distance - radii
+    conflict = (gap <= env.config.conflict_dist_m) | (ttc < env.config.conflict_ttc_s)
+    assert info["conflict_ids"] == list(vru.actor_ids[conflict])
+
+
+def _check_obs(env, obs) -> int:
+    """Ego features and the K nearest tracked actors, mapped back to the world frame; returns
+    the number of actors in the observation."""
+    ego, cfg = env.ego, env.config
+    assert obs["ego"][0] == np.float32(ego.speed_mps)
+    assert obs["ego"][2] == np.float32(env.route.length_m - ego.s_m)
+    assert obs["ego"][3] == np.float32(env.route.speed_limit_at(ego.s_m))
+    trk = env.tracked
+    others = np.flatnonzero(trk.trk_valid & (trk.actor_type != ActorType.EGO))
+    dist = np.linalg.norm(trk.xy_m[others] - ego.xy_m, axis=1)
+    n = int(min(cfg.k_nearest, (dist <= cfg.obs_radius_m).sum()))
+    assert obs["mask"].tolist() == [1] * n + [0] * (cfg.k_nearest - n)
+    rows = others[np.argsort(dist, kind="stable")[:n]]
+    feats = obs["actors"][:n].astype(np.float64)
+    back = to_world_frame(feats[None, :, 0:2], ego.xy_m[None], [ego.heading_rad])[0]
+    assert np.allclose(back, trk.xy_m[rows], atol=1e-3)  # float32 features
+    speed = np.linalg.norm(trk.vel_mps[rows], axis=1)
+    assert np.allclose(np.linalg.norm(feats[:, 2:4], axis=1), speed, atol=1e-4)
+    assert feats[:, 5].tolist() == trk.actor_type[rows].tolist()
+    assert np.allclose(feats[:, 6:8], np.stack([trk.length_m[rows], trk.width_m[rows]], 1))
+    assert np.all(np.abs(feats[:, 4]) <= np.pi)
+    assert not obs["actors"][n:].any()
+    return n
+
+
+def test_context_is_the_context_of_a_shard_of_the_same_run(env, tmp_path):
+    """Record the env's ticks with the shard writer, read the shard back: Shard.context(frame)
+    and env.prediction_context() at that frame agree field by field (shard float32 columns
+    exactly as the env's float64 values rounded to float32)."""
+    env.reset(seed=2)
+    writer, contexts = ShardWriter(), {}
+    first = env.frame + 1
+    for k in range(40):
+        env.step(np.array([1.0 if k < 25 else -2.0], np.float32))
+        writer.add_tick(env.frame, env.t_s, env.tick.actors, env.tracked, env.tick.signals)
+        if env.frame - first >= HISTORY:  # the whole window is in the shard
+            contexts[env.frame] = env.prediction_context()
+    shard = Shard.open(writer.write(tmp_path, "env_s002", env.hdmap, {"scenario": "urban_grid",
+                                                                      "seed": 2}))
+    f32 = {"length_m", "width_m", "vel_mps", "acc_mps2", "heading_rad", "heading_rate_rps"}
+    assert len(contexts) == 30
+    assert any((~c.tracks.valid).any() for c in contexts.values())  # tracking gaps are compared
+    for frame, want in contexts.items():
+        got = shard.context(frame)
+        got.validate()
+        assert got.signals.as_dict() == want.signals.as_dict()
+        assert want.tracks.num_actors >= 5
+        for f in dataclasses.fields(Tracks):
+            a, b = getattr(got.tracks, f.name), getattr(want.tracks, f.name)
+            assert a.dtype == b.dtype and a.shape == b.shape, (frame, f.name)
+            if f.name == "t_s":
+                assert np.allclose(a, b, rtol=0, atol=1e-9), frame
+            elif f.name in f32:
+                assert np.array_equal(a, b.astype(np.float32).astype(np.float64)), (frame, f.name)
+            else:
+                assert np.array_equal(a, b), (frame, f.name)
+
+
+def test_reset_without_seed_continues_the_rng_stream(env):
+    env.reset(seed=5)
+    assert env.sim_seed == 5
+    env.reset()
+    drawn = env.sim_seed
+    assert drawn != 5
+    env.reset(seed=5)
+    env.reset()
+    assert env.sim_seed == drawn  # the stream seeded by 5, continued
+    env.reset()
+    assert env.sim_seed not in (5, drawn)
 
 
 def test_vru_safety_gap_and_ttc():
