@@ -142,7 +142,7 @@ class ActorStates:
 
     def validate(self) -> None:
         """Raise ValueError if a field's shape or dtype is not the documented one."""
-        n = self.num
+        n = len(self.actor_ids)
         spec = {"actor_ids": ((n,), "object"), "actor_type": ((n,), "int8"),
                 "xy_m": ((n, 2), "float64")}
         spec.update({k: ((n,), "float64") for k in ("heading_rad", "speed_mps", "length_m",
@@ -173,7 +173,7 @@ class SignalStates:
 
     def validate(self) -> None:
         """Raise ValueError if a field's shape or dtype is not the documented one."""
-        n = self.num
+        n = len(self.tls_id)
         check_fields(self, {"tls_id": ((n,), "object"), "link_index": ((n,), "int32"),
                             "state": ((n,), "str")})
 
@@ -270,7 +270,7 @@ class Tracks:
 
     def validate(self) -> None:
         """Raise ValueError if a field's shape or dtype is not the documented one."""
-        t, n = self.num_ticks, self.num_actors
+        t, n = len(self.t_s), len(self.actor_ids)
         f64 = "float64"
         check_fields(self, {
             "actor_ids": ((n,), "object"), "actor_type": ((n,), "int8"), "length_m": ((n,), f64),
@@ -318,7 +318,7 @@ class Prediction:
     def validate(self) -> None:
         """Raise ValueError if a field's shape or dtype is not the documented one or positions
         are not finite."""
-        k = self.num
+        k = len(self.actor_ids)
         if not isinstance(self.t_s, float):
             raise ValueError(f"Prediction.t_s: expected a float, got {type(self.t_s).__name__}")
         check_fields(self, {"actor_ids": ((k,), "object"), "actor_type": ((k,), "int8"),

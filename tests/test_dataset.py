@@ -4,10 +4,11 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from sim.dataset import Shard, ShardError, TRACK_COLUMNS, list_shards, map_from_table, map_to_table, \
-    write_shard
+from sim.dataset import (SIGNAL_SCHEMA, TRACK_COLUMNS, TRACK_SCHEMA, Shard, ShardError, ShardWriter,
+                         list_shards, map_from_table, map_to_table, write_shard)
 from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
-from sim.types import ActorType
+from sim.track_window import TrackRows, tracks_window
+from sim.types import ActorStates, ActorType, SignalStates
 
 
 def _map():
@@ -125,3 +126,41 @@ def test_same_input_same_bytes(tmp_path):
         write_shard(tmp_path, name, _map(), tracks, signals, {"seed": 1})
     for f in ("map.parquet", "tracks.parquet", "signals.parquet", "meta.json"):
         assert (tmp_path / "p" / f).read_bytes() == (tmp_path / "q" / f).read_bytes()
+
+
+def _tick_states(frame: int) -> ActorStates:
+    """A pedestrian walking east the whole run and a bicycle that leaves at frame 20."""
+    ids = ["bike", "ped"] if frame < 20 else ["ped"]
+    n, t = len(ids), (frame + 1) * 0.1
+    xy = np.array([[2.0 + 4.0 * t, 1.0], [1.3 * t, -3.0]])[-n:]
+    return ActorStates(np.array(ids, object), np.array([1, 0][-n:], np.int8), xy,
+                       np.array([0.1, 0.0][-n:]), np.array([4.0, 1.3][-n:]),
+                       np.array([1.8, 0.5][-n:]), np.array([0.6, 0.5][-n:]))
+
+
+def test_writer_follows_the_schema_and_reads_back(tmp_path):
+    from sim.tracker import Tracker
+
+    tracker, writer, frames = Tracker(seed=0), ShardWriter(), []
+    sig = SignalStates(np.array(["J"], object), np.array([3], np.int32), np.array(["G"], "<U1"))
+    for frame in range(30):
+        states = _tick_states(frame)
+        frames.append(tracker.step((frame + 1) * 0.1, states))
+        writer.add_tick(frame, (frame + 1) * 0.1, states, frames[-1], sig)
+    tracks, signals = writer.tables()
+    assert tracks.schema == TRACK_SCHEMA and signals.schema == SIGNAL_SCHEMA
+    assert tracks.num_rows == 20 * 2 + 10 and signals.num_rows == 30
+    empty = ShardWriter().tables()
+    assert empty[0].schema == TRACK_SCHEMA and empty[0].num_rows == 0
+    assert empty[1].schema == SIGNAL_SCHEMA
+    shard = Shard.open(writer.write(tmp_path, "w_s000", _map(), {"scenario": "toy", "seed": 0}))
+    gt, want = shard.ground_truth(12), _tick_states(12)
+    gt.validate()
+    assert gt.actor_ids.tolist() == ["bike", "ped"] and np.array_equal(gt.xy_m, want.xy_m)
+    assert np.array_equal(gt.speed_mps, want.speed_mps.astype(np.float32))
+    ctx = shard.context(25).tracks
+    ref = tracks_window(shard.time_of(np.arange(15, 26)), TrackRows.from_frames(frames[15:26]))
+    assert ctx.actor_ids.tolist() == ["ped"] and np.array_equal(ctx.valid, ref.valid)
+    assert np.array_equal(ctx.xy_m, ref.xy_m)  # positions are stored as float64
+    assert np.array_equal(ctx.vel_mps, ref.vel_mps.astype(np.float32).astype(np.float64))
+    assert shard.signals_at(29).as_dict() == {("J", 3): "G"}
