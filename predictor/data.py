@@ -49,7 +49,7 @@ def _past_velocity(tracks: Tracks, cols: np.ndarray, lag: int) -> np.ndarray:
     """(K, 2) world velocity `lag` ticks before now; the current velocity where the track does
     not reach back that far (window too short or actor not yet tracked)."""
     now = tracks.num_ticks - 1
-    cur = tracks.vel_mps[now, cols]
+    cur = tracks.vel_now_mps[cols]
     t = now - lag
     if t < 0:
         return cur
@@ -67,15 +67,14 @@ def state_features(tracks: Tracks, cols) -> np.ndarray:
     Raises ValueError if a target is not valid at the current tick.
     """
     cols = np.asarray(cols, dtype=np.int64).reshape(-1)
-    now = tracks.num_ticks - 1
-    if cols.size and not tracks.valid[now, cols].all():
-        bad = tracks.actor_ids[cols[~tracks.valid[now, cols]]]
+    if cols.size and not tracks.valid_now[cols].all():
+        bad = tracks.actor_ids[cols[~tracks.valid_now[cols]]]
         raise ValueError(f"state_features: actors not tracked at the current tick: {list(bad)}")
-    heading = tracks.heading_rad[now, cols]
-    vecs = [tracks.vel_mps[now, cols]] + [_past_velocity(tracks, cols, lag) for lag in PAST_VELOCITY_LAGS]
-    vecs.append(tracks.acc_mps2[now, cols])
+    heading = tracks.heading_now_rad[cols]
+    vecs = [tracks.vel_now_mps[cols]] + [_past_velocity(tracks, cols, lag) for lag in PAST_VELOCITY_LAGS]
+    vecs.append(tracks.acc_mps2[-1, cols])
     rotated = rotate_to_actor(np.stack(vecs, axis=1), heading)  # (K, 4, 2)
-    out = np.concatenate([rotated.reshape(len(cols), -1), tracks.heading_rate_rps[now, cols][:, None]], 1)
+    out = np.concatenate([rotated.reshape(len(cols), -1), tracks.heading_rate_rps[-1, cols][:, None]], 1)
     return out.astype(np.float32)
 
 
@@ -202,8 +201,7 @@ class RasterSampleDataset(torch.utils.data.Dataset):
         images = self._rasterizer(i).render(ctx.tracks, ctx.signals, ids).images  # (K, C, n, n)
         state = state_features(ctx.tracks, cols)  # (K, D)
         fut_xy, fut_valid = self._shard(i).future(frame, ids)  # (K, 60, 2), (K, 60)
-        now = ctx.tracks.num_ticks - 1
-        target = to_actor_frame(fut_xy, ctx.tracks.xy_m[now, cols], ctx.tracks.heading_rad[now, cols])
+        target = to_actor_frame(fut_xy, ctx.tracks.xy_now_m[cols], ctx.tracks.heading_now_rad[cols])
         return [Sample(torch.from_numpy(np.ascontiguousarray(images[k])), torch.from_numpy(state[k]),
                        torch.from_numpy(target[k].astype(np.float32)),
                        torch.from_numpy(np.asarray(fut_valid[k], bool)))

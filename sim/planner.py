@@ -93,11 +93,13 @@ class PredictivePlanner:
         self.config = config
         self.latencies_s: list[float] = []
         self.last_prediction: Prediction | None = None
+        self.last_result: PlanResult | None = None  # set by `act`
         self._ticks = 0
 
     def reset(self) -> None:
         self.latencies_s.clear()
         self.last_prediction = None
+        self.last_result = None
         self._ticks = 0
 
     def act(self, env) -> np.ndarray:
@@ -108,8 +110,8 @@ class PredictivePlanner:
 
     def _predict(self, context: PredictionContext, ego, t_s: float) -> bool:
         tracks = context.tracks
-        vru = tracks.is_vru & tracks.valid[-1]
-        near = np.linalg.norm(tracks.xy_m[-1] - ego.xy_m, axis=1) <= self.config.radius_m
+        vru = tracks.is_vru & tracks.valid_now
+        near = np.linalg.norm(tracks.xy_now_m - ego.xy_m, axis=1) <= self.config.radius_m
         cols = np.flatnonzero(vru & near)
         ids = list(tracks.actor_ids[cols])
         if not ids:
@@ -187,18 +189,18 @@ class PredictivePlanner:
         v = ego.speed_mps
         free = cfg.max_accel_mps2 * (1.0 - (v / max(limit, 0.1)) ** 4)
         tracks = context.tracks
-        veh = (tracks.actor_type == ActorType.VEHICLE) & tracks.valid[-1]
-        cols = np.flatnonzero(veh & (np.linalg.norm(tracks.xy_m[-1] - ego.xy_m, axis=1) < 80.0))
+        veh = (tracks.actor_type == ActorType.VEHICLE) & tracks.valid_now
+        cols = np.flatnonzero(veh & (np.linalg.norm(tracks.xy_now_m - ego.xy_m, axis=1) < 80.0))
         if cols.size == 0:
             return free
-        s, lat = route.project(tracks.xy_m[-1, cols], ego.s_m, ego.s_m + 80.0)
+        s, lat = route.project(tracks.xy_now_m[cols], ego.s_m, ego.s_m + 80.0)
         ahead = (s > ego.s_m + 0.5) & (np.abs(lat) < ego.width_m / 2 + 0.7)
         if not ahead.any():
             return free
         j = np.flatnonzero(ahead)[np.argmin(s[ahead])]
         c = cols[j]
         gap = s[j] - ego.s_m - (ego.length_m + tracks.length_m[c]) / 2
-        v_lead = float(np.linalg.norm(tracks.vel_mps[-1, c]))
+        v_lead = float(np.linalg.norm(tracks.vel_now_mps[c]))
         s_star = cfg.min_gap_m + v * cfg.headway_s + v * (v - v_lead) / (
             2 * np.sqrt(cfg.max_accel_mps2 * cfg.comfort_decel_mps2))
         return cfg.max_accel_mps2 * (1.0 - (v / max(limit, 0.1)) ** 4 - (max(s_star, 0) / max(gap, 0.1)) ** 2)

@@ -16,7 +16,7 @@ pytest.importorskip("highway_env")
 from sim.highway import (HIGHWAY_DEFAULT, SUPPORTED_ENV_IDS, HighwayConfig,  # noqa: E402
                          HighwayWorld, check_env_id, check_highway_determinism, lane_id,
                          scenario_name, world_from_highway)
-from sim.types import ActorType, DT_S, wrap_angle  # noqa: E402
+from sim.types import ActorType, DT_S, World, wrap_angle  # noqa: E402
 
 NO_SPAWN = dataclasses.replace(HIGHWAY_DEFAULT, spawn_per_s=0.0)
 
@@ -113,6 +113,7 @@ def test_every_env_ticks_0_1_s_of_motion(env_id):
     with HighwayWorld(env_id, seed=0) as world:
         ticks = [world.step() for _ in range(4)]
         assert world.teleports == 0 and not world.is_finished()
+        assert isinstance(world, World) and world.frame == 3 and world.t_s == ticks[-1].t_s
     assert [t.frame for t in ticks] == [0, 1, 2, 3]
     np.testing.assert_allclose([t.t_s for t in ticks], [0.1, 0.2, 0.3, 0.4])
     prev, now = ticks[-2].actors, ticks[-1].actors

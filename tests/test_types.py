@@ -10,7 +10,7 @@ import pytest
 from sim.geometry import box_corners
 from sim.hdmap import Centerlines, HDMap, StopLines
 from sim.track_window import TrackRows, tracks_window
-from sim.types import (HORIZON, ActorStates, ActorType, Prediction, PredictionContext,
+from sim.types import (HORIZON, ActorStates, Prediction, PredictionContext,
                        SignalStates, Tracks, World)
 
 

@@ -5,7 +5,7 @@ import types
 import numpy as np
 import pytest
 
-from sim.types import ActorType
+from sim.types import ActorType, World
 from sim.world import SumoWorld, WorldError
 from tests.sumo_fixtures import grid_net, vehicle_route, with_osm_oddities
 
@@ -40,8 +40,11 @@ def test_heading_and_centroid_conventions(net, tmp_path):
 def test_northbound_heading(net, tmp_path):
     routes = vehicle_route(tmp_path / "r.rou.xml", "A0A1", "A1B1")
     with SumoWorld(_inputs(net, [routes]), seed=1) as w:
+        assert isinstance(w, World) and w.frame == -1
         for _ in range(30):
             tick = w.step()
+        assert (w.frame, w.teleports, w.collisions) == (29, 0, 0)
+        assert w.t_s == tick.t_s == pytest.approx(3.0)
     assert tick.actors.heading_rad[0] == pytest.approx(np.pi / 2)
 
 
@@ -54,6 +57,8 @@ def test_signals_cover_every_state_index(net, tmp_path):
         states = {t: w.traci.trafficlight.getRedYellowGreenState(t)
                   for t in w.traci.trafficlight.getIDList()}
     sig = tick.signals
+    sig.validate()
+    tick.actors.validate()
     assert (sig.link_index >= 0).all()
     for tls, state in states.items():
         sel = sig.tls_id == tls
