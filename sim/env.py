@@ -15,10 +15,8 @@ end of its route; truncated after `episode_s` seconds of ego driving. `info` hol
 metrics: t_s, frame, ego_s_m, ego_speed_mps, ego_accel_mps2, min_vru_gap_m and min_vru_ttc_s
 (`vru_safety` over ground truth; inf without VRUs), conflict_ids, vru_collisions,
 other_collisions, route_length_m. Planners read `prediction_context()` (map, last HISTORY+1
-tracked ticks, signals), `ego` and `route`.
-
-`reset(seed=...)` follows Gymnasium: an int seeds the simulation (SUMO and tracker) and
-`np_random`; None draws the simulation seed from `np_random` (see `reset`).
+tracked ticks, signals), `ego` and `route`. `reset(seed=None)` follows
+Gymnasium (see `reset`).
 """
 
 from __future__ import annotations

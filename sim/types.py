@@ -198,7 +198,8 @@ class Tracks:
     vel_mps: (T, N, 2) float64 world-frame velocity.
     acc_mps2: (T, N, 2) float64 world-frame acceleration.
     heading_rad: (T, N) float64. heading_rate_rps: (T, N) float64.
-    Invalid entries hold arbitrary finite values; always read them with `valid`.
+    Invalid entries hold arbitrary finite values (0 in windows made by `sim.track_window`);
+    always read them with `valid`.
     """
 
     actor_ids: np.ndarray
