@@ -42,7 +42,7 @@ models: $(STAMP)
 	    --fusion spatial --raster paper --raster-size 64 --iterations 800 --batch 32 --lr 1e-3 \
 	    --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 --seed 0 \
 	    --out $(SHIP_RUNS)/fmnet_pedestrian
-	OMP_NUM_THREADS=1 $(PY) -m predictor.baselines.social_lstm --data $(SHIP_DATA) --split-seeds 0 1 \
+	OMP_NUM_THREADS=1 $(PY) -m predictor.baselines.social_lstm --data $(SHIP_DATA) --train-seeds 0 1 \
 	    --val-seeds 2 --epochs 3 --max-windows 10000 --seed 0 --out $(SHIP_RUNS)/social_lstm
 	mkdir -p models/fmnet_pedestrian models/social_lstm
 	$(PY) -c "from predictor.models.checkpoint import export_checkpoint as e; \

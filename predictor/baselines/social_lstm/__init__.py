@@ -1,0 +1,36 @@
+"""Social-LSTM baseline (Alahi et al., CVPR 2016): the harness predictor "social_lstm=RUN_DIR" and
+a standalone tool for trajectories of your own (docs/social_lstm.md).
+
+Modules: `config` (model / window and training settings), `scenes` (scenes, text-file loaders),
+`windows` (target-centred windows, bucketed batches), `model` (the torch module), `train`
+(training with validation selection, early stopping, lr schedules; rollout and ADE / FDE), `api`
+(`fit` / `predict` / `evaluate` on scenes), `checkpoint` (the project's checkpoint format),
+`predictor` (the harness predictor), `cli` (training on shards; `python -m
+predictor.baselines.social_lstm --data DIR --train-seeds 0 1 --out RUN_DIR`).
+
+Standalone use (rows: frame, agent_id, x, y in metres; one array, Scene or file per scene):
+    result = fit(load_scene_folder("datasets", pattern="*/test/*.txt")[1:], ETH_UCY,
+                 epochs=50, seed=0)
+    preds = predict(result.model, observed_scene)   # {agent_id: (pred_len, 2)}
+"""
+
+from predictor.baselines.social_lstm.api import evaluate, fit, predict
+from predictor.baselines.social_lstm.checkpoint import load_checkpoint, save_checkpoint
+from predictor.baselines.social_lstm.cli import main
+from predictor.baselines.social_lstm.config import (ETH_UCY, HARNESS, SocialLSTMConfig,
+                                                    TrainConfig)
+from predictor.baselines.social_lstm.model import SocialLSTM, bivariate_nll, new_model
+from predictor.baselines.social_lstm.predictor import SocialLSTMPredictor, predictor_from_spec
+from predictor.baselines.social_lstm.scenes import (Scene, as_scenes, load_scene_file,
+                                                    load_scene_folder)
+from predictor.baselines.social_lstm.train import (FitResult, evaluate_windows, rollout_windows,
+                                                   train_windows)
+from predictor.baselines.social_lstm.windows import (Windows, crop_windows, windows_from_scenes,
+                                                     windows_from_shards)
+
+__all__ = ["SocialLSTMConfig", "TrainConfig", "HARNESS", "ETH_UCY", "Scene", "as_scenes",
+           "load_scene_file", "load_scene_folder", "Windows", "crop_windows",
+           "windows_from_scenes", "windows_from_shards", "SocialLSTM", "bivariate_nll",
+           "new_model", "FitResult", "train_windows", "rollout_windows", "evaluate_windows",
+           "fit", "predict", "evaluate", "save_checkpoint", "load_checkpoint",
+           "SocialLSTMPredictor", "predictor_from_spec", "main"]
