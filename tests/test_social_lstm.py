@@ -1,5 +1,6 @@
-"""Social-LSTM: pooling grid, windows, training, the standalone array API, checkpoints, the
-harness predictor and the training CLI (on a shard written in code)."""
+"""Social-LSTM: pooling grid, windows, training, the standalone array API, checkpoints (both
+formats), the harness predictor and the training CLI (on shards written in code). Multi-scene
+input, loaders, validation selection and bucketing: tests/test_social_lstm_tool.py."""
 
 import dataclasses
 import json
@@ -74,25 +75,27 @@ def test_crop_windows_nearest_neighbours_and_padding():
 
 def test_scene_from_rows_grid_and_errors():
     rows = np.array([[0, 7, 0.0, 0.0], [20, 7, 1.0, 0.0], [10, 8, 5.0, 5.0]])
-    frames, ids, xy, valid = sl.scene_from_rows(rows)
-    np.testing.assert_array_equal(frames, [0, 10, 20])
-    assert list(ids) == [7, 8]
-    np.testing.assert_array_equal(valid, [[True, False], [False, True], [True, False]])
+    scene = sl.Scene.from_rows(rows)
+    scene.validate()
+    np.testing.assert_array_equal(scene.frames, [0, 10, 20])
+    assert list(scene.agent_ids) == [7, 8]
+    np.testing.assert_array_equal(scene.valid, [[True, False], [False, True], [True, False]])
+    np.testing.assert_array_equal(scene.xy_m[2, 0], [1.0, 0.0])
     with pytest.raises(ValueError, match="regular grid"):
-        sl.scene_from_rows(np.array([[0, 1, 0, 0], [10, 1, 0, 0], [15.5, 1, 0, 0]]))
+        sl.Scene.from_rows(np.array([[0, 1, 0, 0], [10, 1, 0, 0], [15.5, 1, 0, 0]]))
     with pytest.raises(ValueError, match="twice"):
-        sl.scene_from_rows(np.array([[0, 1, 0, 0], [0, 1, 1, 1]]))
+        sl.Scene.from_rows(np.array([[0, 1, 0, 0], [0, 1, 1, 1]]))
     with pytest.raises(ValueError, match=r"\(R, 4\)"):
-        sl.scene_from_rows(np.zeros((3, 3)))
+        sl.Scene.from_rows(np.zeros((3, 3)))
 
 
 @pytest.mark.parametrize("teacher_forcing", [False, True])
 def test_overfits_a_tiny_set(teacher_forcing):
     rows = walkers(4, 24, seed=1, turn=0.3)
-    history = []
-    sl.fit(rows, TINY, epochs=40, seed=0, stride=4, batch_size=16, progress=False, history=history,
-           teacher_forcing=teacher_forcing)
-    first, last = history[0], history[-1]
+    result = sl.fit(rows, TINY, epochs=40, seed=0, stride=4, batch_size=16,
+                    teacher_forcing=teacher_forcing)
+    assert len(result.history) == 40 and result.best_epoch == 40 and not result.stopped_early
+    first, last = result.history[0], result.history[-1]
     assert last["vel_mse"] < first["vel_mse"] / 5.0
     assert last["nll"] < first["nll"] - 1.0
 
@@ -100,7 +103,7 @@ def test_overfits_a_tiny_set(teacher_forcing):
 def test_standalone_api_other_rates_and_lengths():
     cfg = dataclasses.replace(TINY, dt_s=0.25, obs_len=5, pred_len=7)
     rows = walkers(6, 30, seed=2, dt_s=0.25, frame_step=3)
-    model = sl.fit(rows, cfg, epochs=25, seed=0, batch_size=32, progress=False)
+    model = sl.fit(rows, cfg, epochs=25, seed=0, batch_size=32).model
     test = walkers(3, 12, seed=9, dt_s=0.25, frame_step=3)
     observed = test[test[:, 0] < 5 * 3]
     observed = observed[~((observed[:, 1] == 102) & (observed[:, 0] == 12))]  # 102 left
@@ -116,8 +119,8 @@ def test_standalone_api_other_rates_and_lengths():
 
 
 def _context_from_rows(rows, n_ticks):
-    frames, ids, xy, valid = sl.scene_from_rows(rows)
-    xy, valid = xy[-n_ticks:], valid[-n_ticks:]
+    scene = sl.Scene.from_rows(rows)
+    ids, xy, valid = scene.agent_ids, scene.xy_m[-n_ticks:], scene.valid[-n_ticks:]
     k = len(ids)
     zeros = np.zeros((n_ticks, k))
     tracks = Tracks(actor_ids=np.array([f"p{i}" for i in ids], dtype=object),
@@ -148,8 +151,40 @@ def test_checkpoint_and_harness_predictor(tmp_path):
     with pytest.raises(ValueError, match="does not match the harness"):
         sl.SocialLSTMPredictor(other)
     torch.save({"format": "something else"}, tmp_path / "bad.pt")
-    with pytest.raises(ValueError, match="not a social_lstm"):
+    with pytest.raises(ValueError, match="not a Social-LSTM checkpoint"):
         sl.load_checkpoint(tmp_path / "bad.pt")
+    (tmp_path / "garbage.pt").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        sl.load_checkpoint(tmp_path / "garbage.pt")
+    with pytest.raises(FileNotFoundError):
+        sl.load_checkpoint(tmp_path / "absent")
+
+
+def test_checkpoint_is_the_project_format_and_old_files_still_load(tmp_path):
+    from predictor.models.checkpoint import FORMAT, CheckpointError, export_checkpoint
+    from predictor.models.checkpoint import load_checkpoint as load_motion_model
+
+    model = sl.new_model(dataclasses.replace(sl.HARNESS, hidden=16, embed=8), seed=1)
+    path = sl.save_checkpoint(model, tmp_path / "run" / "model.pt", extra={"config": {"seed": 1}})
+    payload = torch.load(path, weights_only=True)
+    assert payload["format"] == FORMAT and payload["config"]["arch"] == "social_lstm"
+    assert payload["extra"] == {"config": {"seed": 1}}
+    shipped = export_checkpoint(path, tmp_path / "shipped.pt")
+    rows = walkers(5, 11, seed=4, dt_s=0.1, frame_step=1)
+    want = sl.predict(model, rows)
+    for loaded in (sl.load_checkpoint(tmp_path / "run"), sl.load_checkpoint(shipped)):
+        got = sl.predict(loaded, rows)
+        assert all(np.array_equal(got[a], want[a]) for a in want)
+    with pytest.raises(CheckpointError, match="social_lstm"):  # not a build_model backbone
+        load_motion_model(path)
+    legacy = tmp_path / "legacy.pt"  # the format written before the package existed
+    torch.save({"format": "social_lstm/1", "config": dataclasses.asdict(model.config),
+                "state_dict": model.state_dict(), "extra": {"train": {}}}, legacy)
+    got = sl.predict(sl.load_checkpoint(legacy), rows)
+    assert all(np.array_equal(got[a], want[a]) for a in want)
+    torch.save({"format": FORMAT, "config": {"arch": "fmnet"}, "state_dict": {}}, tmp_path / "f.pt")
+    with pytest.raises(ValueError, match="not a Social-LSTM checkpoint"):
+        sl.load_checkpoint(tmp_path / "f.pt")
 
 
 def _write_synthetic_shard(out_dir, seed, n_frames=90, n_peds=4):
@@ -183,16 +218,48 @@ def test_training_cli_on_shards(tmp_path, capsys):
     _write_synthetic_shard(data, 0)
     _write_synthetic_shard(data, 1)
     out = tmp_path / "run"
-    rc = sl.main(["--data", str(data), "--split-seeds", "0", "--val-seeds", "1", "--out", str(out),
+    rc = sl.main(["--data", str(data), "--train-seeds", "0", "--val-seeds", "1", "--out", str(out),
                   "--epochs", "2", "--stride", "5"])
     assert rc == 0
+    assert json.loads((out / "config.json").read_text())["train"]["train_seeds"] == [0]
     logs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [g["epoch"] for g in logs] == [1, 2] and logs[-1]["val_count"] > 0
     assert np.isfinite(logs[-1]["val_ade_m"])
     assert make_predictor(f"social_lstm={out}").name == "social_lstm"
     capsys.readouterr()
-    rc = sl.main(["--data", str(data), "--split-seeds", "5", "--out", str(tmp_path / "x")])
+    rc = sl.main(["--data", str(data), "--train-seeds", "5", "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.count("\n") == 0 and "no shard has a meta.json seed in [5]" in err
-    rc = sl.main(["--data", str(tmp_path / "none"), "--split-seeds", "0", "--out", str(out)])
+    rc = sl.main(["--data", str(tmp_path / "none"), "--train-seeds", "0", "--out", str(out)])
     assert rc == 2 and "not found" in capsys.readouterr().err
+    rc = sl.main(["--data", str(data), "--train-seeds", "0", "--val-seeds", "0", "--out", str(out)])
+    assert rc == 2 and "overlap: [0]" in capsys.readouterr().err
+    rc = sl.main(["--data", str(data), "--train-seeds", "x", "--out", str(out)])
+    assert rc == 2 and "--train-seeds: 'x'" in capsys.readouterr().err
+    rc = sl.main(["--data", str(data), "--train-seeds", "0", "--patience", "2", "--out", str(out)])
+    assert rc == 2 and "need --val-seeds" in capsys.readouterr().err
+
+
+def test_training_cli_options_and_the_deprecated_alias(tmp_path, capsys):
+    """--split-seeds still works (with a warning) and trains exactly as --train-seeds; the
+    bucketed, scheduled, early-stopped run keeps its best epoch."""
+    data = tmp_path / "data"
+    for seed in (0, 1, 2):
+        _write_synthetic_shard(data, seed)
+    common = ["--data", str(data), "--epochs", "2", "--stride", "5", "--max-windows", "200"]
+    assert sl.main([*common, "--split-seeds", "0..1", "--out", str(tmp_path / "a")]) == 0
+    assert "--split-seeds is deprecated" in capsys.readouterr().err
+    assert sl.main([*common, "--train-seeds", "0", "1", "--out", str(tmp_path / "b")]) == 0
+    a, b = (torch.load(tmp_path / r / "model.pt", weights_only=True)["state_dict"] for r in "ab")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    out = tmp_path / "c"
+    rc = sl.main(["--data", str(data), "--train-seeds", "0", "1", "--val-seeds", "2", "--epochs",
+                  "4", "--stride", "5", "--bucket", "--keep-best", "--patience", "1",
+                  "--lr-schedule", "cosine", "--out", str(out)])
+    assert rc == 0
+    logs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    best = min(logs, key=lambda g: g["val_ade_m"])["epoch"]
+    assert torch.load(out / "model.pt", weights_only=True)["extra"]["best_epoch"] == best
+    assert f'best epoch: {{"epoch": {best},' in capsys.readouterr().out
+    assert logs[0]["lr"] == 3e-3 and all(g["lr"] < 3e-3 for g in logs[1:])
+    assert len(logs) == 4 or logs[-1]["epoch"] - best == 1  # ran out, or stopped by patience

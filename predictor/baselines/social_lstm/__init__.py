@@ -8,9 +8,10 @@ Modules: `config` (model / window and training settings), `scenes` (scenes, text
 `predictor` (the harness predictor), `cli` (training on shards; `python -m
 predictor.baselines.social_lstm --data DIR --train-seeds 0 1 --out RUN_DIR`).
 
-Standalone use (rows: frame, agent_id, x, y in metres; one array, Scene or file per scene):
-    result = fit(load_scene_folder("datasets", pattern="*/test/*.txt")[1:], ETH_UCY,
-                 epochs=50, seed=0)
+Standalone use (one Scene, rows array (frame, agent_id, x, y in metres) or text file per scene;
+agents of different scenes are never neighbours):
+    scenes = load_scene_folder("datasets", pattern="*/test/*.txt")
+    result = fit(train_scenes, ETH_UCY, val=val_scenes, epochs=50, patience=5, seed=0)
     preds = predict(result.model, observed_scene)   # {agent_id: (pred_len, 2)}
 """
 

@@ -132,8 +132,9 @@ def train_windows(model: SocialLSTM, windows: Windows, settings: TrainConfig, *,
         history.append(log)
         if on_epoch is not None:
             on_epoch(log)
-        bar.update(1)
-        bar.set_postfix({k: f"{log[k]:.3f}" for k in ("nll", "val_ade_m") if k in log})
+        bar.set_postfix({k: f"{log[k]:.3f}" for k in ("nll", "val_ade_m") if k in log},
+                        refresh=False)
+        bar.update(1)  # one refresh per epoch
         if has_val and (best is None or log["val_ade_m"] < history[best - 1]["val_ade_m"]):
             best = epoch + 1
             if settings.keep_best:
