@@ -263,3 +263,12 @@ def test_training_cli_options_and_the_deprecated_alias(tmp_path, capsys):
     assert f'best epoch: {{"epoch": {best},' in capsys.readouterr().out
     assert logs[0]["lr"] == 3e-3 and all(g["lr"] < 3e-3 for g in logs[1:])
     assert len(logs) == 4 or logs[-1]["epoch"] - best == 1  # ran out, or stopped by patience
+
+
+def test_module_entry_point_help():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "predictor.baselines.social_lstm", "--help"],
+                         capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0 and "--train-seeds" in out.stdout and "--split-seeds" in out.stdout

@@ -95,6 +95,33 @@ def _epoch(model, opt, xy, valid, batches, n_agents, settings: TrainConfig) -> d
             "seconds": time.perf_counter() - start}
 
 
+class _BestEpoch:
+    """The epoch with the lowest validation ADE so far, and its weights when kept."""
+
+    def __init__(self, keep_weights: bool):
+        self.keep_weights, self.epoch, self.ade_m, self.state = keep_weights, None, None, None
+
+    def offer(self, model: SocialLSTM, log: dict) -> None:
+        if self.epoch is None or log["val_ade_m"] < self.ade_m:
+            self.epoch, self.ade_m = log["epoch"], log["val_ade_m"]
+            if self.keep_weights:
+                self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def _validate_and_schedule(model, val, opt, sched, settings: TrainConfig, log: dict) -> None:
+    """Add val_* scores (when `val`) and the epoch's lr (when scheduled) to `log`; step the
+    schedule."""
+    if val is not None:
+        scores = evaluate_windows(model, val, bucket=settings.bucket)
+        log.update({f"val_{k}": v for k, v in scores.items()})
+    if sched is not None:
+        log["lr"] = opt.param_groups[0]["lr"]
+        if settings.lr_schedule == "plateau":
+            sched.step(log["val_ade_m"])
+        else:
+            sched.step()
+
+
 def train_windows(model: SocialLSTM, windows: Windows, settings: TrainConfig, *,
                   seed: int | None, val: Windows | None = None, progress: bool = False,
                   on_epoch=None) -> FitResult:
@@ -107,45 +134,35 @@ def train_windows(model: SocialLSTM, windows: Windows, settings: TrainConfig, *,
     """
     if len(windows) == 0:
         raise ValueError("train_windows: no training windows")
-    has_val = val is not None and len(val) > 0
-    if settings.needs_validation and not has_val:
+    val = val if val is not None and len(val) > 0 else None
+    if settings.needs_validation and val is None:
         raise ValueError("train_windows: patience and the plateau schedule need validation windows")
     rng = np.random.default_rng(seed)
     xy, valid = _tensors(windows)
     n_agents = windows.n_agents()
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
     sched = _scheduler(opt, settings)
-    history, best, best_state, stopped = [], None, None, False
+    history, best, stopped = [], _BestEpoch(settings.keep_best), False
     bar = tqdm(total=settings.epochs, desc="epochs", unit="epoch", disable=not progress)
-    for epoch in range(settings.epochs):
+    for epoch in range(1, settings.epochs + 1):
         batches = batch_indices(n_agents, settings.batch_size, rng=rng, bucket=settings.bucket)
-        log = {"epoch": epoch + 1, **_epoch(model, opt, xy, valid, batches, n_agents, settings)}
-        if has_val:
-            scores = evaluate_windows(model, val, bucket=settings.bucket)
-            log.update({f"val_{k}": v for k, v in scores.items()})
-        if sched is not None:
-            log["lr"] = opt.param_groups[0]["lr"]
-            if settings.lr_schedule == "plateau":
-                sched.step(log["val_ade_m"])
-            else:
-                sched.step()
+        log = {"epoch": epoch, **_epoch(model, opt, xy, valid, batches, n_agents, settings)}
+        _validate_and_schedule(model, val, opt, sched, settings, log)
         history.append(log)
         if on_epoch is not None:
             on_epoch(log)
         bar.set_postfix({k: f"{log[k]:.3f}" for k in ("nll", "val_ade_m") if k in log},
                         refresh=False)
         bar.update(1)  # one refresh per epoch
-        if has_val and (best is None or log["val_ade_m"] < history[best - 1]["val_ade_m"]):
-            best = epoch + 1
-            if settings.keep_best:
-                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        if settings.patience is not None and epoch + 1 - best >= settings.patience:
+        if val is not None:
+            best.offer(model, log)
+        if settings.patience is not None and epoch - best.epoch >= settings.patience:
             stopped = True
             break
     bar.close()
-    if best_state is not None:
-        model.load_state_dict(best_state)
-    chosen = best if best_state is not None else len(history)
+    if best.state is not None:
+        model.load_state_dict(best.state)
+    chosen = best.epoch if best.state is not None else len(history)
     return FitResult(model.eval(), history, chosen, stopped)
 
 
