@@ -302,7 +302,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
 
 
 class RerunRecorder:
-    """Run-loop recorder writing one Rerun .rrd through `sim.rerun_log.ClosedLoopRecorder`: static
+    """Run-loop recorder writing one Rerun .rrd through `sim.rerun_recorder.ClosedLoopRecorder`: static
     map and route, then per tick the ground-truth actors, the tracks, the ego, the planner's
     latest predictions and the ego's acceleration, on the `sim_time` timeline."""
 
@@ -315,7 +315,7 @@ class RerunRecorder:
         self._ticks = 0
 
     def on_reset(self, env) -> None:
-        from sim.rerun_log import ClosedLoopRecorder
+        from sim.rerun_recorder import ClosedLoopRecorder
 
         from predictor.raster import PAPER, Rasterizer
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sim.dataset import Shard, ShardWriter
-from sim.env import QUICK_ENV, EnvConfig, VRUHarnessEnv, check_env_determinism, vru_safety
+from sim.env import QUICK_ENV, EnvConfig, VRUHarnessEnv, check_env_determinism
+from sim.safety import vru_safety
 from sim.geometry import to_world_frame
 from sim.types import HISTORY, ActorStates, ActorType, Tracks
 

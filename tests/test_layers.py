@@ -33,11 +33,23 @@ def _resolve(name: str, modules: dict) -> str | None:
     return name or None
 
 
+def _runtime_nodes(tree: ast.AST):
+    """Every node except those under `if TYPE_CHECKING:` (never imported at run time)."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        yield node
+        if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
+            stack.extend(node.orelse)
+            continue
+        stack.extend(ast.iter_child_nodes(node))
+
+
 def _imports(path: Path, module: str, modules: dict) -> set[str]:
     tree = ast.parse(path.read_text(), filename=str(path))
     is_pkg = path.name == "__init__.py"
     out = set()
-    for node in ast.walk(tree):
+    for node in _runtime_nodes(tree):
         names = []
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]

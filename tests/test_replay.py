@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from sim import rerun_log as rp
+from sim.rerun_recorder import ClosedLoopRecorder
 from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
 from sim.types import HISTORY, HORIZON, ActorStates, ActorType, Tracks
 
@@ -207,7 +208,7 @@ def test_new_recording_needs_existing_folder(tmp_path):
 def test_closed_loop_recorder_clears_departed_rasters(tmp_path):
     path = tmp_path / "loop.rrd"
     img = np.zeros((2, 3, 8, 8), np.uint8)
-    with rp.ClosedLoopRecorder(path, tiny_map()) as rec:
+    with ClosedLoopRecorder(path, tiny_map()) as rec:
         rec.log_route(np.array([[0.0, -2.0], [100.0, -2.0]]))
         rec.on_tick(0.1, actors(), tracks(0.1), ego_xy_m=(5.0, -2.0), ego_heading_rad=0.0,
                     planned_speed_mps=3.0, predictions={"fmnet": (["ped/0"], np.zeros((1, 60, 2)))},
