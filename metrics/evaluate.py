@@ -21,10 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from metrics.displacement import (ade_from_errors, complete, de_at_from_errors, displacement,
+                                  fde_from_errors, summary_rows)
 from sim.types import DT_S, HORIZON, ActorType
 
-__all__ = ["EvalError", "cluster_bootstrap_ci", "evaluate", "main", "select_shards",
-           "summarize_errors"]
+__all__ = ["EvalError", "EvalConfig", "evaluate", "main", "select_shards", "summarize_errors",
+           "write_outputs"]
 
 
 class EvalError(ValueError):
@@ -48,8 +50,7 @@ class EvalConfig:
 def select_shards(cfg: EvalConfig) -> list[Path]:
     """Shard folders of the requested split. With --split-from RUN_DIR the training run's own
     split (run.json) is used, so no sample it trained on is scored."""
-    from sim.dataset import split_shards
-    from sim.dataset import ShardError, list_shards
+    from sim.dataset import ShardError, list_shards, split_shards
 
     try:
         shards = list_shards(cfg.data_dir)
@@ -93,8 +94,9 @@ def _bind(predictors: dict, shard, frame: int) -> dict:
 
 def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dict:
     """Run every predictor on the split's samples. Returns columns of per-sample results:
-    {"shard", "scenario", "frame", "actor_id", "actor_type", "predictor", "err" (M, 60), "valid"
-    (M, 60), "latency_s" (per frame call)}."""
+    {"shard", "scenario", "frame", "actor_id", "actor_type", "predictor", "err" (M, 60) float64
+    metres from `metrics.displacement.displacement` (0.0 where not valid), "valid" (M, 60) bool,
+    "latency_s" (per frame call)}."""
     from tqdm import tqdm
 
     from sim.dataset import Shard
@@ -121,9 +123,9 @@ def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dic
                 t0 = time.perf_counter()
                 pred = np.asarray(p.predict(ctx, ids), dtype=np.float64)  # (K, 60, 2)
                 latency[name].append(time.perf_counter() - t0)
-                err = np.linalg.norm(pred - gt, axis=-1)
-                rows["err"].append(np.where(valid, err, np.nan))
-                rows["valid"].append(valid)
+                err, counted = displacement(pred, gt, valid)
+                rows["err"].append(err)
+                rows["valid"].append(counted)
                 k = len(ids)
                 for key, val in (("shard", shard.name), ("scenario", shard.meta["scenario"]),
                                  ("frame", int(frame)), ("predictor", name)):
@@ -139,53 +141,15 @@ def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dic
     return out
 
 
-def cluster_bootstrap_ci(values: np.ndarray, clusters: np.ndarray, *, seed: int = 0,
-                         n: int = 1000, level: float = 0.95) -> tuple[float, float]:
-    """Percentile interval of the mean of `values`, resampling whole clusters (actors): one actor
-    is scored at many frames, so its samples are not independent and a per-sample bootstrap
-    would give intervals that are too narrow."""
-    values = np.asarray(values, dtype=np.float64)
-    if len(values) == 0:
-        return float("nan"), float("nan")
-    _, inv = np.unique(np.asarray(clusters).astype(str), return_inverse=True)
-    sums = np.bincount(inv, weights=values)
-    counts = np.bincount(inv).astype(np.float64)
-    pick = np.random.default_rng(seed).integers(0, len(sums), size=(n, len(sums)))
-    means = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
-    a = (1.0 - level) / 2.0
-    return float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
-
-
 def summarize_errors(res: dict, *, seed: int = 0, group: str | None = None) -> list[dict]:
-    """Rows (actor_type, predictor[, group], n, ade, ade_lo, ade_hi, de1, ..., fde6 ...) with 95 %
-    bootstrap intervals over actors (cluster bootstrap); a sample counts only where all 60
-    ground-truth steps exist."""
-    err, valid = res["err"], res["valid"]
-    full = valid.all(axis=1)
-    actor = np.array([f"{s}/{a}" for s, a in zip(res.get("shard", [""] * len(err)),
-                                                res.get("actor_id", range(len(err))))],
-                     dtype=object)
-    atype = np.array(res["actor_type"], dtype=object)
-    pred = np.array(res["predictor"], dtype=object)
-    grp = np.array(res[group], dtype=object) if group else np.full(len(pred), "", dtype=object)
-    cols = {"ade": lambda e: e.mean(axis=1), "de1": lambda e: e[:, int(round(1.0 / DT_S)) - 1],
-            "de5": lambda e: e[:, int(round(5.0 / DT_S)) - 1], "fde6": lambda e: e[:, HORIZON - 1]}
-    out = []
-    for t in sorted(set(atype), key=lambda s: ActorType.from_label(s)):
-        for g in sorted(set(grp)):
-            for p in dict.fromkeys(pred):
-                m = (atype == t) & (pred == p) & (grp == g) & full
-                if not m.any():
-                    continue
-                row = {"actor_type": t, "predictor": p, "n": int(m.sum())}
-                if group:
-                    row[group] = g
-                for key, fn in cols.items():
-                    v = fn(err[m])
-                    lo, hi = cluster_bootstrap_ci(v, actor[m], seed=seed)
-                    row.update({key: float(v.mean()), f"{key}_lo": float(lo), f"{key}_hi": float(hi)})
-                out.append(row)
-    return out
+    """Table rows of an `evaluate` result (`metrics.displacement.summary_rows`): per actor type
+    [, `group` column value] and predictor, 95 % intervals resampling actors (shard/actor_id);
+    a sample counts only where all 60 ground-truth steps exist."""
+    n = len(res["err"])
+    actor = [f"{s}/{a}" for s, a in zip(res.get("shard", [""] * n), res.get("actor_id", range(n)))]
+    return summary_rows(res["err"], res["valid"], actor_type=res["actor_type"],
+                        predictor=res["predictor"], cluster=actor, seed=seed,
+                        group=(group, res[group]) if group else None)
 
 
 def _markdown(rows: list[dict], title: str, group: str | None = None) -> str:
@@ -209,7 +173,7 @@ def plot_horizon(res: dict, path: Path) -> None:
 
     atype = np.array(res["actor_type"], dtype=object)
     pred = np.array(res["predictor"], dtype=object)
-    full = res["valid"].all(axis=1)
+    full = complete(res["valid"])
     types = sorted(set(atype), key=lambda s: ActorType.from_label(s))
     fig, axes = plt.subplots(1, len(types), figsize=(5.5 * len(types), 4), squeeze=False)
     t = np.arange(1, HORIZON + 1) * DT_S
@@ -247,12 +211,8 @@ def write_outputs(res: dict, out: Path, cfg: EvalConfig, argv: list[str]) -> str
               + ", ".join(f"{k} {v:.2f}" for k, v in lat.items()) + "\n")
     text = "\n".join(md)
     (out / "results.md").write_text(text)
-    err = res["err"].astype(np.float32)
     table = pa.table({k: res[k] for k in ("shard", "scenario", "frame", "actor_id", "actor_type",
-                                          "predictor")}
-                     | {"ade": np.nanmean(err, axis=1), "de_1s": err[:, 9], "de_5s": err[:, 49],
-                        "fde_6s": err[:, 59], "complete": res["valid"].all(axis=1),
-                        "err_per_step": pa.FixedSizeListArray.from_arrays(err.reshape(-1), HORIZON)})
+                                          "predictor")} | _error_columns(res["err"], res["valid"]))
     pq.write_table(table, out / "errors.parquet", compression="zstd")
     plot_horizon(res, out / "error_vs_horizon.png")
     (out / "eval.json").write_text(json.dumps({
@@ -260,6 +220,20 @@ def write_outputs(res: dict, out: Path, cfg: EvalConfig, argv: list[str]) -> str
                                  for k, v in dataclasses.asdict(cfg).items()},
         "shards": res["shards"], "summary": rows, "latency_ms": lat}, indent=2) + "\n")
     return text
+
+
+def _error_columns(err_m: np.ndarray, valid: np.ndarray) -> dict:
+    """errors.parquet's error columns (float32 metres, NaN where the metric's mask is False):
+    ade, de_1s, de_5s, fde_6s, complete, err_per_step (M x 60)."""
+    import pyarrow as pa
+
+    err = err_m.astype(np.float32)
+    cols = {"ade": ade_from_errors(err, valid), "de_1s": de_at_from_errors(err, valid, 1.0),
+            "de_5s": de_at_from_errors(err, valid, 5.0), "fde_6s": fde_from_errors(err, valid)}
+    out = {k: np.where(v, x, np.nan) for k, (x, v) in cols.items()}
+    per_step = np.where(valid, err, np.nan).reshape(-1)
+    return out | {"complete": complete(valid),
+                  "err_per_step": pa.FixedSizeListArray.from_arrays(per_step, HORIZON)}
 
 
 def build_parser() -> argparse.ArgumentParser:
