@@ -1,11 +1,11 @@
-"""Masked displacement metrics against hand-computed cases."""
+"""Masked displacement metrics, the clustered bootstrap and the table rows on hand-computed cases."""
 
 import numpy as np
 import pytest
 
-from metrics.displacement import (ade, bootstrap_ci, de_at, displacement, fde, per_type,
-                                  step_index, summarize)
-from sim.types import ActorType
+from metrics.displacement import (ade, ade_from_errors, cluster_bootstrap_ci, de_at,
+                                  de_at_from_errors, displacement, fde, fde_from_errors,
+                                  step_index, summary_rows, table_metrics)
 
 
 def _case():
@@ -61,29 +61,73 @@ def test_shape_errors():
         ade(np.zeros((2, 3, 2)), np.zeros((2, 3, 2)), np.ones((2, 2), bool))
 
 
-def test_bootstrap_ci_contains_mean_and_is_seeded():
+def test_error_level_metrics_are_the_trajectory_metrics():
+    """ade/fde/de_at of trajectories == the *_from_errors reductions the tables use."""
+    err, v = displacement(*_case())
+    for a, b in ((ade(*_case()), ade_from_errors(err, v)), (fde(*_case()), fde_from_errors(err, v)),
+                 (de_at(*_case(), 0.2, dt_s=0.1), de_at_from_errors(err, v, 0.2, dt_s=0.1))):
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+    nan_masked = np.where(v, err, np.nan)  # a NaN under the mask never leaks into a value
+    np.testing.assert_array_equal(ade_from_errors(nan_masked, v)[0], [5.0, 0.0])
+    assert ade_from_errors(err.astype(np.float32), v)[0].dtype == np.float32
+    with pytest.raises(ValueError):
+        ade_from_errors(err, v[:, :2])
+
+
+def _errors(step_errors, horizon=60):
+    """(K, 60) errors: row k is 1 m at every step except step_errors[k] = {step: value}."""
+    err = np.ones((len(step_errors), horizon))
+    for k, steps in enumerate(step_errors):
+        for i, x in steps.items():
+            err[k, i] = x
+    return err
+
+
+def test_table_metrics_columns_and_step_indices():
+    err = _errors([{9: 3.0, 49: 5.0, 59: 61.0}])
+    valid = np.ones_like(err, bool)
+    cols = table_metrics(err, valid)
+    assert list(cols) == ["ade", "de1", "de5", "fde6"]
+    assert cols["ade"][0][0] == pytest.approx((57 + 3 + 5 + 61) / 60)
+    assert (cols["de1"][0][0], cols["de5"][0][0], cols["fde6"][0][0]) == (3.0, 5.0, 61.0)
+    valid[0, 30] = False  # incomplete: sequence metrics drop it, per-step ones keep it at 1 s / 5 s
+    cols = table_metrics(err, valid)
+    assert [bool(cols[k][1][0]) for k in cols] == [False, True, True, False]
+
+
+def test_cluster_bootstrap_resamples_actors_not_samples():
+    """Two actors seen 50 times each: resampling actors drives the interval; one label per
+    sample is the plain bootstrap, much narrower."""
+    values = np.array([1.0] * 50 + [3.0] * 50)
+    lo, hi = cluster_bootstrap_ci(values, np.array(["a"] * 50 + ["b"] * 50), seed=0)
+    plo, phi = cluster_bootstrap_ci(values, np.arange(100), seed=0)
+    assert lo == pytest.approx(1.0) and hi == pytest.approx(3.0)
+    assert plo < 2.0 < phi and hi - lo > 3 * (phi - plo)
     x = np.random.default_rng(0).normal(2.0, 1.0, size=400)
-    lo, hi = bootstrap_ci(x, seed=3, n=500)
-    assert lo < x.mean() < hi
-    assert 0.1 < hi - lo < 0.3  # ~ 2 * 1.96 / sqrt(400) = 0.196
-    assert bootstrap_ci(x, seed=3, n=500) == (lo, hi)
-    assert bootstrap_ci([4.0, 4.0], seed=0, n=10) == (4.0, 4.0)
-    with pytest.raises(ValueError):
-        bootstrap_ci([], seed=0)
-    with pytest.raises(ValueError):
-        bootstrap_ci([1.0], seed=0, level=1.0)
+    ci = cluster_bootstrap_ci(x, np.arange(400), seed=3)
+    assert ci[0] < x.mean() < ci[1] and 0.1 < ci[1] - ci[0] < 0.3  # ~ 2 * 1.96 / sqrt(400)
+    assert cluster_bootstrap_ci(x, np.arange(400), seed=3) == ci  # seeded
+    assert cluster_bootstrap_ci(x, np.arange(400), seed=4) != ci
+    assert all(np.isnan(cluster_bootstrap_ci([], [], seed=0)))
 
 
-def test_summaries_per_type():
-    values = np.array([1.0, 3.0, 10.0, 100.0])
-    valid = np.array([True, True, True, False])
-    types = np.array([ActorType.PEDESTRIAN, ActorType.PEDESTRIAN, ActorType.BICYCLE,
-                      ActorType.VEHICLE], np.int8)
-    out = per_type(values, valid, types, seed=0, n=200)
-    assert out["all"].mean == pytest.approx(14.0 / 3) and out["all"].count == 3
-    assert out["pedestrian"].mean == pytest.approx(2.0) and out["pedestrian"].count == 2
-    assert 1.0 <= out["pedestrian"].ci_low <= out["pedestrian"].ci_high <= 3.0
-    assert out["bicycle"].mean == 10.0
-    assert out["vehicle"].count == 0 and np.isnan(out["vehicle"].mean)
-    assert "ego" not in out
-    assert summarize(values, np.zeros(4, bool), seed=0).count == 0
+def test_summary_rows_order_counts_and_groups():
+    err = _errors([{}, {}, {59: 3.0}, {}, {}])
+    err[3] = 7.0
+    valid = np.ones_like(err, bool)
+    valid[4, 59] = False  # incomplete: not counted anywhere in the table
+    kw = dict(actor_type=["bicycle", "pedestrian", "pedestrian", "pedestrian", "pedestrian"],
+              predictor=["b", "b", "a", "b", "b"], cluster=["x", "y", "y", "z", "z"])
+    rows = summary_rows(err, valid, seed=0, **kw)
+    assert [(r["actor_type"], r["predictor"], r["n"]) for r in rows] == [
+        ("pedestrian", "b", 2), ("pedestrian", "a", 1), ("bicycle", "b", 1)]
+    ped_b = rows[0]
+    assert ped_b["ade"] == pytest.approx(4.0) and ped_b["de1"] == pytest.approx(4.0)
+    assert ped_b["ade_lo"] == pytest.approx(1.0) and ped_b["ade_hi"] == pytest.approx(7.0)
+    assert rows[1]["fde6"] == 3.0 and rows[1]["ade"] == pytest.approx(62 / 60)
+    grouped = summary_rows(err, valid, seed=0, group=("scenario", ["s", "t", "s", "t", "t"]), **kw)
+    assert [(r["actor_type"], r["scenario"], r["predictor"], r["n"]) for r in grouped] == [
+        ("pedestrian", "s", "a", 1), ("pedestrian", "t", "b", 2), ("bicycle", "s", "b", 1)]
+    with pytest.raises(ValueError, match="cluster"):
+        summary_rows(err, valid, seed=0, **{**kw, "cluster": ["x"]})

@@ -1,4 +1,5 @@
-"""metrics.evaluate end to end on a tiny generated dataset, and its summary on known errors."""
+"""metrics.evaluate end to end on a tiny generated dataset, and its tables and errors.parquet on
+known errors."""
 
 import json
 import subprocess
@@ -8,7 +9,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from metrics.evaluate import summarize_errors
+from metrics.evaluate import EvalConfig, summarize_errors, write_outputs
 
 
 def _res(errors_by_pred: dict, valid=None):
@@ -36,6 +37,37 @@ def test_incomplete_ground_truth_is_not_counted():
     res["valid"][1, 30:] = False
     (row,) = summarize_errors(res)
     assert row["n"] == 1 and row["ade"] == pytest.approx(1.0)
+
+
+def test_bootstrap_clusters_are_actors_of_a_shard():
+    """Two actors seen 5 times each: the interval resamples the two actors, so it spans both
+    actors' errors; the same id in another shard is another actor."""
+    res = _res({"a": [1.0] * 5 + [3.0] * 5})
+    res["shard"], res["actor_id"] = ["s1"] * 5 + ["s2"] * 5, ["p0"] * 10
+    (row,) = summarize_errors(res, seed=0)
+    assert (row["ade_lo"], row["ade_hi"]) == pytest.approx((1.0, 3.0))
+    res["shard"] = ["s1"] * 10  # one actor: no spread at all
+    (row,) = summarize_errors(res, seed=0)
+    assert row["ade_lo"] == row["ade_hi"] == pytest.approx(2.0)
+
+
+def test_outputs_parquet_columns_are_the_table_metrics(tmp_path):
+    res = _res({"a": [1.0, 2.0, 4.0]})
+    res["err"][0, 9], res["err"][1, 49], res["err"][1, 59] = 5.0, 6.0, 8.0
+    res["valid"][2, 40:] = False
+    res["err"][2, 40:] = 0.0
+    n = len(res["predictor"])
+    res |= {"shard": ["s"] * n, "frame": [10] * n, "actor_id": ["p0", "p1", "p2"],
+            "latency_s": {"a": [0.001]}, "shards": ["s"]}
+    write_outputs(res, tmp_path, EvalConfig(tmp_path), ["--x"])
+    t = pq.read_table(tmp_path / "errors.parquet").to_pydict()
+    np.testing.assert_allclose(t["ade"][:2], [(59 + 5) / 60, (58 * 2 + 6 + 8) / 60], rtol=1e-6)
+    assert (t["de_1s"][0], t["de_5s"][1], t["fde_6s"][1]) == (5.0, 6.0, 8.0)
+    assert t["complete"] == [True, True, False] and np.isnan(t["ade"][2])
+    assert np.isnan(t["fde_6s"][2]) and t["de_1s"][2] == 4.0 and np.isnan(t["err_per_step"][2][40])
+    md = (tmp_path / "results.md").read_text()
+    assert "| pedestrian | a | 2 | 1.617 [" in md  # (64 + 130) / 60 / 2: the incomplete one is out
+    assert json.loads((tmp_path / "eval.json").read_text())["summary"][0]["n"] == 2
 
 
 @pytest.mark.sumo
@@ -67,16 +99,3 @@ def test_cli_bad_predictor(tiny_dataset, tmp_path):
     assert r.returncode == 2 and "nope" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "e").exists()
-
-
-def test_cluster_bootstrap_is_wider_than_per_sample():
-    """Two actors seen 50 times each: resampling actors, not samples, drives the interval."""
-    from metrics.displacement import bootstrap_ci
-    from metrics.evaluate import cluster_bootstrap_ci
-
-    values = np.array([1.0] * 50 + [3.0] * 50)
-    actors = np.array(["a"] * 50 + ["b"] * 50)
-    lo, hi = cluster_bootstrap_ci(values, actors, seed=0)
-    plo, phi = bootstrap_ci(values, seed=0)
-    assert lo == pytest.approx(1.0) and hi == pytest.approx(3.0)
-    assert hi - lo > 3 * (phi - plo)
