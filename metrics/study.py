@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["PRESETS", "StudyConfig", "RunSpec", "study_runs", "main"]
+__all__ = ["PRESETS", "StudyConfig", "StudyRun", "study_runs", "train_config", "main"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,7 +81,7 @@ PRESETS = {
 
 
 @dataclasses.dataclass(frozen=True)
-class RunSpec:
+class StudyRun:
     """One training run of the study."""
 
     name: str
@@ -102,17 +102,17 @@ ARCHS = (("AlexNet", "alexnet", "concat"), ("ResNet18", "resnet18", "concat"),
          ("FMNet concat", "fmnet", "concat"), ("FMNet spatial", "fmnet", "spatial"))
 
 
-def study_runs(cfg: StudyConfig) -> list[RunSpec]:
+def study_runs(cfg: StudyConfig) -> list[StudyRun]:
     """Every training run, vehicle runs first (the fine-tuning rows depend on them)."""
-    runs = [RunSpec(f"vehicle_{arch}_{fusion}", "vehicle", arch=arch, fusion=fusion)
+    runs = [StudyRun(f"vehicle_{arch}_{fusion}", "vehicle", arch=arch, fusion=fusion)
             for _, arch, fusion in ARCHS]
     if cfg.highway_env:
-        runs.append(RunSpec("vehicle_highway_fmnet_spatial", "vehicle", source="highway"))
+        runs.append(StudyRun("vehicle_highway_fmnet_spatial", "vehicle", source="highway"))
     for atype in ("bicycle", "pedestrian"):
-        runs += [RunSpec(f"{atype}_{preset}", atype, raster=preset) for _, preset in ABLATIONS]
-        runs.append(RunSpec(f"{atype}_finetuned", atype, init="vehicle_fmnet_spatial"))
+        runs += [StudyRun(f"{atype}_{preset}", atype, raster=preset) for _, preset in ABLATIONS]
+        runs.append(StudyRun(f"{atype}_finetuned", atype, init="vehicle_fmnet_spatial"))
         if cfg.highway_env:
-            runs.append(RunSpec(f"{atype}_finetuned_highway", atype,
+            runs.append(StudyRun(f"{atype}_finetuned_highway", atype,
                                 init="vehicle_highway_fmnet_spatial"))
     return runs
 
@@ -151,35 +151,43 @@ def ensure_data(cfg: StudyConfig, data: Path, log: Path) -> None:
               "--no-progress"], log)
 
 
-def train_run(cfg: StudyConfig, spec: RunSpec, data: Path, runs: Path, log: Path) -> Path:
-    """Train one run unless done; resume an interrupted one. Returns the run folder."""
-    out = runs / spec.name
+def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path):
+    """The `predictor.train.TrainConfig` of one study run (the study's scale, the run's model)."""
+    from predictor.train import TrainConfig
+
+    return TrainConfig(
+        data_dir=str(data.parent / "data_highway" if spec.source == "highway" else data),
+        out_dir=str(runs / spec.name), actor_type=spec.actor_type, arch=spec.arch,
+        fusion=spec.fusion, raster=spec.raster, raster_size=cfg.raster_size or None,
+        init=str(runs / spec.init / "best.pt") if spec.init else None,
+        iterations=cfg.vehicle_iterations if spec.actor_type == "vehicle" else cfg.iterations,
+        batch=cfg.batch, lr=cfg.lr, lr_decay_every=cfg.lr_decay_every, val_seeds=cfg.val_seeds,
+        test_seeds=cfg.test_seeds, test_scenarios=cfg.heldout_scenarios, stride=cfg.stride,
+        val_every=cfg.val_every, val_max_samples=cfg.val_max_samples, workers=cfg.workers,
+        seed=cfg.seed, max_samples=cfg.max_samples or None)
+
+
+def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path) -> Path:
+    """Train one run unless done; resume an interrupted one. Returns the run folder.
+
+    The run's TrainConfig goes whole to a `predictor.train --config` child process (its JSON
+    beside the run, train_config.json): a fresh process per run, one OpenMP thread (`_run`), its
+    output in the study log."""
+    tcfg = train_config(cfg, spec, data, runs)
+    out = Path(tcfg.out_dir)
     if (out / "done.json").is_file():
         return out
-    iters = cfg.vehicle_iterations if spec.actor_type == "vehicle" else cfg.iterations
-    if spec.source == "highway":
-        data = data.parent / "data_highway"
-    cmd = [sys.executable, "-m", "predictor.train", "--data", str(data), "--out", str(out),
-           "--actor-type", spec.actor_type, "--arch", spec.arch, "--fusion", spec.fusion,
-           "--raster", spec.raster, "--iterations", str(iters), "--batch", str(cfg.batch),
-           "--lr", str(cfg.lr), "--lr-decay-every", str(cfg.lr_decay_every),
-           "--val-seeds", ",".join(map(str, cfg.val_seeds)),
-           "--test-seeds", ",".join(map(str, cfg.test_seeds)),
-           "--test-scenarios", *cfg.heldout_scenarios, "--stride", str(cfg.stride),
-           "--val-every", str(cfg.val_every), "--val-max-samples", str(cfg.val_max_samples),
-           "--workers", str(cfg.workers), "--seed", str(cfg.seed), "--no-progress"]
-    if cfg.raster_size:
-        cmd += ["--raster-size", str(cfg.raster_size)]
-    if cfg.max_samples:
-        cmd += ["--max-samples", str(cfg.max_samples)]
-    if spec.init:
-        cmd += ["--init", str(runs / spec.init / "best.pt")]
+    out.mkdir(parents=True, exist_ok=True)
+    config_json = out / "train_config.json"
+    config_json.write_text(json.dumps(tcfg.as_json(), indent=2) + "\n")
+    cmd = [sys.executable, "-m", "predictor.train", "--config", str(config_json), "--no-progress"]
     if (out / "last.pt").is_file():
         cmd.append("--resume")
     start = time.perf_counter()
     _run(cmd, log)
     (out / "done.json").write_text(json.dumps({"wall_s": time.perf_counter() - start,
-                                               "command": cmd[1:]}, indent=2) + "\n")
+                                               "command": cmd[1:], "config": tcfg.as_json()},
+                                              indent=2) + "\n")
     return out
 
 

@@ -18,9 +18,9 @@ import dataclasses
 import json
 import math
 import os
-import subprocess
 import sys
 import time
+import typing
 from pathlib import Path
 
 import torch
@@ -28,46 +28,64 @@ from torch.utils.data import DataLoader
 
 from predictor.data import (STATE_DIM, RasterSampleDataset, ResumableBatchSampler,
                             batch_to_device, constant_velocity_actor)
-from predictor.models.checkpoint import CheckpointError
+from predictor.models.checkpoint import CheckpointError, git_revision
 from predictor.models.losses import ade_loss
+from sim.cli import SeedListError, parse_seeds
 from sim.dataset import ShardError, Splits, split_shards
 from sim.types import HORIZON, ActorType
 
-__all__ = ["TrainConfig", "TrainError", "Dist", "train", "evaluate", "main"]
+__all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_args", "load_config",
+           "train", "evaluate", "main"]
 
 
 class TrainError(ValueError):
     """Bad training input (config, data, checkpoint); the CLI prints it as one line."""
 
 
+def _cli(help: str, **argparse_kw) -> dict:
+    """Field metadata: the help text (and any argparse keywords, e.g. flag=, choices=) of the
+    field's `predictor.train` option; `build_parser` derives the option from the field."""
+    return {"help": help, "argparse": argparse_kw}
+
+
+_field = dataclasses.field
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Everything a run depends on; stored in run.json. Defaults = the paper's training setup."""
+    """Everything a run depends on; stored in run.json. Defaults = the paper's training setup.
+    Each field is one `python -m predictor.train` option (its metadata holds the help)."""
 
-    data_dir: str
-    out_dir: str
-    actor_type: str = "pedestrian"
-    arch: str = "fmnet"
-    fusion: str = "spatial"
-    raster: str = "paper"              # predictor.raster preset name
-    raster_size: int | None = None     # None: the preset's size (300 px)
-    init: str | None = None            # checkpoint whose weights start the run (same arch)
-    iterations: int = 100_000
-    batch: int = 64                    # per process
-    lr: float = 1e-4
-    lr_decay: float = 0.9
-    lr_decay_every: int = 20_000
-    val_seeds: tuple[int, ...] = ()
-    test_seeds: tuple[int, ...] = ()
-    test_scenarios: tuple[str, ...] = ()
-    workers: int = 2
-    amp: bool = False
-    seed: int = 0
-    max_samples: int | None = None     # seeded subset of the training samples
-    val_max_samples: int = 2048        # seeded subset of the val samples (fixed for the run)
-    val_every: int = 1000
-    log_every: int = 50
-    stride: int = 1                    # frame stride of the sample index
+    data_dir: str = _field(metadata=_cli("dataset folder of shards (sim.generate --out)",
+                                         flag="--data"))
+    out_dir: str = _field(metadata=_cli("run directory to create (or resume)", flag="--out"))
+    actor_type: str = _field(default="pedestrian", metadata=_cli(
+        "actor type to predict", choices=["pedestrian", "bicycle", "vehicle"]))
+    arch: str = _field(default="fmnet", metadata=_cli("model name (predictor.models.list_models())"))
+    fusion: str = _field(default="spatial", metadata=_cli("state fusion",
+                                                          choices=["spatial", "concat"]))
+    raster: str = _field(default="paper", metadata=_cli("raster preset (predictor.raster)"))
+    raster_size: int | None = _field(default=None, metadata=_cli(
+        "raster side in px (60 m view kept); None: the preset's size (300 px)"))
+    init: str | None = _field(default=None, metadata=_cli(
+        "checkpoint to fine-tune from (same --arch)"))
+    iterations: int = _field(default=100_000, metadata=_cli("training iterations (batches)"))
+    batch: int = _field(default=64, metadata=_cli("batch size per process"))
+    lr: float = _field(default=1e-4, metadata=_cli("Adam learning rate"))
+    lr_decay: float = _field(default=0.9, metadata=_cli("StepLR factor"))
+    lr_decay_every: int = _field(default=20_000, metadata=_cli("iterations between lr decays"))
+    val_seeds: tuple[int, ...] = _field(default=(), metadata=_cli("e.g. '8 9' or 8,9 or 8..9"))
+    test_seeds: tuple[int, ...] = _field(default=(), metadata=_cli("seeds held out for test"))
+    test_scenarios: tuple[str, ...] = _field(default=(), metadata=_cli("scenarios held out whole"))
+    workers: int = _field(default=2, metadata=_cli("DataLoader workers per process"))
+    amp: bool = _field(default=False, metadata=_cli("mixed precision (cuda only)"))
+    seed: int = _field(default=0, metadata=_cli("seed of the weights and the sample order"))
+    max_samples: int | None = _field(default=None, metadata=_cli("seeded subset of train samples"))
+    val_max_samples: int = _field(default=2048, metadata=_cli(
+        "seeded subset of the val samples (fixed for the run)"))
+    val_every: int = _field(default=1000, metadata=_cli("iterations between val+ckpt"))
+    log_every: int = _field(default=50, metadata=_cli("iterations between metrics.jsonl rows"))
+    stride: int = _field(default=1, metadata=_cli("frame stride of the sample index"))
 
     def __post_init__(self):
         try:
@@ -87,6 +105,21 @@ class TrainConfig:
 
     def as_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, doc: dict) -> "TrainConfig":
+        """The config `as_json` wrote (lists back to tuples). Raises TrainError for a key that is
+        not a field, a missing data_dir / out_dir, or a value __post_init__ refuses."""
+        if not isinstance(doc, dict):
+            raise TrainError(f"a TrainConfig JSON must be an object, got {type(doc).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(doc) - names)
+        if unknown:
+            raise TrainError(f"unknown TrainConfig field(s) {unknown} (valid: {sorted(names)})")
+        try:
+            return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()})
+        except TypeError as e:
+            raise TrainError(f"TrainConfig: {e}") from None
 
 
 # Fields that must agree between a run and its --resume (iterations may grow, workers may change).
@@ -187,16 +220,6 @@ def evaluate(model: torch.nn.Module, loader, device, *, amp: bool = False) -> di
     return {"val_ade": float(acc[0]) / n, "val_fde": float(acc[3]) / nf,
             "cv_ade": float(acc[1]) / n, "cv_fde": float(acc[4]) / nf,
             "val_samples": len(loader.dataset)}
-
-
-def git_revision() -> str | None:
-    """`git describe --always --dirty` of the source tree, None outside a git checkout."""
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent,
-                             capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
 def plot_loss_curve(metrics_path: Path, png_path: Path) -> None:
@@ -492,61 +515,93 @@ def _validate_and_save(cfg: TrainConfig, dist: Dist, out: Path, run: _Run, val_d
 
 # ----------------------------------------------------------------------------- CLI
 
-def _seeds(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(s) for s in text.replace(",", " ").split())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seeds must be integers, got {text!r}") from None
+_RUN_OPTIONS = ("resume", "device", "no_progress", "config")  # options of the run, not the config
 
 
-def build_parser() -> argparse.ArgumentParser:
-    d = TrainConfig("", "")
+def _seeds(flag: str):
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            return tuple(parse_seeds([text], flag=flag))
+        except SeedListError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return parse
+
+
+def _field_option(p: argparse.ArgumentParser, f: dataclasses.Field, typ, base) -> None:
+    """Add the option of TrainConfig field `f` (annotation `typ`); `base` gives the default
+    (None: the field's default, and a field without one is a required option)."""
+    kw = dict(f.metadata["argparse"])
+    flag = kw.pop("flag", "--" + f.name.replace("_", "-"))
+    if typ is not bool and "choices" not in kw:
+        kw.setdefault("metavar", flag[2:].upper().replace("-", "_"))
+    default = getattr(base, f.name) if base is not None else f.default
+    if default is dataclasses.MISSING:
+        kw["required"] = True
+    else:
+        kw["default"] = default
+    args = typing.get_args(typ)
+    if typ is bool:
+        kw["action"] = "store_true"
+    elif typing.get_origin(typ) is tuple and args[0] is int:
+        kw["type"] = _seeds(flag)
+    elif typing.get_origin(typ) is tuple:
+        kw.update(nargs="*", type=args[0])
+    else:
+        kw["type"] = next((a for a in args if a is not type(None)), typ)
+    p.add_argument(flag, dest=f.name, help=f.metadata["help"], **kw)
+
+
+def build_parser(base: TrainConfig | None = None) -> argparse.ArgumentParser:
+    """The CLI: one option per TrainConfig field (defaults from `base`, e.g. a --config file,
+    else the field defaults), then the options of the run itself."""
     p = argparse.ArgumentParser(prog="python -m predictor.train", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--data", required=True, help="dataset folder of shards (sim.generate --out)")
-    p.add_argument("--out", required=True, help="run directory to create (or resume)")
-    p.add_argument("--actor-type", default=d.actor_type, choices=["pedestrian", "bicycle", "vehicle"])
-    p.add_argument("--arch", default=d.arch, help="model name (predictor.models.list_models())")
-    p.add_argument("--fusion", default=d.fusion, choices=["spatial", "concat"])
-    p.add_argument("--raster", default=d.raster, help="raster preset (predictor.raster)")
-    p.add_argument("--raster-size", type=int, default=None, help="raster side in px (60 m view kept)")
-    p.add_argument("--init", default=None, help="checkpoint to fine-tune from (same --arch)")
+    hints = typing.get_type_hints(TrainConfig)
+    for f in dataclasses.fields(TrainConfig):
+        _field_option(p, f, hints[f.name], base)
+    p.add_argument("--config", type=Path, default=None,
+                   help="TrainConfig JSON (run.json's 'config'); options given as well override it")
     p.add_argument("--resume", action="store_true", help="continue exactly from OUT/last.pt")
-    p.add_argument("--iterations", type=int, default=d.iterations)
-    p.add_argument("--batch", type=int, default=d.batch, help="batch size per process")
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--lr-decay", type=float, default=d.lr_decay)
-    p.add_argument("--lr-decay-every", type=int, default=d.lr_decay_every, help="iterations")
-    p.add_argument("--val-seeds", type=_seeds, default=(), help="e.g. '8 9' or 8,9")
-    p.add_argument("--test-seeds", type=_seeds, default=())
-    p.add_argument("--test-scenarios", nargs="*", default=[], help="scenarios held out whole")
-    p.add_argument("--val-every", type=int, default=d.val_every, help="iterations between val+ckpt")
-    p.add_argument("--val-max-samples", type=int, default=d.val_max_samples)
-    p.add_argument("--log-every", type=int, default=d.log_every)
-    p.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers per process")
-    p.add_argument("--amp", action="store_true", help="mixed precision (cuda only)")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--max-samples", type=int, default=None, help="seeded subset of train samples")
-    p.add_argument("--stride", type=int, default=d.stride, help="frame stride of the sample index")
     p.add_argument("--device", default=None, choices=["cpu", "cuda"], help="default: cuda if available")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return p
 
 
 def config_from_args(a: argparse.Namespace) -> TrainConfig:
-    return TrainConfig(
-        data_dir=a.data, out_dir=a.out, actor_type=a.actor_type, arch=a.arch, fusion=a.fusion,
-        raster=a.raster, raster_size=a.raster_size, init=a.init, iterations=a.iterations,
-        batch=a.batch, lr=a.lr, lr_decay=a.lr_decay, lr_decay_every=a.lr_decay_every,
-        val_seeds=a.val_seeds, test_seeds=a.test_seeds, test_scenarios=tuple(a.test_scenarios),
-        workers=a.workers, amp=a.amp, seed=a.seed, max_samples=a.max_samples,
-        val_max_samples=a.val_max_samples, val_every=a.val_every, log_every=a.log_every,
-        stride=a.stride)
+    """The TrainConfig of parsed options (every field is one option)."""
+    return TrainConfig(**{f.name: tuple(v) if isinstance(v := getattr(a, f.name), list) else v
+                          for f in dataclasses.fields(TrainConfig)})
+
+
+def load_config(path: Path) -> TrainConfig:
+    """TrainConfig from a JSON file (`as_json`); raises TrainError naming the file."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise TrainError(f"--config {path}: {e}") from None
+    try:
+        return TrainConfig.from_json(doc)
+    except TrainError as e:
+        raise TrainError(f"--config {path}: {e}") from None
+
+
+def _parse(argv) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
+    """Parse argv; with --config FILE the file's config gives the defaults of every option."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", type=Path, default=None)
+    known, _ = pre.parse_known_args(argv)
+    base = None
+    if known.config is not None:
+        try:
+            base = load_config(known.config)
+        except TrainError as e:
+            build_parser().exit(2, f"predictor.train: error: {e}\n")
+    parser = build_parser(base)
+    return parser, parser.parse_args(argv)
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    a = parser.parse_args(argv)
+    parser, a = _parse(argv)
     try:
         cfg = config_from_args(a)
         result = train(cfg, resume=a.resume, device=a.device, progress=not a.no_progress)

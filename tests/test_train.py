@@ -15,7 +15,9 @@ from predictor.data import RasterSampleDataset
 from sim.geometry import to_world_frame
 from predictor.fmnet_predictor import FMNetPredictor
 from predictor.registry import make_predictor
-from predictor.train import TrainConfig, TrainError, main, raster_config_for, train
+from predictor.models.checkpoint import load_checkpoint
+from predictor.train import (TrainConfig, TrainError, build_parser, config_from_args, main,
+                             raster_config_for, train)
 from sim.dataset import Shard
 from sim.types import HORIZON, ActorType
 from tests.test_data import TINY, write_toy_shard
@@ -67,6 +69,7 @@ def test_end_to_end_run_and_predictor(data_dir, tmp_path, capsys):
     assert [r["seed"] for r in run["splits"]["train"]] == [0]
     assert [r["seed"] for r in run["splits"]["val"]] == [1]
     assert [r["seed"] for r in run["splits"]["test"]] == [2]
+    assert run["git_revision"] == load_checkpoint(out / "best.pt").git_rev  # one provenance
     rows = _rows(out)
     assert [r["iteration"] for r in rows] == [1, 2, 3, 4, 5, 6]
     val = [r for r in rows if "val_ade" in r]
@@ -106,6 +109,40 @@ def test_same_seed_same_curve_and_resume_is_exact(data_dir, tmp_path):
     assert [r["loss"] for r in _rows(tmp_path / "c")] == [r["loss"] for r in _rows(tmp_path / "a")]
     with pytest.raises(TrainError, match="--resume: seed"):
         train(_cfg(data_dir, tmp_path / "c", iterations=9, seed=5), resume=True, progress=False)
+    # The study's way: the whole config as JSON to the CLI gives the same run.
+    cfg = _cfg(data_dir, tmp_path / "d", iterations=8, val_every=4)
+    (tmp_path / "d.json").write_text(json.dumps(cfg.as_json()))
+    assert main(["--config", str(tmp_path / "d.json"), "--no-progress"]) == 0
+    assert [r["loss"] for r in _rows(tmp_path / "d")] == [r["loss"] for r in _rows(tmp_path / "a")]
+
+
+def test_options_are_the_config_fields(tmp_path, capsys):
+    """One option per TrainConfig field with the field's default; --config FILE gives the whole
+    config (as the study passes it), options given as well override it."""
+    import dataclasses
+
+    a = build_parser().parse_args(["--data", "d", "--out", "o"])
+    assert config_from_args(a) == TrainConfig("d", "o")
+    cfg = TrainConfig("d", "o", actor_type="bicycle", raster_size=48, val_seeds=(3, 4),
+                      test_scenarios=("campus",), amp=True, max_samples=7, lr=3e-4)
+    path = tmp_path / "cfg.json"
+    path.write_text(json.dumps(cfg.as_json()))
+    assert config_from_args(build_parser().parse_args(
+        ["--val-seeds", "3,4", "--test-scenarios", "campus", "--actor-type", "bicycle", "--amp",
+         "--raster-size", "48", "--max-samples", "7", "--lr", "3e-4", "--data", "d", "--out", "o"])) == cfg
+    from predictor.train import _parse
+
+    assert config_from_args(_parse(["--config", str(path)])[1]) == cfg
+    assert config_from_args(_parse(["--config", str(path), "--iterations", "3"])[1]) == \
+        dataclasses.replace(cfg, iterations=3)
+    path.write_text(json.dumps({**cfg.as_json(), "bogus": 1}))
+    with pytest.raises(SystemExit) as e:
+        main(["--config", str(path)])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and "bogus" in err and len(err.splitlines()) == 1
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--data", "d", "--out", "o", "--val-seeds", "x"])
+    assert "--val-seeds" in capsys.readouterr().err
 
 
 def test_init_other_arch_refused_and_bad_input_is_one_line(data_dir, tmp_path, capsys):

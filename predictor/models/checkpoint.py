@@ -6,7 +6,7 @@ File layout (a dict saved with torch.save):
     config: model.config() (arch, fusion, in_channels, state_dim, horizon, input_size)
     state_dict: model.state_dict()
     optimizer: optimizer.state_dict() or None
-    git_rev: `git rev-parse HEAD` of the working tree at save time ('' if unavailable)
+    git_rev: `git_revision()` of the source tree at save time ('' if unavailable)
     extra: caller's dict of plain values (ints, floats, strings, lists, dicts, tensors)
 """
 
@@ -47,12 +47,13 @@ class LoadedCheckpoint:
 
 
 def git_revision(cwd: str | os.PathLike | None = None) -> str:
-    """`git rev-parse HEAD` in `cwd` (default: this package's directory); '' if git or a repo is missing."""
+    """The commit of the source tree: its full hash, with "-dirty" appended when tracked files
+    have uncommitted changes; '' if git or a repository is missing. `cwd` defaults to this
+    package's directory. The one provenance string of checkpoints and run.json files."""
     cwd = Path(__file__).resolve().parent if cwd is None else Path(cwd)
     try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10, check=False
-        )
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=40", "--exclude", "*"],
+                             cwd=cwd, capture_output=True, text=True, timeout=10, check=False)
     except (OSError, subprocess.SubprocessError):
         return ""
     return out.stdout.strip() if out.returncode == 0 else ""
