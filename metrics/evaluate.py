@@ -4,10 +4,12 @@ For each shard of the split, each frame on the stride grid, every sample (1 s tr
 6 s ground truth) of the requested actor types is predicted by every predictor from the same
 PredictionContext. Per actor type and predictor: ADE over 6 s, displacement at 1 s and 5 s (the
 paper's columns), FDE at 6 s, each with a 95 % bootstrap interval. Samples count only where their
-6 s ground truth exists (the sample index guarantees it; the mask is still checked).
+6 s ground truth exists (the sample index guarantees it; the mask is still checked). Every number
+comes from `metrics.displacement` (errors, table columns, the actor-clustered bootstrap).
 
 Outputs in --out: results.md (tables), errors.parquet (one row per sample and predictor with the
-per-step errors), error_vs_horizon.png, eval.json (command, data, splits, sample counts).
+per-step errors; ade / de_1s / de_5s / fde_6s are NaN where the metric's mask does not count the
+sample), error_vs_horizon.png, eval.json (command, data, splits, sample counts).
 """
 
 from __future__ import annotations

@@ -9,6 +9,10 @@ horizon. A run directory holds run.json (config, splits, git revision), metrics.
 last.pt and best.pt (lowest val ADE). `--resume` continues from last.pt exactly: model, optimizer,
 scheduler, grad scaler, iteration, torch RNG and the position in the seeded sample order. DDP runs
 under torchrun (env RANK / WORLD_SIZE; nccl on cuda, gloo on cpu); only rank 0 writes.
+
+Every `TrainConfig` field is one option (derived from the dataclass; help in field metadata);
+`--config FILE` reads a whole TrainConfig JSON (`TrainConfig.as_json`, as `metrics.study` passes
+each run), and options given as well override it.
 """
 
 from __future__ import annotations
