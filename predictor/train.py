@@ -519,10 +519,9 @@ def _validate_and_save(cfg: TrainConfig, dist: Dist, out: Path, run: _Run, val_d
 
 # ----------------------------------------------------------------------------- CLI
 
-_RUN_OPTIONS = ("resume", "device", "no_progress", "config")  # options of the run, not the config
-
 
 def _seeds(flag: str):
+    """argparse type: one seed list (sim.cli.parse_seeds: "8 9", 8,9, 8..9) as a tuple."""
     def parse(text: str) -> tuple[int, ...]:
         try:
             return tuple(parse_seeds([text], flag=flag))
