@@ -196,7 +196,7 @@ def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Pa
     if (out / "model.pt").is_file():
         return out
     _run([sys.executable, "-m", "predictor.baselines.social_lstm", "--data", str(data),
-          "--split-seeds", *map(str, cfg.train_seeds),
+          "--train-seeds", *map(str, cfg.train_seeds),
           # no --val-seeds: the baseline keeps its last epoch, and scoring every validation
           # window each epoch costs more than the training on a CPU
           *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),

@@ -83,7 +83,7 @@ class Centerlines:
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
         """All consecutive-vertex segments: (S, 2, 2) endpoints and (S,) heading_rad."""
-        starts, ends = [], []
+        starts = []
         for i in range(self.num):
             a, b = self.offsets[i], self.offsets[i + 1]
             if b - a >= 2:

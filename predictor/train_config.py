@@ -1,0 +1,174 @@
+"""The training configuration: `TrainConfig` (a frozen dataclass, one field per option, help
+text in field metadata), its JSON form, and the `predictor.train` options derived from its fields.
+
+Kept apart from the training loop (predictor/train.py) so that the study and the benchmarks build
+configs without importing the loop, and so the CLI is visibly a copy of the dataclass.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import typing
+from pathlib import Path
+
+from sim.cli import SeedListError, parse_seeds
+from sim.types import ActorType
+
+__all__ = ["TrainConfig", "TrainError", "config_parser", "config_from_args", "load_config"]
+
+
+class TrainError(ValueError):
+    """Bad training input (config, data, checkpoint); the CLI prints it as one line."""
+
+
+def _cli(help: str, **argparse_kw) -> dict:
+    """Field metadata: the help text (and any argparse keywords, e.g. flag=, choices=) of the
+    field's `predictor.train` option; `build_parser` derives the option from the field."""
+    return {"help": help, "argparse": argparse_kw}
+
+
+_field = dataclasses.field
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run depends on; stored in run.json. Defaults = the paper's training setup.
+    Each field is one `python -m predictor.train` option (its metadata holds the help)."""
+
+    data_dir: str = _field(metadata=_cli("dataset folder of shards (sim.generate --out)",
+                                         flag="--data"))
+    out_dir: str = _field(metadata=_cli("run directory to create (or resume)", flag="--out"))
+    actor_type: str = _field(default="pedestrian", metadata=_cli(
+        "actor type to predict", choices=["pedestrian", "bicycle", "vehicle"]))
+    arch: str = _field(default="fmnet", metadata=_cli("model name (predictor.models.list_models())"))
+    fusion: str = _field(default="spatial", metadata=_cli("state fusion",
+                                                          choices=["spatial", "concat"]))
+    raster: str = _field(default="paper", metadata=_cli("raster preset (predictor.raster)"))
+    raster_size: int | None = _field(default=None, metadata=_cli(
+        "raster side in px (60 m view kept); None: the preset's size (300 px)"))
+    init: str | None = _field(default=None, metadata=_cli(
+        "checkpoint to fine-tune from (same --arch)"))
+    iterations: int = _field(default=100_000, metadata=_cli("training iterations (batches)"))
+    batch: int = _field(default=64, metadata=_cli("batch size per process"))
+    lr: float = _field(default=1e-4, metadata=_cli("Adam learning rate"))
+    lr_decay: float = _field(default=0.9, metadata=_cli("StepLR factor"))
+    lr_decay_every: int = _field(default=20_000, metadata=_cli("iterations between lr decays"))
+    val_seeds: tuple[int, ...] = _field(default=(), metadata=_cli("e.g. '8 9' or 8,9 or 8..9"))
+    test_seeds: tuple[int, ...] = _field(default=(), metadata=_cli("seeds held out for test"))
+    test_scenarios: tuple[str, ...] = _field(default=(), metadata=_cli("scenarios held out whole"))
+    workers: int = _field(default=2, metadata=_cli("DataLoader workers per process"))
+    amp: bool = _field(default=False, metadata=_cli("mixed precision (cuda only)"))
+    seed: int = _field(default=0, metadata=_cli("seed of the weights and the sample order"))
+    max_samples: int | None = _field(default=None, metadata=_cli("seeded subset of train samples"))
+    val_max_samples: int = _field(default=2048, metadata=_cli(
+        "seeded subset of the val samples (fixed for the run)"))
+    val_every: int = _field(default=1000, metadata=_cli("iterations between val+ckpt"))
+    log_every: int = _field(default=50, metadata=_cli("iterations between metrics.jsonl rows"))
+    stride: int = _field(default=1, metadata=_cli("frame stride of the sample index"))
+
+    def __post_init__(self):
+        try:
+            ActorType.from_label(self.actor_type)
+        except ValueError as e:
+            raise TrainError(f"actor_type: {e}") from None
+        if self.fusion not in ("spatial", "concat"):
+            raise TrainError(f"fusion: {self.fusion!r} (valid: spatial, concat)")
+        for name in ("iterations", "batch", "lr_decay_every", "val_every", "log_every", "stride",
+                     "val_max_samples"):
+            if getattr(self, name) < 1:
+                raise TrainError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        if not (self.lr > 0 and 0 < self.lr_decay <= 1):
+            raise TrainError(f"lr {self.lr} must be > 0 and lr_decay {self.lr_decay} in (0, 1]")
+        if self.workers < 0 or (self.max_samples is not None and self.max_samples < 1):
+            raise TrainError("workers must be >= 0 and max_samples >= 1")
+
+    def as_json(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, doc: dict) -> "TrainConfig":
+        """The config `as_json` wrote (lists back to tuples). Raises TrainError for a key that is
+        not a field, a missing data_dir / out_dir, or a value __post_init__ refuses."""
+        if not isinstance(doc, dict):
+            raise TrainError(f"a TrainConfig JSON must be an object, got {type(doc).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(doc) - names)
+        if unknown:
+            raise TrainError(f"unknown TrainConfig field(s) {unknown} (valid: {sorted(names)})")
+        try:
+            return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()})
+        except TypeError as e:
+            raise TrainError(f"TrainConfig: {e}") from None
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def _seeds(flag: str):
+    """argparse type: one seed list (sim.cli.parse_seeds: "8 9", 8,9, 8..9) as a tuple."""
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            return tuple(parse_seeds([text], flag=flag))
+        except SeedListError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return parse
+
+
+def _field_option(p: argparse.ArgumentParser, f: dataclasses.Field, typ, base) -> None:
+    """Add the option of TrainConfig field `f` (annotation `typ`); `base` gives the default
+    (None: the field's default, and a field without one is a required option)."""
+    kw = dict(f.metadata["argparse"])
+    flag = kw.pop("flag", "--" + f.name.replace("_", "-"))
+    if typ is not bool and "choices" not in kw:
+        kw.setdefault("metavar", flag[2:].upper().replace("-", "_"))
+    default = getattr(base, f.name) if base is not None else f.default
+    if default is dataclasses.MISSING:
+        kw["required"] = True
+    else:
+        kw["default"] = default
+    args = typing.get_args(typ)
+    if typ is bool:
+        kw["action"] = "store_true"
+    elif typing.get_origin(typ) is tuple and args[0] is int:
+        kw["type"] = _seeds(flag)
+    elif typing.get_origin(typ) is tuple:
+        kw.update(nargs="*", type=args[0])
+    else:
+        kw["type"] = next((a for a in args if a is not type(None)), typ)
+    p.add_argument(flag, dest=f.name, help=f.metadata["help"], **kw)
+
+
+def config_parser(base: TrainConfig | None = None, *, prog: str = "python -m predictor.train",
+                  description: str | None = None) -> argparse.ArgumentParser:
+    """The training CLI: one option per TrainConfig field (defaults from `base`, e.g. a --config
+    file, else the field defaults), then the options of the run itself."""
+    p = argparse.ArgumentParser(prog=prog, description=description,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    hints = typing.get_type_hints(TrainConfig)
+    for f in dataclasses.fields(TrainConfig):
+        _field_option(p, f, hints[f.name], base)
+    p.add_argument("--config", type=Path, default=None,
+                   help="TrainConfig JSON (run.json's 'config'); options given as well override it")
+    p.add_argument("--resume", action="store_true", help="continue exactly from OUT/last.pt")
+    p.add_argument("--device", default=None, choices=["cpu", "cuda"], help="default: cuda if available")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    return p
+
+
+def config_from_args(a: argparse.Namespace) -> TrainConfig:
+    """The TrainConfig of parsed options (every field is one option)."""
+    return TrainConfig(**{f.name: tuple(v) if isinstance(v := getattr(a, f.name), list) else v
+                          for f in dataclasses.fields(TrainConfig)})
+
+
+def load_config(path: Path) -> TrainConfig:
+    """TrainConfig from a JSON file (`as_json`); raises TrainError naming the file."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise TrainError(f"--config {path}: {e}") from None
+    try:
+        return TrainConfig.from_json(doc)
+    except TrainError as e:
+        raise TrainError(f"--config {path}: {e}") from None
