@@ -26,6 +26,7 @@ import numpy as np
 
 from sim.netbuild import sumo_home
 from sim.scenario import DemandSpec, Scenario
+from sim.types import DT_S
 
 __all__ = [
     "DemandError",
@@ -281,8 +282,8 @@ def probe_counts(inputs: SumoInputs, *, duration_s: float, every_s: float = 10.0
     libsumo.start(inputs.command())
     rows = []
     try:
-        steps = int(round(duration_s / 0.1))
-        every = max(1, int(round(every_s / 0.1)))
+        steps = int(round(duration_s / DT_S))
+        every = max(1, int(round(every_s / DT_S)))
         for k in tqdm(range(1, steps + 1), desc="probe", unit="step", leave=False):
             libsumo.simulationStep()
             if k % every == 0:

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import pyarrow as pa
 
 from sim.dataset import Shard, ShardWriter, is_complete, write_shard
-from sim.types import ActorType, VRU_TYPES, World
+from sim.types import DT_S, ActorType, VRU_TYPES, World
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.hdmap import HDMap
@@ -142,7 +142,7 @@ def generate_shard(job: ShardJob) -> ShardSummary:
         world, hdmap, tracker_cfg, default_duration = _open_world(job, Path(workdir),
                                                                   job.duration_s)
         duration = float(job.duration_s or default_duration)
-        ticks = int(round(duration / 0.1))
+        ticks = int(round(duration / DT_S))
         tracker = Tracker(tracker_cfg, seed=job.seed)
         writer = ShardWriter()
         with world, tqdm(total=ticks, desc=out_name, position=job.position, leave=True,
@@ -158,7 +158,7 @@ def generate_shard(job: ShardJob) -> ShardSummary:
         tracks, signals = writer.tables()
         actors = _actor_counts(tracks)
         meta = {"scenario": name, "seed": int(job.seed), "backend": job.backend,
-                "duration_s": duration, "ticks": ticks, "dt_s": 0.1, "versions": _versions(),
+                "duration_s": duration, "ticks": ticks, "dt_s": DT_S, "versions": _versions(),
                 "net": str(job.net) if job.net else "", "counts": {
                     "actors": actors, "rows": tracks.num_rows, "teleports": int(teleports),
                     "collisions": int(collisions)},
