@@ -5,7 +5,8 @@ The expected files in tests/expect/ were written by the code at commit 26a87e7 (
 restructuring): `python -m sim.generate --scenario urban_grid --seeds 3 --duration 20` and
 `python -m metrics.evaluate --split all --stride 10 --predictors fmnet=models/fmnet_pedestrian ukf cv
 social_lstm=models/social_lstm oracle` on that shard. A change that moves these bytes or digits
-must say why in its commit and update the files on purpose.
+must say why in its commit and rewrite the files on purpose with `tests/make_golden.py` (the
+commit that does so is then their provenance).
 """
 
 from __future__ import annotations
