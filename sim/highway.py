@@ -5,7 +5,7 @@
 directed centreline per lane) and reports every vehicle as an `ActorType.VEHICLE` each 0.1 s tick.
 
 Frame. highway-env draws with y pointing DOWN (screen coordinates) and measures headings from +x
-towards +y, i.e. clockwise on screen. The conversion to DESIGN.md's frame (y north, heading
+towards +y, i.e. clockwise on screen. The conversion to the harness frame (docs/architecture.md) (y north, heading
 counter-clockwise) happens once, here, in `world_from_highway`: x_world = x, y_world = -y,
 heading_world = -heading. highway-env's vehicle position is already the bounding-box centroid.
 
