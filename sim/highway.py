@@ -5,8 +5,8 @@
 directed centreline per lane) and reports every vehicle as an `ActorType.VEHICLE` each 0.1 s tick.
 
 Frame. highway-env draws with y pointing DOWN (screen coordinates) and measures headings from +x
-towards +y, i.e. clockwise on screen. The conversion to the harness frame (docs/architecture.md) (y north, heading
-counter-clockwise) happens once, here, in `world_from_highway`: x_world = x, y_world = -y,
+towards +y, i.e. clockwise on screen. The conversion to the harness frame (docs/architecture.md:
+y north, heading counter-clockwise) happens once, here, in `world_from_highway`: x_world = x, y_world = -y,
 heading_world = -heading. highway-env's vehicle position is already the bounding-box centroid.
 
 Stepping. `env.step()` is not called: it ties the physics to the controlled vehicle's action, builds
