@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.netbuild import sumo_home
+from sim.netbuild import NetBuildError, check_net_file, sumo_home
 from sim.scenario import DemandSpec, Scenario
 from sim.types import DT_S
 
@@ -48,7 +48,8 @@ _LEADING_COMMENT = re.compile(rb"\s*<!--.*?-->", re.DOTALL)
 
 
 class DemandError(RuntimeError):
-    """randomTrips.py / duarouter failed; the message ends with the tool's stderr tail."""
+    """The network cannot be read (one line naming the file), or randomTrips.py / duarouter
+    failed (the message ends with the tool's stderr tail)."""
 
 
 class DemandWarning(UserWarning):
@@ -150,7 +151,14 @@ def _capable_edge_counts(net_file: Path) -> dict[str, int]:
     """Number of normal edges with a lane allowing pedestrian / bicycle / passenger."""
     import sumolib
 
-    net = sumolib.net.readNet(str(net_file))
+    try:
+        check_net_file(net_file)
+        net = sumolib.net.readNet(str(net_file))
+    except NetBuildError as e:
+        raise DemandError(str(e)) from None
+    except Exception as e:  # sumolib raises assorted parser errors (KeyError, SAX, ...)
+        raise DemandError(f"{net_file}: cannot read SUMO network ({type(e).__name__}: {e})") \
+            from None
     counts = {"pedestrian": 0, "bicycle": 0, "passenger": 0}
     for edge in net.getEdges(withInternal=False):
         if edge.getFunction():

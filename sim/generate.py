@@ -1,8 +1,13 @@
 """`python -m sim.generate`: run (scenario, seed) simulations, track them, write Parquet shards.
 
 Each (scenario, seed) runs in its own process (libsumo is one simulation per process) and writes
-one shard folder atomically; shards already on disk are skipped, so re-running a killed command
-completes only what is missing. See docs/dataset.md for the schema.
+one shard folder atomically. A job holds its shard's lock (sim.dataset.lock) while it works, makes
+the shard in a staging folder of its own, stamps the shard identity and file checksums into
+meta.json (sim.dataset.identity) and renames it into place. A shard already on disk is reused
+only when its content key matches and its checksums verify; one made with other settings is an
+error naming what differs (`--overwrite` replaces it); a damaged one is reported and remade. So
+re-running a killed command completes only what is missing. Workers die with the main process
+(PR_SET_PDEATHSIG on Linux, a parent watchdog elsewhere). See docs/dataset.md.
 """
 
 from __future__ import annotations
@@ -10,8 +15,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.metadata
+import math
 import multiprocessing
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -22,13 +29,22 @@ from typing import TYPE_CHECKING
 import pyarrow as pa
 
 from sim.dataset import Shard, ShardWriter, is_complete, write_shard
+from sim.dataset.identity import check_shard, file_sha256, shard_identity, stamp_shard
+from sim.dataset.lock import ShardBusy, clean_stale, publish, shard_lock, stage_dir
+from sim.outputs import OutputError, check_out_dir
+from sim.workers import JobError, die_with_parent
 from sim.types import DT_S, ActorType, VRU_TYPES, World
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.hdmap import HDMap
     from sim.tracker import TrackerConfig
 
-__all__ = ["ShardJob", "ShardSummary", "generate_shard", "main", "run_jobs", "shard_name"]
+__all__ = ["JobError", "ShardJob", "ShardSummary", "generate_shard", "job_identity", "main",
+           "run_job", "run_jobs", "shard_name"]
+
+MAX_DURATION_S = 86400.0   # one simulated day per shard
+MAX_SEED = 2**31 - 1       # SUMO's --seed is a C int
+MAX_WORKERS = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +60,8 @@ class ShardJob:
     backend: str = "sumo"
     position: int = 0
     progress: bool = True
+    overwrite: bool = False  # replace a shard made with other settings
+    wait: bool = True        # wait for another writer of the same shard (else fail)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +120,24 @@ def job_scenario_name(job: ShardJob) -> str:
 def job_shard_name(job: ShardJob) -> str:
     """The shard folder name a job writes."""
     return shard_name(job_scenario_name(job), job.seed)
+
+
+def job_identity(job: ShardJob) -> dict:
+    """The shard identity (sim.dataset.identity) the job's shard will carry: scenario spec after
+    defaults, net file sha256, seed, duration, tracker settings, versions."""
+    from sim.tracker import TrackerConfig
+
+    scenario = _scenario(job)
+    if scenario is None:
+        return shard_identity(backend=job.backend, seed=job.seed, duration_s=job.duration_s,
+                              dt_s=DT_S, versions=_versions(), env_id=job.scenario,
+                              tracker=dataclasses.asdict(TrackerConfig()))
+    net = scenario.network.net_file
+    return shard_identity(
+        backend=job.backend, seed=job.seed, duration_s=float(job.duration_s or scenario.duration_s),
+        dt_s=DT_S, versions=_versions(), scenario=scenario.to_dict(),
+        net_sha256=file_sha256(net) if net is not None else "",
+        tracker=dataclasses.asdict(scenario.tracker))
 
 
 def _open_world(job: ShardJob, workdir: Path,
@@ -170,16 +206,54 @@ def generate_shard(job: ShardJob) -> ShardSummary:
     return ShardSummary(out_name, False, actors, samples, ticks, time.perf_counter() - start)
 
 
+def run_job(job: ShardJob) -> ShardSummary:
+    """One job under its shard's lock: reuse a verified shard, refuse one made with other
+    settings (unless job.overwrite), remake a damaged one; else simulate into a private staging
+    folder and publish atomically. Every failure is raised as a one-line JobError."""
+    try:
+        return _run_job(job)
+    except JobError:
+        raise
+    except ShardBusy as e:
+        raise JobError(str(e), 2) from None
+    except Exception as e:  # noqa: BLE001 - one picklable line for the main process
+        raise JobError(f"{type(e).__name__}: {e}") from None
+
+
+def _run_job(job: ShardJob) -> ShardSummary:
+    name = job_shard_name(job)
+    identity = job_identity(job)
+    out_dir = Path(job.out_dir)
+    final = out_dir / name
+    with shard_lock(out_dir, name, wait=job.wait):
+        clean_stale(out_dir, name)
+        check = check_shard(final, identity)
+        if check.state == "present":
+            return ShardSummary(name, True, {}, {}, 0, 0.0)
+        if check.state in ("different", "unkeyed") and not job.overwrite:
+            raise JobError(f"{check.detail}; --overwrite replaces it", 2)
+        if check.state == "corrupt":
+            print(f"sim.generate: {check.detail}; remaking it", file=sys.stderr, flush=True)
+        stage = stage_dir(out_dir, name)
+        try:
+            summary = generate_shard(dataclasses.replace(job, out_dir=stage))
+            stamp_shard(stage / name, identity)
+            publish(stage / name, final)
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+    return summary
+
+
 def run_jobs(jobs: list[ShardJob], workers: int = 1) -> list[ShardSummary]:
-    """Run every job, each in a fresh process, `workers` at a time."""
+    """Run every job (`run_job`), each in a fresh process, `workers` at a time."""
     # One BLAS thread per child: multi-threaded reductions change the last bits of the UKF
     # between runs, and the same seed must give the same bytes.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
-                             max_tasks_per_child=1) as pool:
-        return list(pool.map(generate_shard, jobs))
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, max_tasks_per_child=1,
+                             initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+        return list(pool.map(run_job, jobs))
 
 
 def _print_summary(summaries: list[ShardSummary], wall_s: float) -> None:
@@ -203,26 +277,71 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sim.generate",
         description="Simulate scenarios in SUMO (or highway-env), run the synthetic perception + UKF "
-                    "tracker, and write one Parquet shard per (scenario, seed).",
+                    "tracker, and write one Parquet shard per (scenario, seed). A shard already "
+                    "in --out is reused only when it was made from the same settings (content "
+                    "key in meta.json) and its checksums verify; one made with other settings "
+                    "stops the run (use --overwrite), a damaged one is remade.",
         epilog="Example: python -m sim.generate --scenario urban_grid --seeds 0 1 2 --duration 600 "
                "--out data/urban --workers 2")
     p.add_argument("--scenario", default=None,
                    help="built-in scenario name (see --list) or a scenario .toml path; with "
                         "--backend highway-env a highway-env id such as intersection-v1")
     p.add_argument("--net", type=Path, default=None,
-                   help="any SUMO .net.xml: simulate it with the default demand instead of a scenario")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="one shard per seed")
+                   help="any SUMO .net.xml(.gz): simulate it with the default demand instead of a "
+                        "scenario (not with --scenario)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0],
+                   help=f"one shard per seed, each in 0..{MAX_SEED}")
     p.add_argument("--duration", type=float, default=None,
-                   help="simulated seconds per shard (default: the scenario's duration)")
+                   help="simulated seconds per shard, at most "
+                        f"{MAX_DURATION_S:g} (default: the scenario's duration)")
     p.add_argument("--out", type=Path, required=False, help="dataset folder (created)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help=f"parallel processes, 1..{MAX_WORKERS} (default 1)")
     p.add_argument("--backend", choices=("sumo", "highway-env"), default="sumo")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace shards in --out that were made with other settings")
+    p.add_argument("--no-wait", action="store_true",
+                   help="fail instead of waiting when another process is writing the same shard")
     p.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
 
+def _check_args(args) -> str:
+    """'' or the one-line complaint about the command-line values."""
+    if args.out is None:
+        return "--out DIR is required"
+    if args.net is not None and args.scenario is not None:
+        return "--net and --scenario exclude each other (--net simulates a bare network)"
+    if args.net is not None and args.backend != "sumo":
+        return "--net needs --backend sumo"
+    d = args.duration
+    if d is not None and not (math.isfinite(d) and DT_S <= d <= MAX_DURATION_S):
+        return f"--duration must be between {DT_S:g} and {MAX_DURATION_S:g} s, got {d}"
+    if not 1 <= args.workers <= MAX_WORKERS:
+        return f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}"
+    bad = [s for s in args.seeds if not 0 <= s <= MAX_SEED]
+    if bad:
+        return f"--seeds must be in 0..{MAX_SEED}, got {bad[0]}"
+    return ""
+
+
+def _precheck(jobs: list[ShardJob]) -> str:
+    """'' or the first shard in the way: made with other settings (without --overwrite)."""
+    clash = []
+    for job in jobs:
+        check = check_shard(Path(job.out_dir) / job_shard_name(job), job_identity(job),
+                            verify=False)
+        if check.state in ("different", "unkeyed") and not job.overwrite:
+            clash.append(check.detail)
+    if not clash:
+        return ""
+    more = f" (and {len(clash) - 1} more shard(s))" if len(clash) > 1 else ""
+    return f"{clash[0]}{more}; --overwrite replaces it"
+
+
 def main(argv=None) -> int:
+    from sim.netbuild import NetBuildError, check_net_file
     from sim.scenario import DEFAULT_SCENARIO, ScenarioError, list_scenarios, load_scenario
 
     args = build_parser().parse_args(argv)
@@ -230,37 +349,44 @@ def main(argv=None) -> int:
         for name in list_scenarios():
             print(name + (" (default)" if name == DEFAULT_SCENARIO else ""))
         return 0
-    if args.out is None:
-        print("sim.generate: --out DIR is required", file=sys.stderr)
-        return 2
-    if args.duration is not None and args.duration <= 0:
-        print(f"sim.generate: --duration must be > 0, got {args.duration}", file=sys.stderr)
-        return 2
-    if args.workers < 1:
-        print(f"sim.generate: --workers must be >= 1, got {args.workers}", file=sys.stderr)
-        return 2
+
+    def fail(message: str, code: int = 2) -> int:
+        print(f"sim.generate: {' '.join(message.split())}", file=sys.stderr)
+        return code
+
+    if problem := _check_args(args):
+        return fail(problem)
     scenario = args.scenario or DEFAULT_SCENARIO
+    seeds = list(dict.fromkeys(args.seeds))  # a seed given twice is one shard
+    jobs = [ShardJob(scenario, s, args.duration, args.out, args.net, args.backend,
+                     position=i % args.workers, progress=not args.no_progress,
+                     overwrite=args.overwrite, wait=not args.no_wait)
+            for i, s in enumerate(seeds)]
     try:
         if args.backend == "sumo" and args.net is None:
-            load_scenario(scenario)  # validate before any process starts
-        if args.net is not None and not args.net.is_file():
-            raise ScenarioError(f"--net: file not found: {args.net}")
+            spec = load_scenario(scenario)  # validate before any process starts
+            if spec.network.net_file is not None:
+                check_net_file(spec.network.net_file)
+        if args.net is not None:
+            if not args.net.is_file():
+                raise ScenarioError(f"--net: file not found: {args.net}")
+            check_net_file(args.net)
         if args.backend == "highway-env":
             from sim.highway import check_env_id
 
             check_env_id(scenario)
-    except (ScenarioError, ValueError) as e:
-        print(f"sim.generate: {e}", file=sys.stderr)
-        return 2
-    jobs = [ShardJob(scenario, s, args.duration, args.out, args.net, args.backend,
-                     position=i % args.workers, progress=not args.no_progress)
-            for i, s in enumerate(args.seeds)]
+        check_out_dir(args.out)
+        if problem := _precheck(jobs):
+            return fail(problem)
+    except (ScenarioError, NetBuildError, OutputError, ValueError, OSError) as e:
+        return fail(str(e))
     start = time.perf_counter()
     try:
         summaries = run_jobs(jobs, args.workers)
-    except Exception as e:  # SUMO / network errors from a child: one line, no traceback
-        print(f"sim.generate: {type(e).__name__}: {e}", file=sys.stderr)
-        return 1
+    except JobError as e:
+        return fail(str(e), e.code)
+    except Exception as e:  # a worker killed (BrokenProcessPool) or the pool failing
+        return fail(f"{type(e).__name__}: {e}", 1)
     _print_summary(summaries, time.perf_counter() - start)
     return 0
 

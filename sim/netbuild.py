@@ -24,6 +24,7 @@ __all__ = [
     "NetBuildError",
     "NetSummary",
     "build_network",
+    "check_net_file",
     "network_key",
     "summarize_net",
     "sumo_home",
@@ -38,6 +39,44 @@ _STDERR_TAIL_LINES = 8
 class NetBuildError(RuntimeError):
     """A network could not be built (tool missing or failing); the message ends with the tool's
     stderr tail."""
+
+
+def check_net_file(path: str | Path) -> Path:
+    """Check that `path` is a readable, complete SUMO network (.net.xml, optionally gzipped):
+    not empty, well-formed XML to its end, root element <net>. Streams the file (no sumolib
+    objects are built). Returns the path. Raises NetBuildError naming the file."""
+    import gzip
+    import zlib
+
+    path = Path(path)
+    if not path.is_file():
+        raise NetBuildError(f"{path}: network file not found")
+    try:
+        with path.open("rb") as raw:
+            gz = raw.read(2) == b"\x1f\x8b"
+        opener = gzip.open if gz else open
+        with opener(path, "rb") as f:
+            head = f.read(1)
+            if not head:
+                raise NetBuildError(f"{path}: empty file, expected a SUMO .net.xml")
+            f.seek(0)
+            root = None
+            for event, elem in ET.iterparse(f, events=("start",)):
+                if root is None:
+                    root = elem.tag
+                    if root != "net":
+                        raise NetBuildError(f"{path}: root element is <{root}>, expected <net> "
+                                            "(a SUMO .net.xml)")
+                elem.clear()
+    except ET.ParseError as e:
+        (line, col) = e.position
+        what = "truncated or incomplete XML" if "no element found" in str(e) or \
+            "unclosed token" in str(e) else "not valid XML"
+        raise NetBuildError(f"{path}: {what} ({str(e).split(':')[0]} at line {line}, column "
+                            f"{col}), expected a SUMO .net.xml") from None
+    except (OSError, EOFError, zlib.error) as e:
+        raise NetBuildError(f"{path}: cannot read ({type(e).__name__}: {e})") from None
+    return path
 
 
 def sumo_home() -> Path:
@@ -176,7 +215,7 @@ def build_network(scenario: Scenario, cache_dir: Path = DEFAULT_CACHE_DIR) -> Pa
     if spec.net_file is not None:
         if not spec.net_file.is_file():
             raise NetBuildError(f"network.net_file: file not found: {spec.net_file}")
-        return spec.net_file
+        return check_net_file(spec.net_file)
     cache_dir = Path(cache_dir)
     target = cache_dir / f"{spec.generator}-{network_key(spec)}.net.xml"
     if target.is_file():
@@ -221,6 +260,7 @@ def summarize_net(net_file: Path) -> NetSummary:
     """Read a .net.xml with sumolib and count its elements. Raises NetBuildError if unreadable."""
     import sumolib
 
+    check_net_file(net_file)
     try:
         net = sumolib.net.readNet(str(net_file), withInternal=True,
                                   withPedestrianConnections=True)

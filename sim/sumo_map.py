@@ -32,13 +32,20 @@ class MapError(RuntimeError):
 def load_hdmap(net_file: str | Path) -> HDMap:
     """Read `net_file` (.net.xml, optionally gzipped) into an HDMap.
 
-    Raises MapError (naming the file) when sumolib cannot parse it or it contains no lanes.
+    Raises MapError (naming the file) when the file is empty, truncated or not XML, when sumolib
+    cannot parse it, or when it contains no lanes.
     """
     import sumolib  # local: keeps sim.hdmap users free of SUMO
+
+    from sim.netbuild import NetBuildError, check_net_file
 
     net_file = Path(net_file)
     if not net_file.is_file():
         raise MapError(f"{net_file}: network file not found")
+    try:
+        check_net_file(net_file)  # empty / truncated / non-XML: one line naming the file
+    except NetBuildError as e:
+        raise MapError(str(e)) from None
     try:
         net = sumolib.net.readNet(str(net_file), withInternal=True,
                                   withPedestrianConnections=True, withLatestPrograms=True)

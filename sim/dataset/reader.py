@@ -22,7 +22,8 @@ __all__ = ["Shard", "ShardError", "is_complete", "list_shards", "open_shard"]
 
 
 class ShardError(RuntimeError):
-    """A shard folder is missing a file or a column."""
+    """A shard folder is missing a file or a column, or a file is truncated / damaged; str() is
+    one line naming the file."""
 
 
 def is_complete(shard_dir: Path) -> bool:
@@ -71,18 +72,33 @@ class Shard:
         self._init_signals(signals)
 
     @classmethod
-    def open(cls, path: str | Path) -> "Shard":
-        """Load a shard folder; raises ShardError naming the missing file or column."""
+    def open(cls, path: str | Path, *, verify: bool = True) -> "Shard":
+        """Load a shard folder; raises ShardError naming the missing, truncated or damaged file
+        or the missing column. With `verify` (default) the files are checked against the sha256
+        sums in meta.json ("files"; a shard written before checksums existed is read as is)."""
         path = Path(path)
         for f in SHARD_FILES:
             if not (path / f).is_file():
                 raise ShardError(f"{path}: missing {f}")
-        tracks = pq.read_table(path / "tracks.parquet")
+        tracks = _read_parquet(path / "tracks.parquet")
         missing = [c for c in TRACK_COLUMNS if c not in tracks.column_names]
         if missing:
             raise ShardError(f"{path / 'tracks.parquet'}: missing column(s) {', '.join(missing)}")
-        return cls(path, map_from_table(pq.read_table(path / "map.parquet")), tracks,
-                   pq.read_table(path / "signals.parquet"), json.loads((path / "meta.json").read_text()))
+        map_table, signals = _read_parquet(path / "map.parquet"), _read_parquet(path / "signals.parquet")
+        try:
+            meta = json.loads((path / "meta.json").read_text())
+            if not isinstance(meta, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as e:
+            raise ShardError(f"{path / 'meta.json'}: corrupted shard file ({e})") from None
+        if verify:
+            _verify(path, meta)
+        try:
+            hdmap = map_from_table(map_table)
+        except (KeyError, ValueError, TypeError, pa.ArrowException) as e:
+            raise ShardError(f"{path / 'map.parquet'}: corrupted shard file "
+                             f"({type(e).__name__}: {e})") from None
+        return cls(path, hdmap, tracks, signals, meta)
 
     def _init_tracks(self, table: pa.Table) -> None:
         c = {k: _to_numpy(table.column(k)) for k in TRACK_COLUMNS}
@@ -203,6 +219,29 @@ class Shard:
                                               ("actor_type", np.int8)])
         out["frame"], out["actor_id"], out["actor_type"] = frame[ok], self.actor_names[code[ok]], types[ok]
         return np.sort(out, order=["frame", "actor_id"]) if len(out) else out
+
+
+def _verify(path: Path, meta: dict) -> None:
+    """Raise ShardError naming the first file whose sha256 differs from meta["files"]."""
+    from sim.dataset.identity import file_sha256
+
+    sums = meta.get("files")
+    if not isinstance(sums, dict):
+        return
+    for name, want in sorted(sums.items()):
+        if file_sha256(path / name) != want:
+            raise ShardError(f"{path / name}: corrupted shard file (checksum mismatch); "
+                             "regenerate it with sim.generate")
+
+
+def _read_parquet(path: Path) -> pa.Table:
+    """The whole Parquet file; raises ShardError naming the file when it is truncated or damaged
+    (a bit flip in a compressed page fails its decompression or its page checksum)."""
+    try:
+        return pq.read_table(path)
+    except (OSError, pa.ArrowException, ValueError) as e:
+        raise ShardError(f"{path}: corrupted shard file ({' '.join(str(e).split())}); "
+                         "regenerate it with sim.generate") from None
 
 
 def _to_numpy(column: pa.ChunkedArray) -> np.ndarray:

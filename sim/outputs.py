@@ -1,0 +1,76 @@
+"""Outputs checked before work: can a command write where it was told to, and may it?
+
+Every command calls these before it starts its work, so a wrong `--out` costs a second, not the
+results of a long run: `check_out_dir` (a folder that is created if needed and must be writable),
+`check_out_file` (a file whose folder must be writable and which must not be a folder),
+`check_run_dir` (a training run folder: an existing run needs `--resume` or `--overwrite`).
+Each raises `OutputError`, whose str() is one line naming the flag and the path.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+__all__ = ["OutputError", "check_out_dir", "check_out_file", "check_run_dir"]
+
+
+class OutputError(ValueError):
+    """An output cannot or may not be written; str() is one line naming the flag and path."""
+
+
+def _file_in_the_way(path: Path) -> Path | None:
+    """The first existing non-folder among path and its parents (None when there is none)."""
+    for p in (path, *path.parents):
+        if p.exists():
+            return None if p.is_dir() else p
+    return None
+
+
+def check_out_dir(path: str | Path, flag: str = "--out") -> Path:
+    """Create folder `path` (and parents) and check that a file can be written in it. Returns
+    the path. Raises OutputError when a file is in the way or the place is not writable."""
+    path = Path(path)
+    blocker = _file_in_the_way(path)
+    if blocker is not None:
+        raise OutputError(f"{flag} {path}: {blocker} is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as e:
+        raise OutputError(f"{flag} {path}: cannot write there ({e.strerror or e})") from None
+    return path
+
+
+def check_out_file(path: str | Path, flag: str = "--out") -> Path:
+    """Check that file `path` can be written: not a folder, its folder creatable and writable
+    (the folder is created; the file is not). Returns the path. Raises OutputError."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{flag} {path}: is a folder, expected a file name")
+    check_out_dir(path.parent, flag=f"{flag} {path}: folder")
+    if path.exists():
+        try:
+            with path.open("ab"):
+                pass
+        except OSError as e:
+            raise OutputError(f"{flag} {path}: cannot write it ({e.strerror or e})") from None
+    return path
+
+
+def check_run_dir(path: str | Path, *, resume: bool, overwrite: bool, flag: str = "--out",
+                  markers: tuple[str, ...] = ("metrics.jsonl", "checkpoint.pt", "best.pt",
+                                              "config.json")) -> Path:
+    """A training run folder: refuse an existing run (a folder holding any of `markers`) unless
+    `resume` or `overwrite` (both at once is refused too), then `check_out_dir`. With overwrite
+    the caller starts afresh (and truncates its logs). Returns the path. Raises OutputError."""
+    path = Path(path)
+    if resume and overwrite:
+        raise OutputError("--resume and --overwrite exclude each other")
+    if path.is_dir() and not (resume or overwrite):
+        found = sorted(m for m in markers if (path / m).exists())
+        if found:
+            raise OutputError(f"{flag} {path}: holds a run already ({', '.join(found)}); "
+                              "--resume continues it, --overwrite replaces it")
+    return check_out_dir(path, flag)

@@ -1,0 +1,51 @@
+"""Worker processes that never outlive their parent, and the one-line error they send back.
+
+`die_with_parent(parent_pid)` is a process-pool initializer: the worker is killed when the main
+process dies, so no orphan keeps writing after a kill -9 of the command (Linux: PR_SET_PDEATHSIG
+through ctypes; elsewhere a daemon thread that polls os.getppid()). `JobError` is an exception
+that always pickles (a message and an exit status), for errors raised in a worker.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+
+__all__ = ["JobError", "die_with_parent"]
+
+_PR_SET_PDEATHSIG = 1
+
+
+class JobError(RuntimeError):
+    """A job failed; str() is one line. `code` is the exit status a CLI returns (2: the user's
+    input or what is on disk is the cause, 1: the work itself failed)."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(message, code)
+
+    def __str__(self) -> str:
+        return " ".join(str(self.args[0]).split())
+
+    @property
+    def code(self) -> int:
+        return int(self.args[1])
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Make this process die when `parent_pid` (its parent) dies. Call first thing in a worker."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    else:  # pragma: no cover - no prctl
+        def watch():
+            while os.getppid() == parent_pid:
+                time.sleep(0.5)
+            os._exit(1)
+        threading.Thread(target=watch, daemon=True, name="parent-watchdog").start()
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
