@@ -57,6 +57,8 @@ __all__ = [
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "urban_grid"
 GENERATORS = ("grid", "spider", "rand", "netconvert")
+MAX_DURATION_S = 86400.0      # one simulated day: longer runs are a typo, not a dataset
+MAX_RATE_PER_HOUR = 36000.0   # ten departures a second per class (1e12 would hang randomTrips)
 
 
 ScenarioError = CheckedError  # the error of every checked spec (sim.checked); one class
@@ -70,30 +72,30 @@ class GridSpec(Checked):
     """netgenerate --grid: `number` x `number` junctions `length_m` apart, with dead-end arms of
     `attach_length_m` (0 = none) on the outer junctions."""
 
-    number: int = spec(3, ge=2)
-    length_m: float = spec(120.0, gt=0)
-    attach_length_m: float = spec(60.0, ge=0)
+    number: int = spec(3, ge=2, le=30)
+    length_m: float = spec(120.0, gt=0, le=5000)
+    attach_length_m: float = spec(60.0, ge=0, le=5000)
 
 
 @dataclasses.dataclass(frozen=True)
 class SpiderSpec(Checked):
     """netgenerate --spider: `arms` radial roads, `circles` rings `radius_m` apart."""
 
-    arms: int = spec(5, ge=3)
-    circles: int = spec(2, ge=1)
-    radius_m: float = spec(80.0, gt=0)
+    arms: int = spec(5, ge=3, le=32)
+    circles: int = spec(2, ge=1, le=30)
+    radius_m: float = spec(80.0, gt=0, le=5000)
     omit_center: bool = False
-    attach_length_m: float = spec(0.0, ge=0)
+    attach_length_m: float = spec(0.0, ge=0, le=5000)
 
 
 @dataclasses.dataclass(frozen=True)
 class RandSpec(Checked):
     """netgenerate --rand: `iterations` edges added between nodes min..max distance apart."""
 
-    iterations: int = spec(30, ge=1)
-    min_distance_m: float = spec(60.0, gt=0)
-    max_distance_m: float = spec(150.0, gt=0)
-    seed: int = spec(1, ge=0)
+    iterations: int = spec(30, ge=1, le=5000)
+    min_distance_m: float = spec(60.0, gt=0, le=10000)
+    max_distance_m: float = spec(150.0, gt=0, le=10000)
+    seed: int = spec(1, ge=0, le=2**31 - 1)
 
     def _cross_check(self):
         if self.max_distance_m < self.min_distance_m:
@@ -107,8 +109,8 @@ class NodeSpec(Checked):
     network default (traffic_light when network.traffic_lights = "all", else netconvert's)."""
 
     id: str
-    x_m: float
-    y_m: float
+    x_m: float = spec(finite=True)
+    y_m: float = spec(finite=True)
     type: str = spec("", choices=(
         "", "priority", "traffic_light", "right_before_left", "allway_stop", "priority_stop",
         "traffic_light_right_on_red", "dead_end", "unregulated"))
@@ -121,8 +123,8 @@ class EdgeSpec(Checked):
     id: str
     from_node: str
     to_node: str
-    lanes: int = spec(0, ge=0)
-    speed_mps: float = spec(0.0, ge=0)  # 0 = network.speed_mps
+    lanes: int = spec(0, ge=0, le=8)
+    speed_mps: float = spec(0.0, ge=0, le=70)  # 0 = network.speed_mps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,7 +135,7 @@ class CrossingSpec(Checked):
     node: str
     edges: tuple[str, ...]
     priority: bool = False
-    width_m: float = spec(4.0, gt=0)
+    width_m: float = spec(4.0, gt=0, le=20)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,8 +144,8 @@ class ConnectionSpec(Checked):
 
     from_edge: str
     to_edge: str
-    from_lane: int = spec(0, ge=0)
-    to_lane: int = spec(0, ge=0)
+    from_lane: int = spec(0, ge=0, le=16)
+    to_lane: int = spec(0, ge=0, le=16)
 
 
 def _check_options(args: tuple[str, ...], field: str = "extra_args") -> None:
@@ -206,23 +208,23 @@ class NetworkSpec(Checked):
 
     net_file: Path | None = None
     generator: str = spec("", choices=("",) + GENERATORS)
-    lanes: int = spec(2, ge=1)
-    lane_width_m: float = spec(3.2, gt=0)
-    speed_mps: float = spec(13.89, gt=0)
+    lanes: int = spec(2, ge=1, le=8)
+    lane_width_m: float = spec(3.2, gt=0, le=20)
+    speed_mps: float = spec(13.89, gt=0, le=70)
     sidewalks: bool = True
-    sidewalk_width_m: float = spec(2.0, gt=0)
+    sidewalk_width_m: float = spec(2.0, gt=0, le=20)
     crossings: bool = True
-    crossing_width_m: float = spec(4.0, gt=0)
+    crossing_width_m: float = spec(4.0, gt=0, le=20)
     bike_lanes: bool = True
-    bike_lane_width_m: float = spec(1.5, gt=0)
+    bike_lane_width_m: float = spec(1.5, gt=0, le=20)
     traffic_lights: str = spec("all", choices=("all", "guess", "none"))
     tls_type: str = spec("static", choices=("static", "actuated"))
-    tls_cycle_s: int = spec(0, ge=0)  # 0 = SUMO's default (90 s)
+    tls_cycle_s: int = spec(0, ge=0, le=3600)  # 0 = SUMO's default (90 s)
     tls_layout: str = spec("opposites", choices=("opposites", "incoming"))
     tls_ignore_internal_jam: bool = True
-    left_turn_lanes: int = spec(0, ge=0)
+    left_turn_lanes: int = spec(0, ge=0, le=4)
     turnarounds: bool = False
-    corner_detail: int = spec(5, ge=0)
+    corner_detail: int = spec(5, ge=0, le=100)
     extra_args: tuple[str, ...] = ()
     grid: GridSpec = GridSpec()
     spider: SpiderSpec = SpiderSpec()
@@ -258,24 +260,24 @@ class DemandSpec(Checked):
     honours: they still enter a crossing whose red started less than that many seconds ago).
     """
 
-    pedestrians_per_hour: float = spec(1200.0, ge=0)
-    bicycles_per_hour: float = spec(900.0, ge=0)
-    vehicles_per_hour: float = spec(600.0, ge=0)
-    min_trip_distance_m: float = spec(50.0, ge=0)
-    vehicle_fringe_factor: float = spec(5.0, ge=1)
+    pedestrians_per_hour: float = spec(1200.0, ge=0, le=MAX_RATE_PER_HOUR)
+    bicycles_per_hour: float = spec(900.0, ge=0, le=MAX_RATE_PER_HOUR)
+    vehicles_per_hour: float = spec(600.0, ge=0, le=MAX_RATE_PER_HOUR)
+    min_trip_distance_m: float = spec(50.0, ge=0, le=100000)
+    vehicle_fringe_factor: float = spec(5.0, ge=1, le=1e6)
     random_depart: bool = True
     ped_speed_dev: float = spec(0.1, ge=0, le=1)
     bike_speed_dev: float = spec(0.15, ge=0, le=1)
     veh_speed_dev: float = spec(0.1, ge=0, le=1)
-    jm_crossing_gap_m: float = spec(8.0, ge=0)
+    jm_crossing_gap_m: float = spec(8.0, ge=0, le=100)
     ped_impatience: float = spec(0.1, ge=0, le=1)
     ped_red_violation_prob: float = spec(0.05, ge=0, le=1)
-    ped_red_violation_window_s: float = spec(30.0, gt=0)
-    bike_max_speed_mps: float = spec(6.0, gt=0)
+    ped_red_violation_window_s: float = spec(30.0, gt=0, le=3600)
+    bike_max_speed_mps: float = spec(6.0, gt=0, le=20)
     bike_lat_alignment: str = spec("right", choices=(
         "right", "center", "left", "arbitrary", "nice", "compact"))
-    bike_min_gap_lat_m: float = spec(0.3, ge=0)
-    bike_max_speed_lat_mps: float = spec(1.0, gt=0)
+    bike_min_gap_lat_m: float = spec(0.3, ge=0, le=5)
+    bike_max_speed_lat_mps: float = spec(1.0, gt=0, le=10)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -283,11 +285,11 @@ class SumoSpec(Checked):
     """SUMO run options. lateral_resolution_m > 0 turns on the sublane model (bicycles move
     laterally); time_to_teleport_s = -1 never teleports jammed vehicles."""
 
-    lateral_resolution_m: float = spec(0.8, gt=0)
+    lateral_resolution_m: float = spec(0.8, gt=0, le=10)
     pedestrian_model: str = spec("striping", choices=("striping", "nonInteracting"))
     collision_check_junctions: bool = True
     collision_action: str = spec("warn", choices=("none", "warn", "teleport", "remove"))
-    time_to_teleport_s: float = spec(300.0, ge=-1)
+    time_to_teleport_s: float = spec(300.0, ge=-1, le=MAX_DURATION_S)
     ignore_route_errors: bool = True
     extra_args: tuple[str, ...] = ()
 
@@ -305,7 +307,7 @@ class Scenario(Checked):
 
     name: str
     description: str = ""
-    duration_s: float = spec(600.0, gt=0)
+    duration_s: float = spec(600.0, gt=0, le=MAX_DURATION_S)
     step_length_s: float = spec(0.1, ge=0.1, le=0.1)
     network: NetworkSpec = NetworkSpec(generator="grid")
     demand: DemandSpec = DEFAULT_DEMAND

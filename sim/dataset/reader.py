@@ -80,11 +80,6 @@ class Shard:
         for f in SHARD_FILES:
             if not (path / f).is_file():
                 raise ShardError(f"{path}: missing {f}")
-        tracks = _read_parquet(path / "tracks.parquet")
-        missing = [c for c in TRACK_COLUMNS if c not in tracks.column_names]
-        if missing:
-            raise ShardError(f"{path / 'tracks.parquet'}: missing column(s) {', '.join(missing)}")
-        map_table, signals = _read_parquet(path / "map.parquet"), _read_parquet(path / "signals.parquet")
         try:
             meta = json.loads((path / "meta.json").read_text())
             if not isinstance(meta, dict):
@@ -93,6 +88,11 @@ class Shard:
             raise ShardError(f"{path / 'meta.json'}: corrupted shard file ({e})") from None
         if verify:
             _verify(path, meta)
+        tracks = _read_parquet(path / "tracks.parquet")
+        missing = [c for c in TRACK_COLUMNS if c not in tracks.column_names]
+        if missing:
+            raise ShardError(f"{path / 'tracks.parquet'}: missing column(s) {', '.join(missing)}")
+        map_table, signals = _read_parquet(path / "map.parquet"), _read_parquet(path / "signals.parquet")
         try:
             hdmap = map_from_table(map_table)
         except (KeyError, ValueError, TypeError, pa.ArrowException) as e:
@@ -240,8 +240,11 @@ def _read_parquet(path: Path) -> pa.Table:
     try:
         return pq.read_table(path)
     except (OSError, pa.ArrowException, ValueError) as e:
-        raise ShardError(f"{path}: corrupted shard file ({' '.join(str(e).split())}); "
-                         "regenerate it with sim.generate") from None
+        why = " ".join(str(e).split())
+        if "magic bytes not found" in why:
+            why = "truncated: no Parquet footer"
+        raise ShardError(f"{path}: corrupted shard file ({why[:160]}); regenerate it with "
+                         "sim.generate") from None
 
 
 def _to_numpy(column: pa.ChunkedArray) -> np.ndarray:
