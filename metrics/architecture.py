@@ -370,14 +370,24 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry point; returns the exit status (2 on bad arguments, with one line on stderr)."""
     argv = sys.argv[1:] if argv is None else argv
     args = _parser().parse_args(argv)
+    from sim.outputs import OutputError, check_out_dir, check_out_file
+
     try:
         cfg = _config_from_args(args)
-    except ValueError as e:
+        check_out_dir(args.out)  # before the measurements, not after them
+        for name in ("architecture.md", "architecture.csv"):
+            check_out_file(args.out / name, "--out")
+    except (ValueError, OutputError) as e:
         print(f"metrics.architecture: {e}", file=sys.stderr)
         return 2
     rows = measure(cfg)
     command = "python -m metrics.architecture " + " ".join(argv)
-    md, csv_path = write_results(rows, cfg, args.out, command.strip())
+    try:
+        md, csv_path = write_results(rows, cfg, args.out, command.strip())
+    except OSError as e:
+        print(f"metrics.architecture: --out {args.out}: cannot write ({e.strerror or e})",
+              file=sys.stderr)
+        return 1
     print(md.read_text(), end="")
     print(f"wrote {md} and {csv_path}")
     return 0

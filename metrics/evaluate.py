@@ -272,6 +272,7 @@ def make_predictors(specs) -> dict:
 
 def main(argv=None) -> int:
     from sim.dataset import ShardError
+    from sim.outputs import check_out_dir
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
@@ -285,6 +286,7 @@ def main(argv=None) -> int:
                          tuple(args.actor_types), args.stride, args.max_samples, args.seed)
         predictors = make_predictors(args.predictors)
         select_shards(cfg)  # fail on a bad split before any work
+        check_out_dir(args.out)  # and on an --out that cannot be written
         res = evaluate(cfg, predictors, progress=not args.no_progress)
         text = write_outputs(res, args.out, cfg, argv)
     except (EvalError, ValueError, ShardError, OSError) as e:

@@ -9,8 +9,8 @@ predictor's 6 s trajectories for the VRUs tracked within `--radius` metres of th
 predictions whose 6 s future is complete and the predict latency (metrics/...). The focus is the
 ego when the shard has one, else the centre of the map. Open the file with `rerun PATH.rrd`.
 
-Bad input (unknown shard, bad predictor spec, unknown raster preset, missing --rrd folder,
-frame range outside the shard) is reported as one line with exit status 2, before anything is
+Bad input (unknown shard, bad predictor spec, unknown raster preset, missing or unwritable --rrd
+place, frame range outside the shard) is reported as one line with exit status 2, before anything is
 written. Notes: docs/replay.md.
 """
 
@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.outputs import OutputError, check_out_file
 from sim.types import HORIZON, ActorStates, ActorType
 
 __all__ = ["ReplayConfig", "ReplayError", "replay", "build_parser", "main"]
@@ -105,6 +106,10 @@ def _check_inputs(cfg: ReplayConfig):
         raise ReplayError(f"--raster-preset: {e.args[0]}") from None
     if not Path(cfg.rrd).parent.is_dir():
         raise ReplayError(f"--rrd: folder {Path(cfg.rrd).parent} does not exist")
+    try:
+        check_out_file(cfg.rrd, "--rrd")  # a folder in the way, an unwritable place
+    except OutputError as e:
+        raise ReplayError(str(e)) from None
     predictors = _make_predictors(cfg.predictors)
     shard = _open_shard(cfg)
     frames = _frame_range(cfg, shard)
@@ -273,6 +278,9 @@ def main(argv=None) -> int:
     except ReplayError as e:
         print(f"metrics.replay: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # the disk filled up or the place vanished while recording
+        print(f"metrics.replay: --rrd {args.rrd}: cannot write ({e.strerror or e})", file=sys.stderr)
+        return 1
     print(f"wrote {out['rrd']}: {out['frames']} frames, {out['prediction_ticks']} prediction "
           f"ticks, {len(out['raster_ids'])} raster actors")
     for name, s in out["scores"].items():

@@ -181,8 +181,8 @@ def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Pat
     config_json = out / "train_config.json"
     config_json.write_text(json.dumps(tcfg.as_json(), indent=2) + "\n")
     cmd = [sys.executable, "-m", "predictor.train", "--config", str(config_json), "--no-progress"]
-    if (out / "last.pt").is_file():
-        cmd.append("--resume")
+    # the study owns its run folders: resume from a checkpoint, else start the run afresh
+    cmd.append("--resume" if (out / "last.pt").is_file() else "--overwrite")
     start = time.perf_counter()
     _run(cmd, log)
     (out / "done.json").write_text(json.dumps({"wall_s": time.perf_counter() - start,
@@ -202,7 +202,7 @@ def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Pa
           *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
           "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
           "--max-windows", str(cfg.social_lstm_windows),
-          "--seed", str(cfg.seed)], log)
+          "--seed", str(cfg.seed), "--overwrite"], log)  # an interrupted run starts afresh
     return out
 
 
@@ -341,6 +341,14 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, default=None, help="override the preset's")
     args = p.parse_args(argv)
     cfg = PRESETS[args.preset]
+    from sim.outputs import OutputError, check_out_dir
+
+    try:
+        check_out_dir(args.out)  # both places checked before hours of work
+        check_out_dir(args.results, "--results")
+    except OutputError as e:
+        print(f"metrics.study: {e}", file=sys.stderr)
+        return 2
     try:
         if args.iterations is not None:
             cfg = dataclasses.replace(cfg, iterations=args.iterations,

@@ -41,6 +41,7 @@ from predictor.models.losses import ade_loss
 from predictor.train_config import (TrainConfig, TrainError, config_from_args, config_parser,
                                     load_config)
 from sim.dataset import ShardError, Splits, split_shards
+from sim.outputs import OutputError, check_run_dir
 from sim.types import HORIZON, ActorType
 
 __all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_args", "load_config",
@@ -423,12 +424,25 @@ def _parse(argv) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     return parser, parser.parse_args(argv)
 
 
+RUN_FILES = ("last.pt", "best.pt", "run.json", "metrics.jsonl", "loss_curve.png")
+
+
+def _claim_run_dir(out: Path, *, resume: bool, overwrite: bool) -> None:
+    """No silent overwrite: an existing run in `out` needs --resume or --overwrite (which
+    removes its files first); the folder must be writable. Raises OutputError (one line)."""
+    check_run_dir(out, resume=resume, overwrite=overwrite, markers=RUN_FILES + ("model.pt",))
+    if overwrite:
+        for name in RUN_FILES:
+            (out / name).unlink(missing_ok=True)
+
+
 def main(argv=None) -> int:
     parser, a = _parse(argv)
     try:
         cfg = config_from_args(a)
+        _claim_run_dir(Path(cfg.out_dir), resume=a.resume, overwrite=a.overwrite)
         result = train(cfg, resume=a.resume, device=a.device, progress=not a.no_progress)
-    except (TrainError, ShardError, CheckpointError, OSError) as e:
+    except (TrainError, ShardError, CheckpointError, OutputError, OSError) as e:
         parser.exit(2, f"predictor.train: error: {e}\n")
     if torch.distributed.is_initialized():
         torch.distributed.destroy_process_group()

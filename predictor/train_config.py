@@ -151,6 +151,9 @@ def config_parser(base: TrainConfig | None = None, *, prog: str = "python -m pre
     p.add_argument("--config", type=Path, default=None,
                    help="TrainConfig JSON (run.json's 'config'); options given as well override it")
     p.add_argument("--resume", action="store_true", help="continue exactly from OUT/last.pt")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run already in OUT (without it, and without --resume, an "
+                        "existing run is refused)")
     p.add_argument("--device", default=None, choices=["cpu", "cuda"], help="default: cuda if available")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return p

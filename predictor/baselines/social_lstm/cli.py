@@ -63,7 +63,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of init, subset and shuffling")
     p.add_argument("--test-scenarios", nargs="*", default=[],
                    help="scenarios held out whole (never trained or validated on)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run already in OUT (without it an existing run, of this "
+                        "tool or of predictor.train, is refused before any work)")
     return p
+
+
+_RUN_MARKERS = ("model.pt", "metrics.jsonl", "config.json", "run.json", "last.pt", "best.pt")
 
 
 def _splits(data: Path, train_seeds: list[int], val_seeds: list[int], held_out: tuple):
@@ -95,6 +101,8 @@ def _settings(args: argparse.Namespace) -> TrainConfig:
 
 
 def _run(args: argparse.Namespace) -> tuple[str, dict]:
+    from sim.outputs import check_run_dir
+
     config, settings = HARNESS, _settings(args)
     args.train_seeds = parse_seeds(args.train_seeds, flag="--train-seeds")
     args.val_seeds = parse_seeds(args.val_seeds, flag="--val-seeds") if args.val_seeds else []
@@ -103,6 +111,7 @@ def _run(args: argparse.Namespace) -> tuple[str, dict]:
     if overlap:
         raise ValueError(f"--train-seeds and --val-seeds overlap: {sorted(overlap)}")
     splits = _splits(args.data, args.train_seeds, args.val_seeds, tuple(args.test_scenarios))
+    check_run_dir(args.out, resume=False, overwrite=args.overwrite, markers=_RUN_MARKERS)
     train = windows_from_shards(splits.train, config, actor_types=types, stride=args.stride,
                                 max_windows=args.max_windows, seed=args.seed, progress=True)
     if len(train) == 0:
