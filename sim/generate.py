@@ -30,7 +30,7 @@ import pyarrow as pa
 
 from sim.dataset import Shard, ShardWriter, is_complete, write_shard
 from sim.dataset.identity import check_shard, file_sha256, shard_identity, stamp_shard
-from sim.dataset.lock import ShardBusy, clean_stale, publish, shard_lock, stage_dir
+from sim.dataset.lock import clean_stale, publish, shard_lock, stage_dir
 from sim.outputs import OutputError, check_out_dir
 from sim.workers import JobError, die_with_parent
 from sim.types import DT_S, ActorType, VRU_TYPES, World
@@ -212,11 +212,9 @@ def run_job(job: ShardJob) -> ShardSummary:
     folder and publish atomically. Every failure is raised as a one-line JobError."""
     try:
         return _run_job(job)
-    except JobError:
-        raise
-    except ShardBusy as e:
-        raise JobError(str(e), 2) from None
     except Exception as e:  # noqa: BLE001 - one picklable line for the main process
+        if isinstance(e, JobError):
+            raise
         raise JobError(f"{type(e).__name__}: {e}") from None
 
 
@@ -273,8 +271,15 @@ def _print_summary(summaries: list[ShardSummary], wall_s: float) -> None:
           + ", ".join(f"{t} {n}" for t, n in tot.items()))
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line (no usage block), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="python -m sim.generate",
         description="Simulate scenarios in SUMO (or highway-env), run the synthetic perception + UKF "
                     "tracker, and write one Parquet shard per (scenario, seed). A shard already "
@@ -336,8 +341,8 @@ def _precheck(jobs: list[ShardJob]) -> str:
             clash.append(check.detail)
     if not clash:
         return ""
-    more = f" (and {len(clash) - 1} more shard(s))" if len(clash) > 1 else ""
-    return f"{clash[0]}{more}; --overwrite replaces it"
+    return clash[0] + (f" (and {len(clash) - 1} more shard(s))" if len(clash) > 1 else "") \
+        + "; --overwrite replaces it"
 
 
 def main(argv=None) -> int:

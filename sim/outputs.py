@@ -60,10 +60,11 @@ def check_out_file(path: str | Path, flag: str = "--out") -> Path:
 
 
 def check_run_dir(path: str | Path, *, resume: bool, overwrite: bool, flag: str = "--out",
-                  markers: tuple[str, ...] = ("metrics.jsonl", "checkpoint.pt", "best.pt",
+                  can_resume: bool = True, markers: tuple[str, ...] = ("metrics.jsonl", "checkpoint.pt", "best.pt",
                                               "config.json")) -> Path:
     """A training run folder: refuse an existing run (a folder holding any of `markers`) unless
-    `resume` or `overwrite` (both at once is refused too), then `check_out_dir`. With overwrite
+    `resume` or `overwrite` (both at once is refused too), then `check_out_dir`. `can_resume`
+    says whether the command has a --resume (for the message). With overwrite
     the caller starts afresh (and truncates its logs). Returns the path. Raises OutputError."""
     path = Path(path)
     if resume and overwrite:
@@ -71,6 +72,7 @@ def check_run_dir(path: str | Path, *, resume: bool, overwrite: bool, flag: str 
     if path.is_dir() and not (resume or overwrite):
         found = sorted(m for m in markers if (path / m).exists())
         if found:
-            raise OutputError(f"{flag} {path}: holds a run already ({', '.join(found)}); "
-                              "--resume continues it, --overwrite replaces it")
+            how = "--resume continues it, --overwrite replaces it" if can_resume else \
+                "--overwrite replaces it (or choose another folder)"
+            raise OutputError(f"{flag} {path}: holds a run already ({', '.join(found)}); {how}")
     return check_out_dir(path, flag)

@@ -19,11 +19,16 @@ import shutil
 import sys
 from pathlib import Path
 
+from sim.workers import JobError
+
 __all__ = ["ShardBusy", "clean_stale", "publish", "shard_lock", "stage_dir"]
 
 
-class ShardBusy(RuntimeError):
-    """Another process holds the shard's lock (and the caller chose not to wait)."""
+class ShardBusy(JobError):
+    """Another process holds the shard's lock (and the caller chose not to wait); exit code 2."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message, code)
 
 
 def _holder(path: Path) -> str:

@@ -111,7 +111,8 @@ def _run(args: argparse.Namespace) -> tuple[str, dict]:
     if overlap:
         raise ValueError(f"--train-seeds and --val-seeds overlap: {sorted(overlap)}")
     splits = _splits(args.data, args.train_seeds, args.val_seeds, tuple(args.test_scenarios))
-    check_run_dir(args.out, resume=False, overwrite=args.overwrite, markers=_RUN_MARKERS)
+    check_run_dir(args.out, resume=False, overwrite=args.overwrite, can_resume=False,
+                  markers=_RUN_MARKERS)
     train = windows_from_shards(splits.train, config, actor_types=types, stride=args.stride,
                                 max_windows=args.max_windows, seed=args.seed, progress=True)
     if len(train) == 0:
