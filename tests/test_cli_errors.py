@@ -1,0 +1,301 @@
+"""Bad input everywhere: every outcome is success or one clear line with exit status 2.
+
+Property-based (hypothesis): random scenario files (wrong types, NaN, inf, negative and huge
+numbers, unknown keys) through the loader and `sim.generate`, and random `sim.generate` command
+lines. `sim.generate`'s work (`run_jobs`) is replaced by a recorder here, so each example checks
+the validation that runs before any simulation; test_faults.py runs the real thing.
+Also: the run-folder rule (`--resume` / `--overwrite`) and outputs checked before work for
+predictor.train, Social-LSTM, metrics.evaluate, metrics.replay, metrics.architecture and
+metrics.study.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import sim.generate as gen
+from sim.checked import CheckedError
+from sim.scenario import load_scenario_file
+
+FAST = settings(max_examples=100, deadline=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+def _numbers():
+    return st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.floats(min_value=1e4, max_value=1e13), st.integers(min_value=10**4, max_value=10**13),
+        st.integers(min_value=-10**15, max_value=10**15),
+        st.sampled_from([0, -1, 1e12, 1e9, -0.0, 2**31, 2**63]),
+        st.text(max_size=5), st.booleans(), st.lists(st.integers(), max_size=2))
+
+
+_FIELDS = {
+    "": ["duration_s", "step_length_s", "name", "bogus"],
+    "demand": ["pedestrians_per_hour", "bicycles_per_hour", "vehicles_per_hour",
+               "min_trip_distance_m", "ped_speed_dev", "ped_red_violation_window_s", "bogus"],
+    "network": ["lanes", "speed_mps", "tls_cycle_s", "sidewalk_width_m", "generator"],
+    "network.grid": ["number", "length_m", "attach_length_m"],
+    "sumo": ["time_to_teleport_s", "lateral_resolution_m", "collision_action"],
+    "tracker": ["dropout_prob", "sensor_range_m"],
+}
+
+_PAIRS = [(t, k) for t in sorted(_FIELDS) for k in _FIELDS[t]]
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, int):
+        return str(v) if abs(v) < 2**63 else f'"{v}"'
+    if isinstance(v, list):
+        return "[" + ", ".join(map(str, v)) + "]"
+    return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+@st.composite
+def scenario_texts(draw) -> str:
+    tables: dict[str, list[str]] = {}
+    for _ in range(draw(st.integers(1, 4))):
+        table, key = draw(st.sampled_from(_PAIRS))
+        tables.setdefault(table, []).append(f"{key} = {_toml_value(draw(_numbers()))}")
+    if "network.grid" in tables:
+        tables.setdefault("network", []).insert(0, 'generator = "grid"')
+    lines = []
+    for table in sorted(tables, key=lambda t: (t != "", t)):
+        if table:
+            lines.append(f"[{table}]")
+        seen = set()
+        for line in tables[table]:
+            key = line.split(" = ")[0]
+            if key not in seen:  # TOML refuses duplicate keys: not what this test is about
+                lines.append(line)
+                seen.add(key)
+    return "\n".join(lines) + "\n"
+
+
+def _assert_finite(spec, where="") -> None:
+    """Every number of an accepted spec is finite (NaN / inf never get through)."""
+    import dataclasses
+
+    for f in dataclasses.fields(spec):
+        v = getattr(spec, f.name)
+        if dataclasses.is_dataclass(v):
+            _assert_finite(v, f"{where}{f.name}.")
+        elif isinstance(v, float):
+            assert math.isfinite(v), f"{where}{f.name} = {v}"
+
+
+def _run_main(argv, monkeypatch) -> tuple[int, str, list]:
+    calls = []
+    monkeypatch.setattr(gen, "run_jobs", lambda jobs, workers=1: calls.append(jobs) or [])
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            code = gen.main(argv)
+        except SystemExit as e:  # argparse
+            code = e.code
+    return code, err.getvalue(), calls
+
+
+def _assert_clear(code, stderr: str):
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert code == 2, (code, stderr)
+    assert len(lines) == 1, stderr
+    assert "Traceback" not in stderr
+
+
+@FAST
+@given(text=scenario_texts())
+def test_random_scenario_files(tmp_path_factory, monkeypatch, text):
+    folder = tmp_path_factory.mktemp("scen")
+    path = folder / "random.toml"
+    path.write_text(text)
+    try:
+        scenario = load_scenario_file(path)
+    except CheckedError as e:
+        assert "\n" not in str(e) and "random.toml" in str(e)
+        scenario = None
+    code, stderr, calls = _run_main(["--scenario", str(path), "--out", str(folder / "out"),
+                                     "--no-progress"], monkeypatch)
+    if scenario is None:
+        _assert_clear(code, stderr)
+        assert not calls
+    else:
+        assert code == 0 and stderr == "" and len(calls) == 1, stderr
+        assert math.isfinite(scenario.duration_s) and scenario.duration_s <= 86400
+        _assert_finite(scenario)
+        for rate in ("pedestrians_per_hour", "bicycles_per_hour", "vehicles_per_hour"):
+            assert 0 <= getattr(scenario.demand, rate) <= 36000
+
+
+_ARG_VALUES = st.one_of(st.sampled_from(["nan", "inf", "-inf", "-1", "0", "1e9", "1e12", "abc",
+                                         "", "2147483648", "5", "0.05", "urban_grid"]),
+                        st.integers(-10**12, 10**12).map(str),
+                        st.floats(allow_nan=True).map(repr))
+
+
+@st.composite
+def command_lines(draw) -> list[str]:
+    argv = []
+    for _ in range(draw(st.integers(0, 4))):
+        flag = draw(st.sampled_from(["--seeds", "--duration", "--workers", "--scenario", "--net",
+                                     "--backend", "--bogus"]))
+        argv += [flag, draw(_ARG_VALUES)]
+    return argv
+
+
+@FAST
+@given(argv=command_lines())
+def test_random_command_lines(tmp_path_factory, monkeypatch, argv):
+    out = tmp_path_factory.mktemp("cli") / "out"
+    code, stderr, calls = _run_main(argv + ["--out", str(out), "--no-progress"], monkeypatch)
+    if code == 0:
+        (jobs,) = calls
+        for job in jobs:
+            assert 0 <= job.seed < 2**31
+            assert job.duration_s is None or 0.1 <= job.duration_s <= 86400
+    else:
+        _assert_clear(code, stderr)
+        assert not calls
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--duration", "nan"], "--duration"), (["--duration", "inf"], "--duration"),
+    (["--duration", "1e9"], "86400"), (["--duration", "-3"], "--duration"),
+    (["--seeds", "-1"], "--seeds"), (["--seeds", "99999999999"], "2147483647"),
+    (["--workers", "0"], "--workers"), (["--workers", "100000"], "--workers"),
+    (["--scenario", "urban_grid", "--net", "x.net.xml"], "--net and --scenario"),
+    (["--duration", "abc"], "--duration"),
+])
+def test_generate_flags(tmp_path, monkeypatch, argv, needle):
+    code, stderr, calls = _run_main(argv + ["--out", str(tmp_path / "o")], monkeypatch)
+    _assert_clear(code, stderr)
+    assert needle in stderr and not calls
+
+
+def test_scenario_rate_bound_in_message(tmp_path):
+    path = tmp_path / "r.toml"
+    path.write_text("[demand]\npedestrians_per_hour = 1e12\n")
+    with pytest.raises(CheckedError, match=r"pedestrians_per_hour: must be <= 36000"):
+        load_scenario_file(path)
+
+
+# ----------------------------------------------------------------------------- run folders
+
+def _py(*args, timeout=120) -> subprocess.CompletedProcess:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    return subprocess.run([sys.executable, "-m", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture()
+def other_run(tmp_path) -> Path:
+    """A run folder that some training command made (its log must survive)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text('{"iteration": 1}\n')
+    return run
+
+
+def test_check_run_dir_rules(tmp_path, other_run):
+    from sim.outputs import OutputError, check_run_dir
+
+    with pytest.raises(OutputError, match="--resume continues it, --overwrite replaces it"):
+        check_run_dir(other_run, resume=False, overwrite=False)
+    with pytest.raises(OutputError, match="exclude each other"):
+        check_run_dir(other_run, resume=True, overwrite=True)
+    assert check_run_dir(other_run, resume=True, overwrite=False) == other_run
+    assert check_run_dir(tmp_path / "new", resume=False, overwrite=False).is_dir()
+
+
+@pytest.mark.sumo
+def test_train_refuses_an_existing_run(tiny_dataset, other_run):
+    r = _py("predictor.train", "--data", tiny_dataset, "--out", other_run, "--iterations", 1,
+            "--val-seeds", 1, "--test-seeds", 9, "--device", "cpu", "--no-progress")
+    assert r.returncode == 2 and "holds a run already" in r.stderr and "--overwrite" in r.stderr
+    assert (other_run / "metrics.jsonl").read_text() == '{"iteration": 1}\n'
+
+
+@pytest.mark.sumo
+def test_social_lstm_refuses_an_existing_run(tiny_dataset, other_run):
+    args = ("predictor.baselines.social_lstm", "--data", tiny_dataset, "--train-seeds", 0,
+            "--out", other_run, "--epochs", 1, "--max-windows", 8)
+    r = _py(*args)
+    assert r.returncode == 2 and "holds a run already" in r.stderr
+    assert (other_run / "metrics.jsonl").read_text() == '{"iteration": 1}\n'
+    r = _py(*args, "--overwrite", timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (other_run / "model.pt").is_file()
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("tool", ["evaluate", "replay", "architecture", "study",
+                                  "train", "social_lstm"])
+def test_outputs_checked_before_work(tiny_dataset, tmp_path, tool):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    bad = blocker / "sub"
+    args = {
+        "evaluate": ("metrics.evaluate", "--data", tiny_dataset, "--split", "all",
+                     "--predictors", "cv", "--out", bad),
+        "replay": ("metrics.replay", "--data", tiny_dataset, "--shard", "urban_grid_s000",
+                   "--rrd", tmp_path),  # a folder where the .rrd file should go
+        "architecture": ("metrics.architecture", "--device", "cpu", "--out", bad),
+        "study": ("metrics.study", "--out", bad),
+        "train": ("predictor.train", "--data", tiny_dataset, "--out", bad, "--iterations", 1,
+                  "--val-seeds", 1, "--test-seeds", 9, "--device", "cpu"),
+        "social_lstm": ("predictor.baselines.social_lstm", "--data", tiny_dataset,
+                        "--train-seeds", 0, "--out", bad),
+    }[tool]
+    r = _py(*args)
+    assert r.returncode == 2, r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert ("is a file" in last or "is a folder" in last) and "Traceback" not in r.stderr
+
+
+@FAST
+@given(pair=st.sampled_from(_PAIRS), value=_numbers())
+def test_one_random_field(tmp_path_factory, pair, value):
+    """One field set to a random value: refused naming that field, or accepted within the
+    documented bounds (rates <= 36000 / h, durations <= 86400 s, every number finite)."""
+    from sim.scenario import MAX_DURATION_S, MAX_RATE_PER_HOUR
+
+    table, key = pair
+    body = f"{key} = {_toml_value(value)}\n"
+    if table == "network.grid":
+        text = f'[network]\ngenerator = "grid"\n[{table}]\n{body}'
+    elif table == "network":
+        text = f"[network]\n{body}" + ('generator = "grid"\n' if key != "generator" else "")
+    else:
+        text = f"[{table}]\n{body}" if table else body
+    path = tmp_path_factory.mktemp("one") / "one.toml"
+    path.write_text(text)
+    try:
+        scenario = load_scenario_file(path)
+    except CheckedError as e:
+        dotted = f"{table}.{key}" if table else key
+        assert "\n" not in str(e) and "one.toml" in str(e)
+        assert dotted in str(e) or "invalid TOML" in str(e), str(e)
+        return
+    _assert_finite(scenario)
+    assert scenario.duration_s <= MAX_DURATION_S
+    assert scenario.sumo.time_to_teleport_s <= MAX_DURATION_S
+    for rate in ("pedestrians_per_hour", "bicycles_per_hour", "vehicles_per_hour"):
+        assert 0 <= getattr(scenario.demand, rate) <= MAX_RATE_PER_HOUR
