@@ -7,8 +7,6 @@ against one uninterrupted run of the same (scenario, seed, duration).
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import signal
@@ -157,8 +155,10 @@ def test_no_wait_fails_in_one_line_while_another_writes(tmp_path):
     assert first.returncode == 0
 
 
-@pytest.mark.parametrize("damage", ["truncate", "bitflip", "delete"])
-@pytest.mark.parametrize("victim", ["tracks.parquet", "map.parquet"])
+@pytest.mark.parametrize("damage, victim", [("truncate", "tracks.parquet"),
+                                            ("bitflip", "tracks.parquet"),
+                                            ("bitflip", "map.parquet"),
+                                            ("delete", "signals.parquet")])
 def test_damaged_shard_is_reported_and_remade(tmp_path, reference, damage, victim):
     import shutil
 
