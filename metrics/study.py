@@ -167,6 +167,11 @@ def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path):
         seed=cfg.seed, max_samples=cfg.max_samples or None)
 
 
+def _started(run: Path) -> bool:
+    """A run folder that an interrupted training left (a log, but no finished model)."""
+    return any((run / f).exists() for f in ("metrics.jsonl", "run.json", "config.json"))
+
+
 def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path) -> Path:
     """Train one run unless done; resume an interrupted one. Returns the run folder.
 
@@ -181,8 +186,10 @@ def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Pat
     config_json = out / "train_config.json"
     config_json.write_text(json.dumps(tcfg.as_json(), indent=2) + "\n")
     cmd = [sys.executable, "-m", "predictor.train", "--config", str(config_json), "--no-progress"]
-    # the study owns its run folders: resume from a checkpoint, else start the run afresh
-    cmd.append("--resume" if (out / "last.pt").is_file() else "--overwrite")
+    if (out / "last.pt").is_file():
+        cmd.append("--resume")
+    elif _started(out):  # killed before its first checkpoint: the study owns it, start afresh
+        cmd.append("--overwrite")
     start = time.perf_counter()
     _run(cmd, log)
     (out / "done.json").write_text(json.dumps({"wall_s": time.perf_counter() - start,
@@ -202,7 +209,7 @@ def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Pa
           *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
           "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
           "--max-windows", str(cfg.social_lstm_windows),
-          "--seed", str(cfg.seed), "--overwrite"], log)  # an interrupted run starts afresh
+          "--seed", str(cfg.seed), *(["--overwrite"] if _started(out) else [])], log)
     return out
 
 

@@ -309,15 +309,14 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     from sim.netbuild import NetBuildError, build_network, summarize_net
-    from sim.scenario import DEFAULT_SCENARIO, die_on_scenario_error, load_scenario, \
-        scenario_for_net
+    from sim.scenario import DEFAULT_SCENARIO, die_on_scenario_error, load_scenario
 
     parser = argparse.ArgumentParser(prog="python -m sim.demand", description=(
         "Build the network and seeded demand of a scenario and print what was made; with "
         "--probe-s, run SUMO that long and print the actors alive every 10 s."))
     parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
                         help=f"built-in name or .toml path (default: {DEFAULT_SCENARIO})")
-    parser.add_argument("--net", type=Path, help="use this .net.xml with the default demand")
+    parser.add_argument("--net", type=Path, help="use this .net.xml(.gz) with the default demand scaled to its size")
     parser.add_argument("--seed", type=int, default=0, help="demand and SUMO seed (default 0)")
     parser.add_argument("--workdir", type=Path, default=Path("out/demand"),
                         help="where route files go (default out/demand/<scenario>)")
@@ -327,7 +326,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="simulate this many seconds and print counts (default: no run)")
     args = parser.parse_args(argv)
     with die_on_scenario_error(NetBuildError, DemandError):
-        scenario = scenario_for_net(args.net) if args.net else load_scenario(args.scenario)
+        if args.net:
+            from sim.net_demand import scenario_for_user_net
+
+            check_net_file(args.net)
+            scenario = scenario_for_user_net(args.net)
+        else:
+            scenario = load_scenario(args.scenario)
         net = build_network(scenario, cache_dir=args.cache_dir)
         print(f"{scenario.name}: {net}\n  {summarize_net(net).line()}")
         inputs = build_demand(scenario, net, seed=args.seed, workdir=args.workdir / scenario.name)

@@ -102,9 +102,10 @@ def _scenario(job: ShardJob):
     """The job's Scenario (SUMO backend) or None (highway-env)."""
     if job.backend != "sumo":
         return None
-    from sim.scenario import load_scenario, scenario_for_net
+    from sim.net_demand import scenario_for_user_net
+    from sim.scenario import load_scenario
 
-    return scenario_for_net(job.net) if job.net else load_scenario(job.scenario)
+    return scenario_for_user_net(job.net) if job.net else load_scenario(job.scenario)
 
 
 def job_scenario_name(job: ShardJob) -> str:
@@ -320,8 +321,7 @@ def _check_args(args) -> str:
         return "--net and --scenario exclude each other (--net simulates a bare network)"
     if args.net is not None and args.backend != "sumo":
         return "--net needs --backend sumo"
-    d = args.duration
-    if d is not None and not (math.isfinite(d) and DT_S <= d <= MAX_DURATION_S):
+    if (d := args.duration) is not None and not (math.isfinite(d) and DT_S <= d <= MAX_DURATION_S):
         return f"--duration must be between {DT_S:g} and {MAX_DURATION_S:g} s, got {d}"
     if not 1 <= args.workers <= MAX_WORKERS:
         return f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}"

@@ -74,5 +74,5 @@ def check_run_dir(path: str | Path, *, resume: bool, overwrite: bool, flag: str 
         if found:
             how = "--resume continues it, --overwrite replaces it" if can_resume else \
                 "--overwrite replaces it (or choose another folder)"
-            raise OutputError(f"{flag} {path}: holds a run already ({', '.join(found)}); {how}")
+            raise OutputError(f"{flag} {path}: already holds a run ({', '.join(found)}); {how}")
     return check_out_dir(path, flag)

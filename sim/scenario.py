@@ -392,7 +392,8 @@ def scenario_for_net(net_path: Path | str, *, duration_s: float = 600.0) -> Scen
     """A scenario around a user `.net.xml` (e.g. an OSM import) with the default demand, SUMO
     options and tracker settings. Raises ScenarioError if the file does not exist."""
     path = Path(net_path).expanduser().resolve()
-    stem = path.name.removesuffix(".xml").removesuffix(".net").replace(" ", "_") or "net"
+    stem = path.name.removesuffix(".gz").removesuffix(".xml").removesuffix(".net")
+    stem = stem.replace(" ", "_") or "net"
     try:
         return Scenario(name=stem, description=f"user network {path.name}", duration_s=duration_s,
                         network=NetworkSpec(net_file=path))

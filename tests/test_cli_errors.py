@@ -229,7 +229,7 @@ def test_check_run_dir_rules(tmp_path, other_run):
 def test_train_refuses_an_existing_run(tiny_dataset, other_run):
     r = _py("predictor.train", "--data", tiny_dataset, "--out", other_run, "--iterations", 1,
             "--val-seeds", 1, "--test-seeds", 9, "--device", "cpu", "--no-progress")
-    assert r.returncode == 2 and "holds a run already" in r.stderr and "--overwrite" in r.stderr
+    assert r.returncode == 2 and "already holds a run" in r.stderr and "--overwrite" in r.stderr
     assert (other_run / "metrics.jsonl").read_text() == '{"iteration": 1}\n'
 
 
@@ -238,7 +238,7 @@ def test_social_lstm_refuses_an_existing_run(tiny_dataset, other_run):
     args = ("predictor.baselines.social_lstm", "--data", tiny_dataset, "--train-seeds", 0,
             "--out", other_run, "--epochs", 1, "--max-windows", 8)
     r = _py(*args)
-    assert r.returncode == 2 and "holds a run already" in r.stderr
+    assert r.returncode == 2 and "already holds a run" in r.stderr
     assert (other_run / "metrics.jsonl").read_text() == '{"iteration": 1}\n'
     r = _py(*args, "--overwrite", timeout=300)
     assert r.returncode == 0, r.stderr

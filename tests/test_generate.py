@@ -93,3 +93,30 @@ def test_killed_run_leaves_no_half_shard(tmp_path):
     assert list_shards(tmp_path) == []
     r = _gen("--scenario", "urban_grid", "--seeds", 5, "--duration", 10, "--out", tmp_path)
     assert r.returncode == 0 and [p.name for p in list_shards(tmp_path)] == ["urban_grid_s005"]
+
+
+def test_user_net_demand_scales_with_the_network(tmp_path):
+    """--net: the default rates per km of sidewalk / bike lane / road of the default grid, so a
+    bigger net gets proportionally more demand; a .net.xml.gz shard drops both suffixes."""
+    import gzip
+
+    from sim.generate import ShardJob, job_shard_name
+    from sim.net_demand import REFERENCE_KM, demand_for_net, net_lane_km
+    from sim.netbuild import build_network
+    from sim.scenario import DEFAULT_DEMAND, Scenario
+
+    default = build_network(Scenario(name="d"), cache_dir=tmp_path / "cache")
+    assert net_lane_km(default) == pytest.approx(REFERENCE_KM, rel=1e-3)
+    d = demand_for_net(default)
+    assert d.pedestrians_per_hour == pytest.approx(DEFAULT_DEMAND.pedestrians_per_hour, rel=1e-3)
+    small = net_lane_km(grid_net(tmp_path / "small.net.xml", number=2))
+    big_net = grid_net(tmp_path / "big.net.xml", number=5)
+    big = net_lane_km(big_net)
+    assert big["sidewalk"] > 3 * small["sidewalk"] > 0
+    ratio = demand_for_net(big_net).pedestrians_per_hour / demand_for_net(
+        tmp_path / "small.net.xml").pedestrians_per_hour
+    assert ratio == pytest.approx(big["sidewalk"] / small["sidewalk"], rel=1e-2)
+    gz = tmp_path / "town.net.xml.gz"
+    gz.write_bytes(gzip.compress(big_net.read_bytes()))
+    assert net_lane_km(gz) == big
+    assert job_shard_name(ShardJob("", 7, 5.0, tmp_path, net=gz)) == "town_s007"

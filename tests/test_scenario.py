@@ -276,3 +276,11 @@ def test_relative_display_path(tmp_path, monkeypatch):
 def test_scenario_name_validation():
     with pytest.raises(ScenarioError, match="^name: must be a non-empty name"):
         Scenario(name="a b")
+
+
+def test_scenario_for_net_name_drops_every_suffix(tmp_path):
+    from sim.scenario import scenario_for_net
+
+    for name in ("bad_hersfeld.net.xml.gz", "bad_hersfeld.net.xml", "bad_hersfeld.xml"):
+        (tmp_path / name).write_text("<net/>")
+        assert scenario_for_net(tmp_path / name).name == "bad_hersfeld"
