@@ -167,6 +167,11 @@ def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path):
         seed=cfg.seed, max_samples=cfg.max_samples or None)
 
 
+def _started(run: Path) -> bool:
+    """A run folder that an interrupted training left (a log, but no finished model)."""
+    return any((run / f).exists() for f in ("metrics.jsonl", "run.json", "config.json"))
+
+
 def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path) -> Path:
     """Train one run unless done; resume an interrupted one. Returns the run folder.
 
@@ -183,6 +188,8 @@ def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Pat
     cmd = [sys.executable, "-m", "predictor.train", "--config", str(config_json), "--no-progress"]
     if (out / "last.pt").is_file():
         cmd.append("--resume")
+    elif _started(out):  # killed before its first checkpoint: the study owns it, start afresh
+        cmd.append("--overwrite")
     start = time.perf_counter()
     _run(cmd, log)
     (out / "done.json").write_text(json.dumps({"wall_s": time.perf_counter() - start,
@@ -202,7 +209,7 @@ def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Pa
           *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
           "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
           "--max-windows", str(cfg.social_lstm_windows),
-          "--seed", str(cfg.seed)], log)
+          "--seed", str(cfg.seed), *(["--overwrite"] if _started(out) else [])], log)
     return out
 
 
@@ -341,6 +348,14 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, default=None, help="override the preset's")
     args = p.parse_args(argv)
     cfg = PRESETS[args.preset]
+    from sim.outputs import OutputError, check_out_dir
+
+    try:
+        check_out_dir(args.out)  # both places checked before hours of work
+        check_out_dir(args.results, "--results")
+    except OutputError as e:
+        print(f"metrics.study: {e}", file=sys.stderr)
+        return 2
     try:
         if args.iterations is not None:
             cfg = dataclasses.replace(cfg, iterations=args.iterations,
