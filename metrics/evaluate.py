@@ -7,6 +7,13 @@ paper's columns), FDE at 6 s, each with a 95 % bootstrap interval. Samples count
 6 s ground truth exists (the sample index guarantees it; the mask is still checked). Every number
 comes from `metrics.displacement` (errors, table columns, the actor-clustered bootstrap).
 
+A multimodal predictor (`predict_modes`, M modes with probabilities, optionally a spread) is
+scored on its most likely mode in these columns, and results.md gets a second table with
+minADE_M, minFDE_M, miss rate at 2 m, Brier-minFDE, NLL where a spread exists and the calibration
+of the mode probabilities, for every predictor (a unimodal one as M = 1). With unimodal
+predictors only, every output is as before. --predictors also takes MODULE:FACTORY[=ARG], a
+predictor of your own (docs/predictors.md).
+
 Outputs in --out: results.md (tables), errors.parquet (one row per sample and predictor with the
 per-step errors; ade / de_1s / de_5s / fde_6s are NaN where the metric's mask does not count the
 sample), error_vs_horizon.png, eval.json (command, data, splits, sample counts).
@@ -23,12 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.displacement import (ade_from_errors, complete, de_at_from_errors, displacement,
-                                  fde_from_errors, summary_rows)
-from sim.types import DT_S, HORIZON, ActorType
+from metrics.displacement import (MODAL_METRICS, ade_from_errors, complete, de_at_from_errors,
+                                  displacement, fde_from_errors, modal_metrics,
+                                  modal_summary_rows, summary_rows)
+from sim.types import DT_S, HORIZON, ActorType, predict_modes
 
 __all__ = ["EvalError", "EvalConfig", "evaluate", "main", "select_shards", "summarize_errors",
-           "write_outputs"]
+           "summarize_modal", "is_multimodal", "write_outputs"]
 
 
 class EvalError(ValueError):
@@ -105,6 +113,7 @@ def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dic
     rows: dict[str, list] = {k: [] for k in ("shard", "scenario", "frame", "actor_id",
                                              "actor_type", "predictor", "err", "valid")}
     latency: dict[str, list] = {name: [] for name in predictors}
+    modal: dict[str, list] = {}
     shards = select_shards(cfg)
     for path in shards:
         shard = Shard.open(path)
@@ -120,11 +129,12 @@ def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dic
             gt, valid = shard.future(int(frame), ids)
             for name, p in _bind(predictors, shard, int(frame)).items():
                 t0 = time.perf_counter()
-                pred = np.asarray(p.predict(ctx, ids), dtype=np.float64)  # (K, 60, 2)
+                modes = predict_modes(p, ctx, ids)  # M = 1 for a unimodal predictor
                 latency[name].append(time.perf_counter() - t0)
-                err, counted = displacement(pred, gt, valid)
+                err, counted = displacement(modes.most_likely_xy_m, gt, valid)  # (K, 60)
                 rows["err"].append(err)
                 rows["valid"].append(counted)
+                _add_modal(modal, modes, gt, valid)
                 k = len(ids)
                 for key, val in (("shard", shard.name), ("scenario", shard.meta["scenario"]),
                                  ("frame", int(frame)), ("predictor", name)):
@@ -137,7 +147,54 @@ def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dic
            for k, v in rows.items()}
     out["latency_s"] = latency
     out["shards"] = [p.name for p in shards]
+    out["modal"] = _concat_modal(modal)
     return out
+
+
+def _add_modal(acc: dict, modes, gt, valid) -> None:
+    """Append one call's multimodal scores (`metrics.displacement.modal_metrics`) to `acc`."""
+    scores = modal_metrics(modes.xy_m, modes.prob, gt, valid, spread_m=modes.spread_m,
+                           spread_kind=modes.spread_kind)
+    for key, (v, ok) in scores.items():
+        acc.setdefault(key, []).append(v)
+        acc.setdefault(key + "/counted", []).append(ok)
+    acc.setdefault("num_modes", []).append(np.full(modes.num, modes.num_modes))
+    acc.setdefault("has_spread", []).append(np.full(modes.num, modes.spread_m is not None))
+    acc.setdefault("prob", []).extend(list(modes.prob))
+
+
+def _concat_modal(acc: dict) -> dict:
+    """The per-sample multimodal columns of `evaluate`: {"metrics": {key: ((M,), (M,) counted)},
+    "num_modes" (M,) int, "has_spread" (M,) bool, "prob": M (modes,) vectors}."""
+    keys = [k for k in acc if k not in ("num_modes", "has_spread", "prob") and "/" not in k]
+    return {"metrics": {k: (np.concatenate(acc[k]), np.concatenate(acc[k + "/counted"]))
+                        for k in keys},
+            "num_modes": np.concatenate(acc["num_modes"]),
+            "has_spread": np.concatenate(acc["has_spread"]), "prob": acc["prob"]}
+
+
+def is_multimodal(res: dict) -> bool:
+    """True when some predictor of an `evaluate` result gave M > 1 modes or a spread: only then
+    do the outputs get the multimodal table and columns (unimodal outputs stay as they were)."""
+    modal = res.get("modal")
+    return bool(modal) and bool((modal["num_modes"] > 1).any() or modal["has_spread"].any())
+
+
+def summarize_modal(res: dict, *, seed: int = 0) -> list[dict]:
+    """Multimodal table rows of an `evaluate` result (`metrics.displacement.modal_summary_rows`)
+    for every predictor (a unimodal one is M = 1: minADE_1 = its ADE), with the most likely
+    mode's ADE of the main table beside them ("ade")."""
+    n = len(res["err"])
+    actor = [f"{s}/{a}" for s, a in zip(res.get("shard", [""] * n), res.get("actor_id", range(n)))]
+    modal = res["modal"]
+    rows = modal_summary_rows(modal["metrics"], num_modes=modal["num_modes"], prob=modal["prob"],
+                              actor_type=res["actor_type"], predictor=res["predictor"],
+                              cluster=actor, seed=seed)
+    main = {(r["actor_type"], r["predictor"]): r for r in summarize_errors(res, seed=seed)}
+    for r in rows:
+        ref = main[(r["actor_type"], r["predictor"])]
+        r.update({k: ref[k] for k in ("ade", "ade_lo", "ade_hi")})
+    return rows
 
 
 def summarize_errors(res: dict, *, seed: int = 0, group: str | None = None) -> list[dict]:
@@ -159,6 +216,26 @@ def _markdown(rows: list[dict], title: str, group: str | None = None) -> str:
         cells = [r["actor_type"], *([r[group]] if group else []), r["predictor"], str(r["n"])]
         cells += [f"{r[k]:.3f} [{r[k + '_lo']:.3f}, {r[k + '_hi']:.3f}]"
                   for k in ("ade", "de1", "de5", "fde6")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _modal_markdown(rows: list[dict]) -> str:
+    head = ["actor type", "predictor", "n", "M", "ADE most likely (m)", "minADE_M (m)",
+            "minFDE_M (m)", "miss rate @2 m", "Brier-minFDE", "NLL (nats/pt)", "ECE"]
+    lines = ["### Multimodal scores", "",
+             "Per sample the best of M modes (minADE_M, minFDE_M), a miss when no mode ends "
+             "within 2 m, Brier-minFDE = minFDE_M + (1 - p)^2 of that mode, NLL of the true "
+             "trajectory under the predicted mixture where a spread exists, and the expected "
+             "calibration error of the mode probabilities (10 bins). The main table scores the "
+             "most likely mode.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["actor_type"], r["predictor"], str(r["n"]), str(r["modes"])]
+        for k in ("ade", *MODAL_METRICS):
+            cells.append("-" if not np.isfinite(r[k]) else
+                         f"{r[k]:.3f} [{r[k + '_lo']:.3f}, {r[k + '_hi']:.3f}]")
+        cells.append("-" if not np.isfinite(r["ece"]) else f"{r['ece']:.3f}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -205,19 +282,26 @@ def write_outputs(res: dict, out: Path, cfg: EvalConfig, argv: list[str]) -> str
         md.append(_markdown(summarize_errors(res, seed=cfg.seed, group="scenario"),
                             "Per scenario (a held-out scenario is a map never seen in training)",
                             group="scenario"))
+    modal_rows = summarize_modal(res, seed=cfg.seed) if is_multimodal(res) else None
+    if modal_rows is not None:
+        md.append(_modal_markdown(modal_rows))
     lat = {k: float(np.median(v)) * 1e3 for k, v in res["latency_s"].items() if v}
     md.append("Median predictor latency per frame call (ms): "
               + ", ".join(f"{k} {v:.2f}" for k, v in lat.items()) + "\n")
     text = "\n".join(md)
     (out / "results.md").write_text(text)
-    table = pa.table({k: res[k] for k in ("shard", "scenario", "frame", "actor_id", "actor_type",
-                                          "predictor")} | _error_columns(res["err"], res["valid"]))
+    cols = {k: res[k] for k in ("shard", "scenario", "frame", "actor_id", "actor_type",
+                                "predictor")} | _error_columns(res["err"], res["valid"])
+    if modal_rows is not None:
+        cols |= _modal_columns(res["modal"])
+    table = pa.table(cols)
     pq.write_table(table, out / "errors.parquet", compression="zstd")
     plot_horizon(res, out / "error_vs_horizon.png")
     (out / "eval.json").write_text(json.dumps({
         "argv": argv, "config": {k: str(v) if isinstance(v, Path) else v
                                  for k, v in dataclasses.asdict(cfg).items()},
-        "shards": res["shards"], "summary": rows, "latency_ms": lat}, indent=2) + "\n")
+        "shards": res["shards"], "summary": rows, "latency_ms": lat}
+        | ({"multimodal": modal_rows} if modal_rows is not None else {}), indent=2) + "\n")
     return text
 
 
@@ -235,6 +319,18 @@ def _error_columns(err_m: np.ndarray, valid: np.ndarray) -> dict:
                   "err_per_step": pa.FixedSizeListArray.from_arrays(per_step, HORIZON)}
 
 
+def _modal_columns(modal: dict) -> dict:
+    """errors.parquet's multimodal columns (float32, NaN where not counted): num_modes, min_ade,
+    min_fde, miss, brier_min_fde, nll, closest_mode (-1 where not counted)."""
+    out = {"num_modes": modal["num_modes"].astype(np.int32)}
+    for key in MODAL_METRICS:
+        v, ok = modal["metrics"][key]
+        out[key] = np.where(ok, v, np.nan).astype(np.float32)
+    c, ok = modal["metrics"]["closest"]
+    out["closest_mode"] = np.where(ok, c, -1).astype(np.int32)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m metrics.evaluate", description=__doc__,
@@ -249,7 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-seeds", type=int, nargs="*", default=[])
     p.add_argument("--test-scenarios", nargs="*", default=[])
     p.add_argument("--predictors", nargs="+", required=True,
-                   help="predictor specs: cv ukf oracle fmnet=RUN_DIR social_lstm=RUN_DIR")
+                   help="predictor specs: cv ukf oracle fmnet=RUN_DIR social_lstm=RUN_DIR, or "
+                        "your own MODULE:FACTORY[=ARG] (docs/predictors.md)")
     p.add_argument("--actor-types", nargs="+", default=["pedestrian", "bicycle"])
     p.add_argument("--stride", type=int, default=10, help="evaluate every N-th frame (default 10)")
     p.add_argument("--max-samples", type=int, default=None, help="seeded subset per shard")

@@ -13,6 +13,13 @@ tables, run ids and recordings are keyed by it.
 The rate a predictor wants to be called at is its own `predict_hz` attribute; `predict_hz_of`
 reads it, with DEFAULT_PREDICT_HZ (10 Hz: every 0.1 s tick) for a predictor that sets none.
 
+External predictors: a spec "MODULE:FACTORY" or "MODULE:FACTORY=ARG" (the name holds a ':')
+imports MODULE (it must be importable: installed, or on PYTHONPATH / the current directory) and
+calls its FACTORY(ARG or None), which must return a `sim.types.Predictor`; ARG is passed as the
+string it is (no path check). Its label is "MODULE:FACTORY". Nothing in the project changes; see
+docs/predictors.md and examples/. A module that does not import, a missing or non-callable factory
+and a factory that does not return a Predictor each raise a one-line PredictorSpecError.
+
 The "oracle" factory returns an *unbound* `OraclePredictor`: the caller, which owns the ground
 truth, binds it with `OraclePredictor.with_truth(source)` (see predictor.baselines.oracle)
 before calling `predict`.
@@ -94,7 +101,7 @@ def list_predictors() -> list[str]:
 
 
 def parse_spec(spec: str) -> tuple[str, str | None]:
-    """Split "name" or "name=PATH" into (name, PATH or None). Raises PredictorSpecError if empty."""
+    """Split "name" or "name=PATH" (or "MODULE:FACTORY=ARG") into (name, PATH / ARG or None). Raises PredictorSpecError if empty."""
     name, sep, arg = spec.strip().partition("=")
     name = name.strip()
     if not name:
@@ -105,12 +112,16 @@ def parse_spec(spec: str) -> tuple[str, str | None]:
 
 
 def make_predictor(spec: str) -> Predictor:
-    """Build a predictor from "name" or "name=PATH".
+    """Build a predictor from "name", "name=PATH", or an external "MODULE:FACTORY[=ARG]".
 
     Raises PredictorSpecError (one line) for an unknown name (listing the valid ones), a PATH that
-    does not exist, or a PATH missing / given where the predictor needs none / one.
+    does not exist, a PATH missing / given where the predictor needs none / one, and for an
+    external spec whose module does not import, whose factory is missing, or whose factory does
+    not return a Predictor.
     """
     name, arg = parse_spec(spec)
+    if ":" in name:
+        return _make_external(name, arg)
     _load_builtins()
     if name not in _FACTORIES:
         valid = ", ".join(sorted(_FACTORIES))
@@ -118,6 +129,29 @@ def make_predictor(spec: str) -> Predictor:
     if arg is not None and not Path(arg).exists():
         raise PredictorSpecError(f"predictor {name!r}: path {arg!r} does not exist")
     return _FACTORIES[name](arg)
+
+
+def _make_external(name: str, arg: str | None) -> Predictor:
+    """Import MODULE of "MODULE:FACTORY", call FACTORY(arg) and check it returned a Predictor."""
+    module_name, _, factory_name = name.partition(":")
+    if not module_name or not factory_name or ":" in factory_name:
+        raise PredictorSpecError(f"predictor spec {name!r}: expected MODULE:FACTORY[=ARG]")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as e:  # ImportError, SyntaxError, or whatever the module raises
+        msg = " ".join(str(e).split())
+        raise PredictorSpecError(f"predictor {name!r}: module {module_name!r} does not import "
+                                 f"({type(e).__name__}: {msg})") from None
+    factory = getattr(module, factory_name, None)
+    if not callable(factory):
+        what = "is missing" if factory is None else f"is a {type(factory).__name__}, not callable"
+        raise PredictorSpecError(f"predictor {name!r}: {module_name}.{factory_name} {what}")
+    predictor = factory(arg)
+    if not isinstance(predictor, Predictor):
+        raise PredictorSpecError(
+            f"predictor {name!r}: {factory_name}({arg!r}) returned a {type(predictor).__name__}, "
+            f"not a Predictor (needs a `name` and a `predict(context, actor_ids)` method)")
+    return predictor
 
 
 def spec_label(spec: str) -> str:

@@ -5,6 +5,9 @@ Everything here is a frozen dataclass of NumPy arrays (one concept, one type). S
 units are documented per field, and every type checks them in `validate()`; frames follow
 docs/architecture.md: world frame = SUMO network coordinates in metres (x east, y north), heading
 in radians counter-clockwise from +x, wrapped to (-pi, pi], positions are bounding-box centroids.
+
+Length: over 400 lines, because the types every layer shares (and the one `predict_modes`
+adapter of the multimodal protocol) are kept in one module so that each has exactly one home.
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "DT_S", "HISTORY", "HORIZON", "VRU_TYPES", "ActorType", "ActorStates", "SignalStates",
-    "Tracks", "PredictionContext", "Prediction", "Predictor", "World", "is_vru", "wrap_angle",
-    "sumo_angle_to_heading", "check_row_shapes", "check_fields",
+    "Tracks", "PredictionContext", "MultiModal", "SPREAD_KINDS", "Prediction", "Predictor",
+    "World", "is_vru", "wrap_angle", "sumo_angle_to_heading", "check_row_shapes", "check_fields",
+    "predict_modes",
 ]
 
 DT_S = 0.1  # tracker and prediction period (10 Hz)
@@ -297,13 +301,97 @@ class PredictionContext:
         self.signals.validate()
 
 
+SPREAD_KINDS = ("laplace", "gaussian")  # the per-point spread distributions (MultiModal)
+_PROB_TOL = 1e-6  # |sum of mode probabilities - 1| allowed
+
+
+@dataclasses.dataclass(frozen=True)
+class MultiModal:
+    """M hypotheses per actor for K actors, world frame: what `predict_modes` returns.
+
+    xy_m: (K, M, HORIZON, 2) float64 centroids of each mode; step h is at t_now + (h+1) * DT_S.
+    prob: (K, M) float64 mode probabilities, each >= 0, each row summing to 1 (within 1e-6).
+    spread_m: (K, M, HORIZON) float64 > 0 per-point scale in metres, or None (no spread). It is
+        isotropic, so it is the same in any frame: for spread_kind "gaussian" each axis is
+        N(mean, spread^2); for "laplace" the point is a radial 2-D Laplace with density
+        exp(-|x - mean| / b) / (2 pi b^2), b = spread (mean distance 2 b).
+    spread_kind: "" when spread_m is None, else one of SPREAD_KINDS.
+    A unimodal predictor is M = 1 with prob 1 (`MultiModal.unimodal`).
+    """
+
+    xy_m: np.ndarray
+    prob: np.ndarray
+    spread_m: np.ndarray | None = None
+    spread_kind: str = ""
+
+    @property
+    def num(self) -> int:
+        return int(self.xy_m.shape[0])
+
+    @property
+    def num_modes(self) -> int:
+        return int(self.xy_m.shape[1])
+
+    @property
+    def best_mode(self) -> np.ndarray:
+        """(K,) int64 index of each actor's most likely mode (the first one on a tie)."""
+        return np.argmax(self.prob, axis=1) if self.num else np.zeros(0, np.int64)
+
+    @property
+    def most_likely_xy_m(self) -> np.ndarray:
+        """(K, HORIZON, 2) float64 the most likely mode of each actor (the unimodal answer)."""
+        return self.xy_m[np.arange(self.num), self.best_mode]
+
+    def validate(self) -> None:
+        """Raise ValueError (naming the field) for a wrong shape or dtype, non-finite values,
+        probabilities that are negative or do not sum to 1, or a spread that is not > 0."""
+        if not isinstance(self.xy_m, np.ndarray) or self.xy_m.ndim != 4:
+            shape = getattr(self.xy_m, "shape", None)
+            raise ValueError(f"MultiModal.xy_m: shape {shape}, expected (K, M, {HORIZON}, 2)")
+        k, m = self.xy_m.shape[:2]
+        if m < 1:
+            raise ValueError("MultiModal.xy_m: needs at least one mode (M >= 1)")
+        spec = {"xy_m": ((k, m, HORIZON, 2), "float64"), "prob": ((k, m), "float64")}
+        if self.spread_m is not None:
+            spec["spread_m"] = ((k, m, HORIZON), "float64")
+        check_fields(self, spec)
+        if not np.isfinite(self.xy_m).all():
+            raise ValueError("MultiModal.xy_m: non-finite positions")
+        if not np.isfinite(self.prob).all() or (self.prob < 0).any():
+            raise ValueError("MultiModal.prob: probabilities must be finite and >= 0")
+        if k and np.abs(self.prob.sum(axis=1) - 1.0).max() > _PROB_TOL:
+            worst = float(np.abs(self.prob.sum(axis=1) - 1.0).max())
+            raise ValueError(f"MultiModal.prob: rows must sum to 1 (off by up to {worst:.3g})")
+        if self.spread_m is None:
+            if self.spread_kind:
+                raise ValueError(f"MultiModal.spread_kind: {self.spread_kind!r} without spread_m")
+            return
+        if self.spread_kind not in SPREAD_KINDS:
+            raise ValueError(f"MultiModal.spread_kind: {self.spread_kind!r} (valid: "
+                             f"{', '.join(SPREAD_KINDS)})")
+        if not (np.isfinite(self.spread_m).all() and (self.spread_m > 0).all()):
+            raise ValueError("MultiModal.spread_m: spreads must be finite and > 0")
+
+    @classmethod
+    def unimodal(cls, xy_m) -> "MultiModal":
+        """M = 1 with probability 1 around (K, HORIZON, 2) positions (not validated here)."""
+        xy = np.asarray(xy_m, dtype=np.float64)
+        return cls(xy[:, None], np.ones((xy.shape[0], 1)))
+
+    @classmethod
+    def empty(cls) -> "MultiModal":
+        return cls(np.zeros((0, 1, HORIZON, 2)), np.zeros((0, 1)))
+
+
 @dataclasses.dataclass(frozen=True)
 class Prediction:
     """What a predictor said about K actors at one tick, as the planner and the scorers keep it.
 
     t_s: float, simulation time the prediction was issued at ("now" of its context).
     actor_ids: (K,) str (object array). actor_type: (K,) int8 ActorType. width_m: (K,) float64.
-    xy_m: (K, HORIZON, 2) float64 world-frame centroids; step h is at t_s + (h+1) * DT_S.
+    xy_m: (K, HORIZON, 2) float64 world-frame centroids; step h is at t_s + (h+1) * DT_S. With
+        `modes` it is the most likely mode of each actor.
+    modes: MultiModal of the same K actors, or None (a unimodal prediction: xy_m is all there is).
     """
 
     t_s: float
@@ -311,14 +399,19 @@ class Prediction:
     actor_type: np.ndarray
     width_m: np.ndarray
     xy_m: np.ndarray
+    modes: MultiModal | None = None
 
     @property
     def num(self) -> int:
         return int(self.actor_ids.shape[0])
 
+    def multimodal(self) -> MultiModal:
+        """`modes`, or xy_m as one mode of probability 1 when the prediction has none."""
+        return self.modes if self.modes is not None else MultiModal.unimodal(self.xy_m)
+
     def validate(self) -> None:
-        """Raise ValueError if a field's shape or dtype is not the documented one or positions
-        are not finite."""
+        """Raise ValueError if a field's shape or dtype is not the documented one, positions
+        are not finite, or `modes` is malformed / about other actors / disagrees with xy_m."""
         k = len(self.actor_ids)
         if not isinstance(self.t_s, float):
             raise ValueError(f"Prediction.t_s: expected a float, got {type(self.t_s).__name__}")
@@ -326,6 +419,19 @@ class Prediction:
                             "width_m": ((k,), "float64"), "xy_m": ((k, HORIZON, 2), "float64")})
         if not np.isfinite(self.xy_m).all():
             raise ValueError("Prediction.xy_m: non-finite positions")
+        if self.modes is not None:
+            self.modes.validate()
+            if self.modes.num != k:
+                raise ValueError(f"Prediction.modes: {self.modes.num} actors, expected {k}")
+            if not np.array_equal(self.modes.most_likely_xy_m, self.xy_m):
+                raise ValueError("Prediction.xy_m: must be the most likely mode of `modes`")
+
+    @classmethod
+    def from_modes(cls, t_s: float, actor_ids, actor_type, width_m,
+                   modes: MultiModal) -> "Prediction":
+        """A Prediction whose xy_m is the most likely mode of `modes` (M = 1 keeps no modes)."""
+        keep = modes if (modes.num_modes > 1 or modes.spread_m is not None) else None
+        return cls(float(t_s), actor_ids, actor_type, width_m, modes.most_likely_xy_m, keep)
 
     @classmethod
     def empty(cls, t_s: float) -> "Prediction":
@@ -335,7 +441,12 @@ class Prediction:
 
 @runtime_checkable
 class Predictor(Protocol):
-    """Everything that predicts: FMNet, UKF rollout, constant velocity, Social-LSTM, oracle."""
+    """Everything that predicts: FMNet, UKF rollout, constant velocity, Social-LSTM, oracle.
+
+    A multimodal predictor also has `predict_modes(context, actor_ids) -> MultiModal` (M modes
+    with probabilities and optionally a spread); callers reach both kinds through the module
+    function `predict_modes`, which turns a `predict`-only predictor into M = 1.
+    """
 
     name: str
 
@@ -343,9 +454,37 @@ class Predictor(Protocol):
         """Predict world-frame centroids for the next HORIZON ticks.
 
         Returns (K, HORIZON, 2) float64 for the K requested ids (all must be valid at the current
-        tick of `context.tracks`); step h is the position at t_now + (h+1) * DT_S.
+        tick of `context.tracks`); step h is the position at t_now + (h+1) * DT_S. A multimodal
+        predictor returns its most likely mode here.
         """
         ...
+
+
+def predict_modes(predictor, context: PredictionContext, actor_ids) -> MultiModal:
+    """The one adapter from any Predictor to modes: its own `predict_modes` when it has one,
+    else its `predict` as M = 1. The result is validated, and must be about len(actor_ids)
+    actors; raises ValueError (naming the predictor) otherwise."""
+    ids = list(actor_ids)
+    name = getattr(predictor, "name", type(predictor).__name__)
+    own = getattr(predictor, "predict_modes", None)
+    if callable(own):
+        out = own(context, ids)
+        if not isinstance(out, MultiModal):
+            raise ValueError(f"predictor {name!r}: predict_modes returned "
+                             f"{type(out).__name__}, expected sim.types.MultiModal")
+    else:
+        xy = np.asarray(predictor.predict(context, ids), dtype=np.float64)
+        if xy.shape != (len(ids), HORIZON, 2):
+            raise ValueError(f"predictor {name!r}: predict returned shape {xy.shape}, expected "
+                             f"({len(ids)}, {HORIZON}, 2)")
+        out = MultiModal.unimodal(xy)
+    try:
+        out.validate()
+    except ValueError as e:
+        raise ValueError(f"predictor {name!r}: {e}") from None
+    if out.num != len(ids):
+        raise ValueError(f"predictor {name!r}: {out.num} predictions for {len(ids)} actors")
+    return out
 
 
 @runtime_checkable
