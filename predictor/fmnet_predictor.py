@@ -7,6 +7,10 @@ Per tick, all requested actors are rasterized in one `Rasterizer.render` call an
 batched forward pass (chunks of `batch_size`); actor-frame outputs go back to the world frame with
 the tracked pose at the current tick. A model trained on one actor type is applied to whatever ids
 are given.
+
+A model with an MTP head (`--modes M`) and / or a spread head (`--spread`) is served by
+`predict_modes` (M world-frame modes, softmax probabilities, spreads in metres); its `predict`
+returns the most likely mode, so every unimodal caller keeps working.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import torch
 from predictor.data import state_features
 from sim.geometry import to_world_frame
 from predictor.registry import register_predictor, require_path
-from sim.types import HORIZON, PredictionContext
+from sim.types import HORIZON, MultiModal, PredictionContext
 
 __all__ = ["FMNetPredictor", "load_run_config"]
 
@@ -92,6 +96,57 @@ class FMNetPredictor:
         r = Rasterizer(hdmap, self.raster_config)
         self._rasterizers[id(hdmap)] = (hdmap, r)
         return r
+
+    @property
+    def modes(self) -> int:
+        """M, the number of modes the model predicts (1 for the paper's head)."""
+        return int(getattr(self.model, "modes", 1))
+
+    @property
+    def spread_kind(self) -> str:
+        """"laplace" / "gaussian" for a model with a spread head, else ""."""
+        kind = str(getattr(self.model, "spread", "none"))
+        return "" if kind == "none" else kind
+
+    @torch.inference_mode()
+    def _forward_modes(self, images: np.ndarray, state: np.ndarray):
+        """(K, M, 60, 2) actor-frame modes, (K, M) probabilities, (K, M, 60) spreads or None."""
+        xy, prob, spread = [], [], []
+        for a in range(0, len(images), self.batch_size):
+            raster = torch.from_numpy(images[a:a + self.batch_size]).to(self.device).float().div_(255.0)
+            st = torch.from_numpy(state[a:a + self.batch_size]).to(self.device)
+            out = self.model.forward_modes(raster, st)
+            xy.append(out.xy.float().cpu().numpy())
+            prob.append(torch.softmax(out.logits.double(), dim=1).cpu().numpy())
+            if out.spread is not None:
+                spread.append(out.spread.float().cpu().numpy())
+        return (np.concatenate(xy).astype(np.float64), np.concatenate(prob),
+                np.concatenate(spread).astype(np.float64) if spread else None)
+
+    def predict_modes(self, context: PredictionContext, actor_ids) -> MultiModal:
+        """`sim.types.MultiModal` of the K actors: (K, M, 60, 2) world-frame modes, (K, M)
+        probabilities and (K, M, 60) spreads (m) where the model has a spread head; M = 1 with
+        probability 1 for the paper's head. Raises as `predict`."""
+        if self.modes == 1 and not self.spread_kind:
+            return MultiModal.unimodal(self.predict(context, actor_ids))
+        t0 = time.perf_counter()
+        ids = list(actor_ids)
+        if not ids:
+            self.last_latency_s = time.perf_counter() - t0
+            return MultiModal(np.zeros((0, self.modes, HORIZON, 2)), np.zeros((0, self.modes)),
+                              np.zeros((0, self.modes, HORIZON)) if self.spread_kind else None,
+                              self.spread_kind)
+        tracks = context.tracks
+        cols = tracks.index_of(ids)
+        images = self._rasterizer(context.hdmap).render(tracks, context.signals, ids).images
+        xy, prob, spread = self._forward_modes(images, state_features(tracks, cols))
+        k, m = prob.shape
+        world = to_world_frame(xy.reshape(k * m, HORIZON, 2),
+                               np.repeat(tracks.xy_m[-1, cols], m, axis=0),
+                               np.repeat(tracks.heading_rad[-1, cols], m)).reshape(k, m, HORIZON, 2)
+        prob = prob / prob.sum(axis=1, keepdims=True)
+        self.last_latency_s = time.perf_counter() - t0
+        return MultiModal(world, prob, spread, self.spread_kind)
 
     @torch.inference_mode()
     def _forward(self, images: np.ndarray, state: np.ndarray) -> np.ndarray:

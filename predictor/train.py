@@ -37,7 +37,7 @@ from predictor.data import (STATE_DIM, RasterSampleDataset, ResumableBatchSample
                             batch_to_device, constant_velocity_actor)
 from predictor.distributed import Dist, mean_over_ranks, setup_distributed
 from predictor.models.checkpoint import CheckpointError, git_revision
-from predictor.models.losses import ade_loss
+from predictor.models.losses import ade_loss, mtp_loss
 from predictor.train_config import (TrainConfig, TrainError, config_from_args, config_parser,
                                     load_config)
 from sim.dataset import ShardError, Splits, split_shards
@@ -50,7 +50,8 @@ __all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_arg
 # Fields that must agree between a run and its --resume (iterations may grow, workers may change).
 _RESUME_KEYS = ("actor_type", "arch", "fusion", "raster", "raster_size", "batch", "lr", "lr_decay",
                 "lr_decay_every", "val_seeds", "test_seeds", "test_scenarios", "seed", "max_samples",
-                "val_max_samples", "val_every", "stride", "init")
+                "val_max_samples", "val_every", "stride", "init", "modes", "spread",
+                "mode_loss_weight")
 
 
 def raster_config_for(cfg: TrainConfig):
@@ -86,34 +87,57 @@ def build_run_model(cfg: TrainConfig, raster_cfg, size_px: int) -> torch.nn.Modu
 
     try:
         return build_model(cfg.arch, fusion=cfg.fusion, in_channels=num_channels(raster_cfg),
-                           state_dim=STATE_DIM, horizon=HORIZON, input_size=size_px)
+                           state_dim=STATE_DIM, horizon=HORIZON, input_size=size_px,
+                           modes=cfg.modes, spread=cfg.spread)
     except (KeyError, ValueError) as e:
-        raise TrainError(f"--arch {cfg.arch} --fusion {cfg.fusion}: {e}") from None
+        raise TrainError(f"--arch {cfg.arch} --fusion {cfg.fusion} --modes {cfg.modes} "
+                         f"--spread {cfg.spread}: {e}") from None
+
+
+def _is_modal(model) -> bool:
+    m = _unwrap(model)
+    return getattr(m, "modes", 1) > 1 or getattr(m, "spread", "none") != "none"
 
 
 @torch.no_grad()
 def evaluate(model: torch.nn.Module, loader, device, *, amp: bool = False) -> dict:
-    """ADE / FDE (m) of `model` and of constant velocity (tracked velocity, actor frame) on the
-    loader's samples. Returns {"val_ade", "val_fde", "cv_ade", "cv_fde", "val_samples"}."""
+    """ADE / FDE (m) of `model` (its most likely mode) and of constant velocity (tracked velocity,
+    actor frame) on the loader's samples. Returns {"val_ade", "val_fde", "cv_ade", "cv_fde",
+    "val_samples"}, and for a multimodal model also "val_min_ade" / "val_min_fde" (best of M
+    modes per sample, point-weighted like val_ade)."""
     was_training = model.training
     model.eval()
-    acc = torch.zeros(6, dtype=torch.float64)  # ade model, ade cv, n, fde model, fde cv, n_final
-    for batch in loader:
+    modal = _is_modal(model)
+    acc = torch.zeros(8, dtype=torch.float64)  # ade model, ade cv, n, fde model, fde cv, n_final,
+    for batch in loader:                        # min ade, min fde
         b = batch_to_device(batch, device)
         with torch.autocast(device_type=torch.device(device).type, enabled=amp):
-            pred = model(b.raster, b.state).float()  # (B, 60, 2)
+            if modal:
+                out = _unwrap(model).forward_modes(b.raster, b.state)
+                xy = out.xy.float()  # (B, M, 60, 2)
+                pred = xy[torch.arange(xy.shape[0], device=xy.device), out.logits.argmax(dim=1)]
+            else:
+                pred = model(b.raster, b.state).float()  # (B, 60, 2)
         v = b.target_valid
         for k, p in enumerate((pred, constant_velocity_actor(b.state))):
             d = torch.linalg.vector_norm(p - b.target_xy_m, dim=-1)  # (B, 60)
             acc[k] += float((d * v).sum())
             acc[3 + k] += float((d[:, -1] * v[:, -1]).sum())
+        if modal:
+            d = torch.linalg.vector_norm(xy - torch.nan_to_num(b.target_xy_m)[:, None], dim=-1)
+            d = d * v[:, None]  # (B, M, 60)
+            acc[6] += float(d.sum(dim=2).min(dim=1).values.sum())
+            acc[7] += float(d[:, :, -1].min(dim=1).values.sum())
         acc[2] += float(v.sum())
         acc[5] += float(v[:, -1].sum())
     model.train(was_training)
     n, nf = max(float(acc[2]), 1e-12), max(float(acc[5]), 1e-12)
-    return {"val_ade": float(acc[0]) / n, "val_fde": float(acc[3]) / nf,
-            "cv_ade": float(acc[1]) / n, "cv_fde": float(acc[4]) / nf,
-            "val_samples": len(loader.dataset)}
+    out = {"val_ade": float(acc[0]) / n, "val_fde": float(acc[3]) / nf,
+           "cv_ade": float(acc[1]) / n, "cv_fde": float(acc[4]) / nf,
+           "val_samples": len(loader.dataset)}
+    if modal:
+        out.update(val_min_ade=float(acc[6]) / n, val_min_fde=float(acc[7]) / nf)
+    return out
 
 
 def plot_loss_curve(metrics_path: Path, png_path: Path) -> None:
@@ -323,11 +347,25 @@ def _loaders(cfg: TrainConfig, dist: Dist, run: _Run, train_ds, val_ds):
     return train_dl, val_dl
 
 
-def _step(run: _Run, batch, device: str, use_amp: bool) -> torch.Tensor:
-    b = batch_to_device(batch, device)
+def _loss(run: _Run, b, cfg: TrainConfig, use_amp: bool, device: str) -> torch.Tensor:
+    """The paper's masked ADE, or for an MTP / spread head `mtp_loss` (best-matching mode's
+    ADE or NLL + mode_loss_weight x its classification)."""
     with torch.autocast(device_type=torch.device(device).type, enabled=use_amp):
-        pred = run.model(b.raster, b.state)  # (B, 60, 2)
-    loss = ade_loss(pred.float(), b.target_xy_m, b.target_valid)
+        if not _is_modal(run.model):
+            pred = run.model(b.raster, b.state)  # (B, 60, 2)
+        else:
+            out = run.model(b.raster, b.state, modes=True)  # through DDP's forward too
+    if not _is_modal(run.model):
+        return ade_loss(pred.float(), b.target_xy_m, b.target_valid)
+    spread = out.spread.float() if out.spread is not None else None
+    return mtp_loss(out.xy.float(), out.logits.float(), b.target_xy_m, b.target_valid,
+                    spread=spread, spread_kind=cfg.spread,
+                    class_weight=cfg.mode_loss_weight)["loss"]
+
+
+def _step(run: _Run, batch, device: str, use_amp: bool, cfg: TrainConfig) -> torch.Tensor:
+    b = batch_to_device(batch, device)
+    loss = _loss(run, b, cfg, use_amp, device)
     run.opt.zero_grad(set_to_none=True)
     run.scaler.scale(loss).backward()
     run.scaler.step(run.opt)
@@ -352,7 +390,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str | None = None,
     t_start, elapsed0 = time.perf_counter(), run.elapsed_s
     batches = iter(train_dl)
     while run.iteration < cfg.iterations:
-        loss = _step(run, next(batches), dist.device, use_amp)
+        loss = _step(run, next(batches), dist.device, use_amp, cfg)
         run.iteration += 1
         loss_sum, loss_n = loss_sum + loss, loss_n + 1  # stays on the device: no per-step sync
         bar.update(1)

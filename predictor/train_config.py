@@ -67,6 +67,14 @@ class TrainConfig:
     val_every: int = _field(default=1000, metadata=_cli("iterations between val+ckpt"))
     log_every: int = _field(default=50, metadata=_cli("iterations between metrics.jsonl rows"))
     stride: int = _field(default=1, metadata=_cli("frame stride of the sample index"))
+    modes: int = _field(default=1, metadata=_cli(
+        "trajectory modes M: 1 = the paper's head; > 1 = an MTP head (M modes + probabilities, "
+        "trained on the best-matching mode plus its classification)"))
+    spread: str = _field(default="none", metadata=_cli(
+        "per-point spread head trained by its NLL: none, laplace (radial) or gaussian "
+        "(isotropic)", choices=["none", "laplace", "gaussian"]))
+    mode_loss_weight: float = _field(default=1.0, metadata=_cli(
+        "weight of the mode classification term of the MTP loss (modes > 1)"))
 
     def __post_init__(self):
         try:
@@ -83,6 +91,11 @@ class TrainConfig:
             raise TrainError(f"lr {self.lr} must be > 0 and lr_decay {self.lr_decay} in (0, 1]")
         if self.workers < 0 or (self.max_samples is not None and self.max_samples < 1):
             raise TrainError("workers must be >= 0 and max_samples >= 1")
+        if self.modes < 1 or self.spread not in ("none", "laplace", "gaussian"):
+            raise TrainError(f"modes {self.modes} must be >= 1 and spread {self.spread!r} one of "
+                             f"none, laplace, gaussian")
+        if not self.mode_loss_weight >= 0:
+            raise TrainError(f"mode_loss_weight: must be >= 0, got {self.mode_loss_weight}")
 
     def as_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}

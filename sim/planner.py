@@ -8,6 +8,14 @@ t_h, the ego's nominal plan (accelerate at max_accel_mps2 up to the speed limit,
 would do if it did not yield) occupies that arc length within +-time_buffer_s (timing-aware).
 The ego then yields: it brakes to stop `stop_buffer_m` before the nearest conflict point.
 
+Multimodal predictions (`sim.types.predict_modes`: M modes with probabilities): every mode of
+probability >= `mode_min_prob` is a possible path, checked for conflicts on its own. The yield
+deceleration of a conflicting mode is weighted by its probability p in the cost: with a = the
+stop acceleration for that mode's conflict and a_f the acceleration the ego would otherwise take
+(IDM follow), the mode asks for a_f + w (a - a_f), w = min(1, p / full_yield_prob); a mode of
+p >= full_yield_prob asks for the full stop. The most demanding mode wins (ties: the nearest).
+A unimodal predictor is one mode of p = 1: the full stop, exactly as before.
+
 Acceleration = min(IDM toward the speed limit behind the lead vehicle, yield-to-VRU stop,
 red-signal stop), clipped to [-emergency_decel_mps2, max_accel_mps2]. A stop is approached with
 the profile a = k (sqrt(2 b d) - v) with b = half the comfortable deceleration; where that cannot stop in time,
@@ -23,7 +31,7 @@ import time
 
 import numpy as np
 
-from sim.types import DT_S, ActorType, Prediction, PredictionContext
+from sim.types import DT_S, ActorType, Prediction, PredictionContext, predict_modes
 
 __all__ = ["PlannerConfig", "DEFAULT_PLANNER", "FMNET_PLANNER", "PlanResult", "PredictivePlanner"]
 
@@ -43,6 +51,8 @@ class PlannerConfig:
     headway_s: float = 1.5
     min_gap_m: float = 2.0
     approach_gain: float = 1.0
+    mode_min_prob: float = 0.1  # modes below this probability are not considered paths
+    full_yield_prob: float = 0.5  # a mode at least this likely gets the full yield stop
 
     def __post_init__(self):
         if not 0 < self.predict_hz <= 10.0 or abs(10.0 / self.predict_hz - round(10.0 / self.predict_hz)) > 1e-9:
@@ -51,6 +61,9 @@ class PlannerConfig:
             raise ValueError("PlannerConfig: 0 < comfort_decel_mps2 <= emergency_decel_mps2 required")
         if self.radius_m <= 0 or self.max_accel_mps2 <= 0:
             raise ValueError("PlannerConfig: radius_m and max_accel_mps2 must be > 0")
+        if not 0 <= self.mode_min_prob <= 1 or not 0 < self.full_yield_prob <= 1:
+            raise ValueError("PlannerConfig: mode_min_prob in [0, 1] and full_yield_prob in "
+                             "(0, 1] required")
 
     @property
     def predict_every(self) -> int:
@@ -65,14 +78,17 @@ FMNET_PLANNER = PlannerConfig(predict_hz=2.0)  # the benchmark's real-time targe
 @dataclasses.dataclass(frozen=True)
 class PlanResult:
     """One planning step: accel_mps2, mode ('cruise'|'follow'|'yield'|'signal'), conflict_s_m
-    (arc length of the nearest predicted conflict, nan if none), conflict_id ('' if none),
-    predicted (bool: the predictor was called this tick)."""
+    (arc length of the predicted conflict yielded to, nan if none), conflict_id ('' if none),
+    predicted (bool: the predictor was called this tick), conflict_mode (index of the predicted
+    mode yielded to, -1 if none) and conflict_prob (its probability, nan if none)."""
 
     accel_mps2: float
     mode: str
     conflict_s_m: float
     conflict_id: str
     predicted: bool
+    conflict_mode: int = -1
+    conflict_prob: float = float("nan")
 
 
 def _stop_accel(v: float, d_m: float, cfg: PlannerConfig) -> float:
@@ -118,10 +134,11 @@ class PredictivePlanner:
             self.last_prediction = Prediction.empty(t_s)
             return False
         start = time.perf_counter()
-        xy = np.asarray(self.predictor.predict(context, ids), dtype=np.float64)  # (K, H, 2)
+        modes = predict_modes(self.predictor, context, ids)  # M = 1 for a unimodal predictor
         self.latencies_s.append(time.perf_counter() - start)
-        self.last_prediction = Prediction(float(t_s), tracks.actor_ids[cols], tracks.actor_type[cols],
-                                          tracks.width_m[cols], xy)
+        self.last_prediction = Prediction.from_modes(t_s, tracks.actor_ids[cols],
+                                                     tracks.actor_type[cols],
+                                                     tracks.width_m[cols], modes)
         return True
 
     def plan(self, context: PredictionContext, ego, route, t_s: float) -> PlanResult:
@@ -133,19 +150,26 @@ class PredictivePlanner:
         self._ticks += 1
         v = ego.speed_mps
         limit = route.speed_limit_at(ego.s_m)
-        candidates = [(self._follow_accel(context, ego, route, limit), "follow", np.nan, "")]
-        s_c, cid = self._conflict(ego, route, t_s, limit)
-        if np.isfinite(s_c):
+        a_follow = self._follow_accel(context, ego, route, limit)
+        candidates = [(a_follow, "follow", np.nan, "", -1, np.nan)]
+        yields = []
+        for s_c, cid, m, p in zip(*self._conflicts(ego, route, t_s, limit)):
             d = s_c - ego.s_m - ego.length_m / 2 - cfg.stop_buffer_m
-            candidates.append((_stop_accel(v, d, cfg), "yield", s_c, cid))
+            a_stop = _stop_accel(v, d, cfg)
+            w = min(1.0, p / cfg.full_yield_prob)
+            a_mode = a_stop if w >= 1.0 else a_follow + w * (a_stop - a_follow)
+            yields.append((a_mode, s_c, cid, int(m), float(p)))
+        if yields:
+            a_y, s_c, cid, m, p = min(yields, key=lambda c: (c[0], c[1]))
+            candidates.append((a_y, "yield", s_c, cid, m, p))
         sig = self._signal_stop(context, ego, route)
         if sig is not None:
-            candidates.append((sig, "signal", np.nan, ""))
-        a, mode, s_c, cid = min(candidates, key=lambda c: c[0])
+            candidates.append((sig, "signal", np.nan, "", -1, np.nan))
+        a, mode, s_c, cid, m, p = min(candidates, key=lambda c: c[0])
         if mode == "follow" and a >= cfg.max_accel_mps2 * 0.5 and v < limit:
             mode = "cruise"
         a = float(np.clip(a, -cfg.emergency_decel_mps2, cfg.max_accel_mps2))
-        return PlanResult(a, mode, float(s_c), cid, predicted)
+        return PlanResult(a, mode, float(s_c), str(cid), predicted, m, p)
 
     def _nominal_s(self, ego, limit: float, t: np.ndarray) -> np.ndarray:
         """Arc length (m) of the ego's no-yield plan at times t (s) from now."""
@@ -155,33 +179,33 @@ class PredictivePlanner:
         ta = np.minimum(t, t_acc)
         return ego.s_m + v0 * ta + 0.5 * a * ta ** 2 + v_top * np.maximum(t - t_acc, 0.0)
 
-    def _conflict(self, ego, route, t_s: float, limit: float) -> tuple[float, str]:
-        """(arc length of the nearest predicted conflict ahead or inf, actor id)."""
+    def _conflicts(self, ego, route, t_s: float, limit: float):
+        """The nearest predicted conflict ahead of every (actor, mode) of probability >=
+        mode_min_prob: (s_m (C,) arc lengths, ids (C,), modes (C,) int, probs (C,))."""
         cfg = self.config
         pred = self.last_prediction
+        none = (np.zeros(0), np.zeros(0, object), np.zeros(0, np.int64), np.zeros(0))
         if not pred.num:
-            return np.inf, ""
-        ids, width = pred.actor_ids, pred.width_m
+            return none
+        mm = pred.multimodal()
         shift = int(round((t_s - pred.t_s) / DT_S))
-        xy = pred.xy_m[:, shift:]  # (K, H', 2) steps still in the future
-        if xy.shape[1] == 0:
-            return np.inf, ""
-        k, h = xy.shape[:2]
+        xy = mm.xy_m[:, :, shift:]  # (K, M, H', 2) steps still in the future
+        if xy.shape[2] == 0:
+            return none
+        k, m, h = xy.shape[:3]
         t_h = (np.arange(h) + 1) * DT_S  # (H',) s from now
         reach = self._nominal_s(ego, limit, t_h + cfg.time_buffer_s)[-1] + ego.length_m
         s, lat = route.project(xy.reshape(-1, 2), ego.s_m - ego.length_m, reach)
-        s, lat = s.reshape(k, h), lat.reshape(k, h)
-        half = ego.width_m / 2 + cfg.margin_m + width[:, None] / 2  # (K, 1)
+        s, lat = s.reshape(k, m, h), lat.reshape(k, m, h)
+        half = ego.width_m / 2 + cfg.margin_m + pred.width_m[:, None, None] / 2  # (K, 1, 1)
         in_corridor = (np.abs(lat) <= half) & (s > ego.s_m - ego.length_m / 2) & (s < reach)
         lo = self._nominal_s(ego, limit, np.maximum(t_h - cfg.time_buffer_s, 0.0))
         hi = self._nominal_s(ego, limit, t_h + cfg.time_buffer_s)
         occupied = (s >= lo - ego.length_m / 2 - cfg.margin_m) & (s <= hi + ego.length_m / 2 + cfg.margin_m)
-        hit = in_corridor & occupied
-        if not hit.any():
-            return np.inf, ""
-        s_hit = np.where(hit, s, np.inf)
-        kk, hh = np.unravel_index(np.argmin(s_hit), s_hit.shape)
-        return float(s_hit[kk, hh]), str(ids[kk])
+        hit = in_corridor & occupied & (mm.prob >= cfg.mode_min_prob)[:, :, None]
+        s_hit = np.where(hit, s, np.inf).min(axis=2)  # (K, M) nearest conflict per mode
+        kk, mi = np.nonzero(np.isfinite(s_hit))
+        return s_hit[kk, mi], pred.actor_ids[kk].astype(str), mi, mm.prob[kk, mi]
 
     def _follow_accel(self, context, ego, route, limit: float) -> float:
         """IDM acceleration toward the speed limit behind the nearest tracked vehicle ahead."""

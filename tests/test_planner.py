@@ -101,3 +101,58 @@ def test_stops_at_red_signal():
 def test_config_rejects_bad_rate():
     with pytest.raises(ValueError, match="predict_hz"):
         PlannerConfig(predict_hz=3.0)
+
+
+class WaitsOrCrosses:
+    """Two modes per actor: stays where it is (p = 1 - p_cross) or walks across the road at
+    1.4 m/s (p_cross); `predict` gives the most likely mode, as the protocol asks."""
+
+    name = "waits_or_crosses"
+
+    def __init__(self, p_cross):
+        self.p_cross = p_cross
+
+    def predict_modes(self, context, actor_ids):
+        from sim.types import MultiModal
+
+        cols = context.tracks.index_of(actor_ids)
+        now = context.tracks.xy_m[-1, cols][:, None]  # (K, 1, 2)
+        t = (np.arange(HORIZON) + 1) * 0.1
+        waits = np.repeat(now, HORIZON, axis=1)
+        crosses = now + np.array([0.0, -1.4]) * t[None, :, None]
+        prob = np.tile([1.0 - self.p_cross, self.p_cross], (len(cols), 1))
+        return MultiModal(np.stack([waits, crosses], axis=1), prob)
+
+    def predict(self, context, actor_ids):
+        return self.predict_modes(context, actor_ids).most_likely_xy_m
+
+
+def test_waits_or_crosses_prediction_makes_the_planner_yield():
+    ctx, ego, route = _context([80.0, 4.0]), _ego(), _route()
+    # the most likely mode alone (waits on the kerb) is no conflict: a unimodal planner drives on
+    only_likely = PredictivePlanner(ScriptedPredictor([0.0, 0.0])).plan(ctx, ego, route, t_s=0.0)
+    assert only_likely.mode in ("cruise", "follow") and only_likely.accel_mps2 > 0
+    # with the "crosses" mode at p = 0.4 the planner yields to that mode, weighted by p
+    r = PredictivePlanner(WaitsOrCrosses(0.4)).plan(ctx, ego, route, t_s=0.0)
+    assert r.mode == "yield" and r.conflict_id == "p0" and r.conflict_mode == 1
+    assert r.conflict_prob == pytest.approx(0.4) and 75.0 < r.conflict_s_m < 85.0
+    full = PredictivePlanner(ScriptedPredictor([0.0, -1.4])).plan(ctx, ego, route, t_s=0.0)
+    assert full.accel_mps2 < r.accel_mps2 < 0  # p = 0.4 < full_yield_prob: a softer stop
+    # as likely as full_yield_prob: the full stop of a certain crossing
+    r_half = PredictivePlanner(WaitsOrCrosses(0.5)).plan(ctx, ego, route, t_s=0.0)
+    assert r_half.accel_mps2 == pytest.approx(full.accel_mps2)
+    # below mode_min_prob the crossing is not a possible path
+    r_low = PredictivePlanner(WaitsOrCrosses(0.05)).plan(ctx, ego, route, t_s=0.0)
+    assert r_low.mode in ("cruise", "follow") and r_low.conflict_mode == -1
+    pred = PredictivePlanner(WaitsOrCrosses(0.4))
+    pred.plan(ctx, ego, route, t_s=0.0)
+    assert pred.last_prediction.modes.num_modes == 2
+    pred.last_prediction.validate()
+
+
+def test_unimodal_predictor_plans_as_one_mode_of_probability_one():
+    r = PredictivePlanner(ScriptedPredictor([0.0, -1.4])).plan(_context([80.0, 4.0]), _ego(),
+                                                               _route(), t_s=0.0)
+    assert r.conflict_mode == 0 and r.conflict_prob == 1.0
+    with pytest.raises(ValueError, match="mode_min_prob"):
+        PlannerConfig(mode_min_prob=1.5)

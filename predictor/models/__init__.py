@@ -3,6 +3,9 @@ fusion (concat / spatial), the ADE loss and checkpoints.
 
     model = build_model("fmnet", fusion="spatial", in_channels=3, state_dim=D, horizon=60, input_size=300)
     model(raster, state) -> (B, 60, 2) actor-frame metres (x forward, y left)
+
+    mtp = build_model("fmnet", ..., modes=3, spread="laplace")   # MTP + spread heads (heads.py)
+    mtp.forward_modes(raster, state) -> ModalOutput(xy (B, 3, 60, 2), logits (B, 3), spread (B, 3, 60))
 """
 
 from predictor.models.checkpoint import (
@@ -13,7 +16,8 @@ from predictor.models.checkpoint import (
 )
 from predictor.models.fmnet import FMNET_SETTING, FMNet, FMNetBlock
 from predictor.models.fusion import FUSIONS, MotionModel
-from predictor.models.losses import ade_loss
+from predictor.models.heads import SPREADS, ModalOutput, MultiModalHead
+from predictor.models.losses import ade_loss, mtp_loss, point_nll
 from predictor.models.registry import build_model, get_spec, list_models, register_model
 
 MODEL_NAMES: tuple[str, ...] = tuple(list_models())
@@ -30,6 +34,11 @@ __all__ = [
     "get_spec",
     "register_model",
     "ade_loss",
+    "mtp_loss",
+    "point_nll",
+    "SPREADS",
+    "ModalOutput",
+    "MultiModalHead",
     "CheckpointError",
     "LoadedCheckpoint",
     "save_checkpoint",

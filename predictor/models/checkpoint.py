@@ -3,7 +3,9 @@ back with `torch.load(weights_only=True)`.
 
 File layout (a dict saved with torch.save):
     format: "vru-harness-checkpoint/1"
-    config: model.config() (arch, fusion, in_channels, state_dim, horizon, input_size)
+    config: model.config() (arch, fusion, in_channels, state_dim, horizon, input_size, and the
+            head: modes, spread; a checkpoint written before heads existed has neither key and
+            loads as the unimodal head, modes 1, spread "none"); `head_of(config)` reads it
     state_dict: model.state_dict()
     optimizer: optimizer.state_dict() or None
     git_rev: `git_revision()` of the source tree at save time ('' if unavailable)
@@ -25,7 +27,8 @@ from torch import nn
 
 from predictor.models.registry import build_model
 
-__all__ = ["FORMAT", "CheckpointError", "LoadedCheckpoint", "git_revision", "save_checkpoint", "load_checkpoint"]
+__all__ = ["FORMAT", "CheckpointError", "LoadedCheckpoint", "git_revision", "save_checkpoint",
+           "load_checkpoint", "head_of"]
 
 FORMAT = "vru-harness-checkpoint/1"
 
@@ -44,6 +47,12 @@ class LoadedCheckpoint:
     optimizer_state: dict | None
     git_rev: str
     extra: dict
+
+
+def head_of(config: dict) -> tuple[int, str]:
+    """(modes, spread) of a checkpoint's model config: (1, "none") for the paper's head and for
+    checkpoints written before multimodal heads existed."""
+    return int(config.get("modes", 1)), str(config.get("spread", "none"))
 
 
 def git_revision(cwd: str | os.PathLike | None = None) -> str:

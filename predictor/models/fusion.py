@@ -12,7 +12,9 @@ Only FMNet exposes its stage-3 output, so spatial fusion is defined for it alone
 Learned colours: with in_channels != 3 a linear 1x1 conv (in_channels -> 3, no bias) maps the raster
 to three channels in front of any backbone.
 
-Output: (B, horizon, 2) float32 positions in the actor frame, metres (x forward, y left).
+Output: (B, horizon, 2) float32 positions in the actor frame, metres (x forward, y left). With
+an MTP head (modes > 1) and / or a spread head (predictor.models.heads) `forward` gives the most
+likely mode, `forward_modes` all of them with their logits and spreads.
 """
 
 from __future__ import annotations
@@ -20,30 +22,18 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from predictor.models.heads import HEAD_HIDDEN, SPREADS, ModalOutput, TrajectoryHead, make_head
+
 __all__ = [
     "HEAD_HIDDEN",
+    "ModalOutput",
     "FUSIONS",
     "TrajectoryHead",
     "SpatialStateFusion",
     "MotionModel",
 ]
 
-HEAD_HIDDEN = 512  # width of the hidden FC layer of the trajectory head
 FUSIONS = ("concat", "spatial")
-
-
-class TrajectoryHead(nn.Module):
-    """FC(in_features, 512) -> ReLU -> FC(512, 2 * horizon); (B, in_features) -> (B, horizon, 2)."""
-
-    def __init__(self, in_features: int, horizon: int, *, hidden: int = HEAD_HIDDEN) -> None:
-        super().__init__()
-        self.horizon = horizon
-        self.fc1 = nn.Linear(in_features, hidden)
-        self.fc2 = nn.Linear(hidden, 2 * horizon)
-
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        out = self.fc2(torch.relu(self.fc1(features)))  # (B, 2 * horizon)
-        return out.view(-1, self.horizon, 2)  # (B, horizon, 2)
 
 
 class SpatialStateFusion(nn.Module):
@@ -66,8 +56,9 @@ class MotionModel(nn.Module):
     """Raster CNN + state fusion -> (B, horizon, 2) actor-frame metres.
 
     forward(raster: (B, in_channels, n, n) float32 in [0, 1], state: (B, state_dim) float32).
-    Attributes: arch, fusion (`concat` | `spatial`), input_adapter (1x1 conv or Identity),
-    backbone, spatial (SpatialStateFusion or None), head. `config()` is the build_model kwargs.
+    Attributes: arch, fusion (`concat` | `spatial`), modes (M), spread (`none` | `laplace` |
+    `gaussian`), input_adapter (1x1 conv or Identity), backbone, spatial (SpatialStateFusion or
+    None), head. `config()` is the build_model kwargs (the head included: checkpoints record it).
     Raises ValueError for an unknown fusion, or spatial fusion on a backbone without `stage_shape`.
     """
 
@@ -81,8 +72,14 @@ class MotionModel(nn.Module):
         state_dim: int,
         horizon: int,
         input_size: int,
+        modes: int = 1,
+        spread: str = "none",
     ) -> None:
         super().__init__()
+        if modes < 1 or spread not in SPREADS:
+            raise ValueError(f"modes {modes} must be >= 1 and spread {spread!r} one of "
+                             f"{', '.join(SPREADS)}")
+        self.modes, self.spread = int(modes), spread
         if fusion not in FUSIONS:
             raise ValueError(f"unknown fusion {fusion!r} (valid: {', '.join(FUSIONS)})")
         self.arch, self.fusion = arch, fusion
@@ -97,10 +94,11 @@ class MotionModel(nn.Module):
             if not hasattr(backbone, "stage_shape"):
                 raise ValueError(f"spatial fusion is only defined for fmnet, not {arch!r}")
             self.spatial = SpatialStateFusion(state_dim, backbone.stage_shape(3, input_size))
-            self.head = TrajectoryHead(num_features, horizon)
+            self.head = make_head(num_features, horizon, modes=modes, spread_kind=spread)
         else:
             self.spatial = None
-            self.head = TrajectoryHead(num_features + state_dim, horizon)
+            self.head = make_head(num_features + state_dim, horizon, modes=modes,
+                                  spread_kind=spread)
 
     def config(self) -> dict:
         """Everything needed to rebuild this model: `build_model(**model.config())`."""
@@ -111,6 +109,8 @@ class MotionModel(nn.Module):
             "state_dim": self.state_dim,
             "horizon": self.horizon,
             "input_size": self.input_size,
+            "modes": self.modes,
+            "spread": self.spread,
         }
 
     def fusion_modules(self) -> list[nn.Module]:
@@ -128,5 +128,12 @@ class MotionModel(nn.Module):
     def forward_head(self, features: torch.Tensor) -> torch.Tensor:
         return self.head(features)  # (B, horizon, 2)
 
-    def forward(self, raster: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        return self.forward_head(self.forward_features(raster, state))
+    def forward(self, raster: torch.Tensor, state: torch.Tensor, *, modes: bool = False):
+        """(B, horizon, 2): the trajectory, or the most likely mode of a multimodal head; with
+        modes=True the `forward_modes` output (so a DDP wrapper can be called for it)."""
+        features = self.forward_features(raster, state)
+        return self.head.forward_modes(features) if modes else self.forward_head(features)
+
+    def forward_modes(self, raster: torch.Tensor, state: torch.Tensor) -> ModalOutput:
+        """All modes: ModalOutput(xy (B, M, H, 2), logits (B, M), spread (B, M, H) or None)."""
+        return self.head.forward_modes(self.forward_features(raster, state))

@@ -64,12 +64,17 @@ def build_model(
     state_dim: int,
     horizon: int = 60,
     input_size: int = 300,
+    modes: int = 1,
+    spread: str = "none",
 ) -> MotionModel:
     """Build `arch` with the given state fusion.
 
     The model maps raster (B, in_channels, input_size, input_size) float32 in [0, 1] and state
-    (B, state_dim) float32 to (B, horizon, 2) actor-frame metres. Raises ValueError for an unknown
-    arch or fusion, spatial fusion on anything but fmnet, or non-positive sizes.
+    (B, state_dim) float32 to (B, horizon, 2) actor-frame metres. modes > 1 gives an MTP head and
+    spread ("laplace" | "gaussian") a per-point spread head (`MotionModel.forward_modes`); a
+    checkpoint without these keys (older ones) is the unimodal head. Raises ValueError for an
+    unknown arch or fusion, spatial fusion on anything but fmnet, non-positive sizes, modes < 1
+    or an unknown spread.
     """
     spec = get_spec(arch)
     if fusion not in FUSIONS:
@@ -89,6 +94,8 @@ def build_model(
         state_dim=state_dim,
         horizon=horizon,
         input_size=input_size,
+        modes=modes,
+        spread=spread,
     )
 
 
