@@ -301,7 +301,14 @@ def write_outputs(res: dict, out: Path, cfg: EvalConfig, argv: list[str]) -> str
         "argv": argv, "config": {k: str(v) if isinstance(v, Path) else v
                                  for k, v in dataclasses.asdict(cfg).items()},
         "shards": res["shards"], "summary": rows, "latency_ms": lat}
-        | ({"multimodal": modal_rows} if modal_rows is not None else {}), indent=2) + "\n")
+        | ({"multimodal": _json_rows(modal_rows)} if modal_rows is not None else {}),
+        indent=2) + "\n")
+
+
+def _json_rows(rows: list[dict]) -> list[dict]:
+    """Rows with NaN (a metric the row has no sample for, e.g. NLL without spread) as null."""
+    return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+             for k, v in r.items()} for r in rows]
     return text
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.types import HORIZON, ActorStates, ActorType
+from sim.types import ActorStates, ActorType
 
 __all__ = ["ReplayConfig", "ReplayError", "replay", "build_parser", "main"]
 
@@ -150,6 +150,7 @@ def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
     from metrics.palette import predictor_rgb
     from predictor.baselines.oracle import ShardFuture, bind_truth
     from sim import rerun_log as rp
+    from sim.types import predict_modes
 
     cols = ctx.tracks.index_of(ids)
     now_xy = ctx.tracks.xy_m[-1, cols]  # (K, 2)
@@ -158,9 +159,14 @@ def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
                   np.concatenate([np.ones((len(ids), 1), bool), valid], 1))
     for name, p in bind_truth(predictors, ShardFuture(shard, frame)).items():
         t0 = time.perf_counter()
-        pred = np.asarray(p.predict(ctx, ids), dtype=np.float64).reshape(len(ids), HORIZON, 2)
+        modes = predict_modes(p, ctx, ids)  # M = 1 for a unimodal predictor
         latency_s = time.perf_counter() - t0
-        rp.log_predictions(rec, t_s, name, ids, pred, rgb=predictor_rgb(name), start_xy_m=now_xy)
+        pred = modes.most_likely_xy_m  # (K, 60, 2): the scores below are the paper's
+        if modes.num_modes > 1 or modes.spread_m is not None:
+            rp.log_modes(rec, t_s, name, ids, modes, rgb=predictor_rgb(name), start_xy_m=now_xy)
+        else:
+            rp.log_predictions(rec, t_s, name, ids, pred, rgb=predictor_rgb(name),
+                               start_xy_m=now_xy)
         ade, fde, n = _score(pred, gt, valid)
         rp.log_scalar(rec, t_s, f"ade_m/{name}", ade)
         rp.log_scalar(rec, t_s, f"fde_m/{name}", fde)

@@ -51,7 +51,7 @@ __all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_arg
 _RESUME_KEYS = ("actor_type", "arch", "fusion", "raster", "raster_size", "batch", "lr", "lr_decay",
                 "lr_decay_every", "val_seeds", "test_seeds", "test_scenarios", "seed", "max_samples",
                 "val_max_samples", "val_every", "stride", "init", "modes", "spread",
-                "mode_loss_weight")
+                "mode_loss_weight", "mode_relax")
 
 
 def raster_config_for(cfg: TrainConfig):
@@ -360,7 +360,7 @@ def _loss(run: _Run, b, cfg: TrainConfig, use_amp: bool, device: str) -> torch.T
     spread = out.spread.float() if out.spread is not None else None
     return mtp_loss(out.xy.float(), out.logits.float(), b.target_xy_m, b.target_valid,
                     spread=spread, spread_kind=cfg.spread,
-                    class_weight=cfg.mode_loss_weight)["loss"]
+                    class_weight=cfg.mode_loss_weight, relax=cfg.mode_relax)["loss"]
 
 
 def _step(run: _Run, batch, device: str, use_amp: bool, cfg: TrainConfig) -> torch.Tensor:

@@ -75,6 +75,9 @@ class TrainConfig:
         "(isotropic)", choices=["none", "laplace", "gaussian"]))
     mode_loss_weight: float = _field(default=1.0, metadata=_cli(
         "weight of the mode classification term of the MTP loss (modes > 1)"))
+    mode_relax: float = _field(default=0.05, metadata=_cli(
+        "relaxed winner-takes-all of the MTP loss: this share of the regression goes to the "
+        "modes that did not match, so none stays unused (modes > 1; 0 = plain MTP)"))
 
     def __post_init__(self):
         try:
@@ -96,6 +99,8 @@ class TrainConfig:
                              f"none, laplace, gaussian")
         if not self.mode_loss_weight >= 0:
             raise TrainError(f"mode_loss_weight: must be >= 0, got {self.mode_loss_weight}")
+        if not 0 <= self.mode_relax < 1:
+            raise TrainError(f"mode_relax: must be in [0, 1), got {self.mode_relax}")
 
     def as_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}

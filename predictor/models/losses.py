@@ -54,7 +54,8 @@ def point_nll(dist_m: torch.Tensor, spread_m: torch.Tensor, kind: str) -> torch.
 
 def mtp_loss(xy: torch.Tensor, logits: torch.Tensor, target: torch.Tensor,
              mask: torch.Tensor | None = None, *, spread: torch.Tensor | None = None,
-             spread_kind: str = "none", class_weight: float = 1.0) -> dict[str, torch.Tensor]:
+             spread_kind: str = "none", class_weight: float = 1.0,
+             relax: float = 0.0) -> dict[str, torch.Tensor]:
     """The MTP loss (Cui et al. 2019): regression on the best-matching mode plus the
     classification of that mode.
 
@@ -62,7 +63,10 @@ def mtp_loss(xy: torch.Tensor, logits: torch.Tensor, target: torch.Tensor,
     mask: (B, H) bool or None; spread: (B, M, H) or None. The best-matching mode of a sample is
     the one of lowest masked ADE to the target (chosen without gradient). Regression: that mode's
     masked ADE, or with a spread its mean per-point NLL (`point_nll`); classification: the
-    cross-entropy of the logits against that mode (0 for M = 1). Returns {"loss" = regression +
+    cross-entropy of the logits against that mode (0 for M = 1). `relax` in [0, 1) is the
+    relaxed winner-takes-all of Rupprecht et al. 2017: the regression is (1 - relax) x the best
+    mode's term + relax x the mean of the other modes' terms, so a mode that is never best still
+    moves (and cannot stay dead: mode collapse); 0 is the plain MTP loss. Returns {"loss" = regression +
     class_weight * classification, "regression", "classification", "ade" (best mode, metres),
     "best" (B,) int64}. Raises ValueError on mismatched shapes.
     """
@@ -81,13 +85,20 @@ def mtp_loss(xy: torch.Tensor, logits: torch.Tensor, target: torch.Tensor,
     has = (mask.any(dim=1) if mask is not None else torch.ones_like(best, dtype=torch.bool))
     n = has.sum().clamp_min(1).to(xy.dtype)
     ade_best = (ade_m[rows, best] * has).sum() / n
+    if not 0.0 <= relax < 1.0:
+        raise ValueError(f"mtp_loss: relax {relax} must be in [0, 1)")
     if spread is not None:
         if spread.shape != dist.shape:
             raise ValueError(f"mtp_loss: spread {tuple(spread.shape)} must be {tuple(dist.shape)}")
-        nll = _masked_mean_per_sample(point_nll(dist, spread, spread_kind), mask)[rows, best]
-        regression = (nll * has).sum() / n
+        per_mode = _masked_mean_per_sample(point_nll(dist, spread, spread_kind), mask)  # (B, M)
     else:
-        regression = ade_best
+        per_mode = ade_m
+    term = per_mode[rows, best]  # (B,)
+    m = xy.shape[1]
+    if relax > 0.0 and m > 1:
+        others = (per_mode.sum(dim=1) - term) / (m - 1)
+        term = (1.0 - relax) * term + relax * others
+    regression = (term * has).sum() / n
     if xy.shape[1] > 1:
         ce = torch.nn.functional.cross_entropy(logits, best, reduction="none")
         classification = (ce * has).sum() / n
