@@ -17,6 +17,9 @@ predictor of your own (docs/predictors.md).
 Outputs in --out: results.md (tables), errors.parquet (one row per sample and predictor with the
 per-step errors; ade / de_1s / de_5s / fde_6s are NaN where the metric's mask does not count the
 sample), error_vs_horizon.png, eval.json (command, data, splits, sample counts).
+
+Length: a little over 400 lines, because the unimodal and the multimodal tables come from one
+pass over the samples and one writer, which read best together.
 """
 
 from __future__ import annotations
@@ -303,13 +306,13 @@ def write_outputs(res: dict, out: Path, cfg: EvalConfig, argv: list[str]) -> str
         "shards": res["shards"], "summary": rows, "latency_ms": lat}
         | ({"multimodal": _json_rows(modal_rows)} if modal_rows is not None else {}),
         indent=2) + "\n")
+    return text
 
 
 def _json_rows(rows: list[dict]) -> list[dict]:
     """Rows with NaN (a metric the row has no sample for, e.g. NLL without spread) as null."""
     return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
              for k, v in r.items()} for r in rows]
-    return text
 
 
 def _error_columns(err_m: np.ndarray, valid: np.ndarray) -> dict:

@@ -320,3 +320,44 @@ def test_replay_score_counts_only_complete_futures():
     assert ade_m == pytest.approx((1.0 + 1.0) / 2) and fde_m == pytest.approx((1.0 + 2.0) / 2)
     assert _score(pred[2:], gt[2:], valid[2:])[2] == 0
     assert np.isnan(_score(pred[2:], gt[2:], valid[2:])[0])
+
+
+# ----------------------------------------------------------------------------- multimodal
+
+def test_modes_drawn_with_opacity_by_probability_and_spread_bands(tmp_path):
+    from sim.types import MultiModal
+
+    t = (np.arange(HORIZON) + 1.0) * 0.1
+    goes = np.stack([np.zeros(HORIZON), 1.4 * t], 1)  # (60, 2): north at 1.4 m/s
+    waits = np.zeros((HORIZON, 2))
+    xy = np.stack([np.stack([goes, waits])] * 2) + np.array([[[[0.0, 0.0]]], [[[10.0, 0.0]]]])
+    spread = np.broadcast_to(0.1 + 0.2 * t, (2, 2, HORIZON)).copy()
+    modes = MultiModal(xy, np.array([[0.8, 0.2], [0.4, 0.6]]), spread, "laplace")
+    path = tmp_path / "modes.rrd"
+    rec = rp.new_recording("test_modes", path=path)
+    rp.log_modes(rec, 1.0, "mtp", ["a", "b"], modes, rgb=CV_RGB, start_xy_m=xy[:, 0, 0])
+    rp.log_modes(rec, 1.5, "mtp", ["a", "b"], MultiModal(xy, modes.prob), rgb=CV_RGB)
+    rec.flush()
+    rec.disconnect()
+    verify(path)
+    ents = rp.read_recording(path)
+    strips = column(ents["/world/predictions/mtp"], "LineStrips2D:strips")
+    assert len(strips[0]) == 4 and len(strips[0][0]) == HORIZON + 1  # K * M, start prepended
+    rgba = column(ents["/world/predictions/mtp"], "LineStrips2D:colors")[0]
+    alpha = [c & 0xFF for c in rgba]
+    assert alpha == list(rp.mode_alpha([0.8, 0.2, 0.4, 0.6]))
+    assert alpha[0] > alpha[3] > alpha[2] > alpha[1]  # opacity follows probability
+    assert {c >> 8 for c in rgba} == {0x010203}
+    labels = column(ents["/world/predictions/mtp"], "LineStrips2D:labels")[0]
+    assert labels[1] == "a #1 p=0.20"
+    band = np.array(column(ents["/world/predictions/mtp/spread"], "LineStrips2D:strips")[0][0],
+                    float)  # mode 0 of "a" walks north: the band spans x = +-spread
+    assert band.shape == (2 * HORIZON + 1, 2)
+    np.testing.assert_allclose(band[0], [-spread[0, 0, 0], goes[0, 1]], atol=1e-5)
+    np.testing.assert_allclose(band[HORIZON], [spread[0, 0, -1], goes[-1, 1]], atol=1e-5)
+    assert sorted(sim_times_s(ents["/world/predictions/mtp/spread"])) == pytest.approx([1.0, 1.5])
+
+
+def test_spread_bands_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="spread_bands"):
+        rp.spread_bands(np.zeros((2, HORIZON, 2)), np.zeros((2, 5)))
