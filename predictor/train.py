@@ -211,6 +211,11 @@ def _check_resume(run_json: Path, cfg: TrainConfig) -> None:
         raise TrainError(f"--resume: {run_json} is not a readable run.json "
                          f"({type(e).__name__}: {e})") from None
     new = cfg.as_json()
+    # the head options are missing from a run.json written before them: they had the defaults
+    head_defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)
+                     if f.name in ("modes", "spread", "mode_loss_weight", "mode_relax")}
+    if isinstance(old, dict):
+        old = head_defaults | old
     diff = [k for k in _RESUME_KEYS if old.get(k) != new.get(k)]
     if diff:
         k = diff[0]
