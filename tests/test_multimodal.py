@@ -303,3 +303,27 @@ def test_train_an_mtp_fmnet_with_spread_and_serve_it(tmp_path):
     p = make_predictor(f"fmnet={tmp_path / 'run'}")
     mm = predict_modes(p, context(), LIVE)
     assert mm.num_modes == 3 and mm.spread_kind == "gaussian"
+
+
+def test_paired_comparison_verdicts_come_from_the_interval():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "mtp_vs_unimodal.py"
+    spec = importlib.util.spec_from_file_location("mtp_vs_unimodal", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rng = np.random.default_rng(0)
+    a, b = {}, {}
+    for i in range(200):
+        key = ("s", i, f"p{i % 40}")
+        base = {m: float(rng.uniform(1, 2)) for m, _ in mod.METRICS}
+        a[key] = {"actor_type": "pedestrian", **base}
+        b[key] = {"actor_type": "pedestrian", **base,
+                  "min_ade": base["min_ade"] - 0.3, "ade": base["ade"] + rng.normal(0, 0.01)}
+    rows = {r["metric"]: r for r in mod.compare(a, b)}
+    assert rows["minADE_M"]["verdict"] == "B lower"
+    assert rows["minADE_M"]["diff"] == pytest.approx(-0.3)
+    assert rows["ADE most likely"]["verdict"] == "no difference at 95 %"
+    with pytest.raises(SystemExit, match="share no sample"):
+        mod.compare(a, {("t", 0, "x"): b[("s", 0, "p0")]})
