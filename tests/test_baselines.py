@@ -67,11 +67,14 @@ def test_predictors_reject_untracked_and_unknown_ids():
             p.predict(ctx, ["nope"])
 
 
-@pytest.mark.parametrize("heading, speed, yaw_rate", [(0.4, 1.3, 0.25), (-2.9, 6.0, -0.4)])
-def test_ukf_rollout_exact_on_constant_turn(heading, speed, yaw_rate):
+@pytest.mark.parametrize("heading, speed, yaw_rate, config", [
+    (0.4, 1.3, 0.25, None),  # 1.5 rad over 6 s, within every limit: the default rolls it exactly
+    (-2.9, 6.0, -0.4, PURE_MODEL)])
+def test_ukf_rollout_exact_on_constant_turn(heading, speed, yaw_rate, config):
     x0 = np.array([5.0, -7.0])
     ctx = make_context([x0], [heading], [speed], yaw_rate=[yaw_rate])
-    out = UKFRolloutPredictor().predict(ctx, ["a0"])[0]
+    pred = UKFRolloutPredictor() if config is None else UKFRolloutPredictor(config)
+    out = pred.predict(ctx, ["a0"])[0]
     t = (np.arange(HORIZON) + 1) * 0.1
     h = heading + yaw_rate * t
     r = speed / yaw_rate
@@ -81,18 +84,45 @@ def test_ukf_rollout_exact_on_constant_turn(heading, speed, yaw_rate):
 
 
 def test_ukf_rollout_constant_accel_straight_and_stop_at_zero_speed():
-    ctx = make_context([[0.0, 0.0], [0.0, 0.0]], [0.0, 0.0], [2.0, 2.0], accel=[0.5, -1.0])
+    ctx = make_context([[0.0, 0.0], [0.0, 0.0]], [0.0, 0.0], [1.0, 1.0], accel=[0.2, -0.5])
     t = (np.arange(HORIZON) + 1) * 0.1
     pure = UKFRolloutPredictor(PURE_MODEL).predict(ctx, ["a0", "a1"])
-    np.testing.assert_allclose(pure[0, :, 0], 2.0 * t + 0.25 * t ** 2, atol=1e-9)
-    np.testing.assert_allclose(pure[1, :, 0], 2.0 * t - 0.5 * t ** 2, atol=1e-9)  # reverses
+    np.testing.assert_allclose(pure[0, :, 0], 1.0 * t + 0.1 * t ** 2, atol=1e-9)
+    np.testing.assert_allclose(pure[1, :, 0], 1.0 * t - 0.25 * t ** 2, atol=1e-9)  # reverses
     stop = UKFRolloutPredictor().predict(ctx, ["a0", "a1"])
-    np.testing.assert_allclose(stop[0], pure[0])
+    np.testing.assert_allclose(stop[0], pure[0])  # reaches 2.2 m/s < the pedestrian top speed
     np.testing.assert_allclose(stop[1, :20, 0], pure[1, :20, 0], atol=1e-9)  # before v = 0 at 2 s
-    np.testing.assert_allclose(stop[1, 20:, 0], 2.0, atol=1e-9)  # stopped where v reached 0
+    np.testing.assert_allclose(stop[1, 20:, 0], 1.0, atol=1e-9)  # stopped where v reached 0
     np.testing.assert_allclose(stop[:, :, 1], 0.0, atol=1e-12)
     with pytest.raises(ValueError):
         UKFRolloutConfig(horizon=0)
+
+
+def test_ukf_rollout_physical_limits_per_type():
+    """Accel clipped to the type's bound, speed capped at its top speed, the turn ends at 90 deg,
+    and the tracker's model (not constant velocity) is what runs in between."""
+    from predictor.baselines.ukf_rollout import LIMITS
+
+    ped = LIMITS[ActorType.PEDESTRIAN]
+    t = (np.arange(HORIZON) + 1) * 0.1
+    # accel 5 m/s^2 from 1 m/s: clipped to 1.5 m/s^2, capped at 2.5 m/s after 1 s
+    ctx = make_context([[0.0, 0.0]], [0.0], [1.0], accel=[5.0])
+    out = UKFRolloutPredictor().predict(ctx, ["a0"])[0]
+    speed = np.diff(np.concatenate([[0.0], out[:, 0]])) / 0.1
+    np.testing.assert_allclose(speed[:10], 1.0 + ped.max_accel_mps2 * (t[:10] - 0.05), atol=1e-9)
+    assert np.all(speed[10] <= ped.max_speed_mps + ped.max_accel_mps2 * 0.1 + 1e-9)
+    np.testing.assert_allclose(speed[11:], ped.max_speed_mps, atol=1e-9)  # capped in step 10
+    # yaw rate 0.5 rad/s: turns until the heading is 90 deg off, then goes straight (no circle)
+    ctx = make_context([[0.0, 0.0]], [0.0], [1.0], yaw_rate=[0.5])
+    out = UKFRolloutPredictor().predict(ctx, ["a0"])[0]
+    pure = UKFRolloutPredictor(PURE_MODEL).predict(ctx, ["a0"])[0]
+    turn_end = int(np.ceil((np.pi / 2) / 0.5 / 0.1)) - 1  # first step at >= 90 deg
+    np.testing.assert_allclose(out[: turn_end + 1], pure[: turn_end + 1], atol=1e-9)
+    step = np.diff(out[turn_end:], axis=0)
+    np.testing.assert_allclose(step / np.linalg.norm(step, axis=1)[:, None],
+                               np.tile([[np.cos(0.5 * t[turn_end]), np.sin(0.5 * t[turn_end])]],
+                                       (len(step), 1)), atol=1e-9)
+    assert np.abs(pure[-1, 0]) < 1.5 and out[-1, 1] > 4.0  # the pure model curls back, ours not
 
 
 class DictFuture:

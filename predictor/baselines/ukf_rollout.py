@@ -8,10 +8,15 @@ It is built from the tracked values at the current tick (index -1):
   yaw_rate = heading_rate_rps
 and advanced HORIZON times by `sim.tracker.motion_model(state, dt_s)`, the very model the UKF uses.
 
-With `stop_at_zero_speed` (the DEFAULT preset) a decelerating actor stops instead of reversing:
-once a step brakes the speed through zero (or would start a standing actor reversing) the speed
-and acceleration are set to zero for the rest of the rollout (within that one 0.1 s step the
-model's own motion is kept). `PURE_MODEL` rolls the model unmodified.
+Physical limits (the DEFAULT preset; each is a property of the actor, none replaces the model):
+- `stop_at_zero_speed`: a decelerating actor stops instead of reversing: once a step brakes the
+  speed through zero (or would start a standing actor reversing) the speed and acceleration are
+  set to zero for the rest of the rollout (within that one 0.1 s step the model's motion is kept).
+- `limits`: per actor type (`LIMITS`) the initial |accel| and |yaw rate| are clipped to what
+  the type can do; the speed stops growing at the type's top speed (or the current speed if that
+  is higher): accel is set to zero there; and the turn ends once the heading has turned
+  `max_turn_rad` (90 deg) from the start: the yaw rate is set to zero (no VRU walks circles).
+`PURE_MODEL` rolls the model unmodified.
 """
 
 from __future__ import annotations
@@ -23,28 +28,48 @@ import numpy as np
 
 from predictor.baselines.cv import current_columns
 from predictor.registry import register_predictor, reject_arg
-from sim.types import DT_S, HORIZON, PredictionContext, Tracks
+from sim.types import DT_S, HORIZON, ActorType, PredictionContext, Tracks, wrap_angle
 
-__all__ = ["UKFRolloutConfig", "DEFAULT", "PURE_MODEL", "UKFRolloutPredictor", "ctra_state",
-           "rollout"]
+__all__ = ["UKFRolloutConfig", "TypeLimits", "LIMITS", "DEFAULT", "PURE_MODEL",
+           "UKFRolloutPredictor", "ctra_state", "rollout"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TypeLimits:
+    """What one actor type can physically do: top speed (m/s), |accel| (m/s^2), |yaw rate|
+    (rad/s). Values are generous bounds, above SUMO's own (pedestrians walk <= ~1.6 m/s and
+    bicycles ride <= ~6.2 m/s in the shipped scenarios; docs/tracker.md)."""
+
+    max_speed_mps: float
+    max_accel_mps2: float
+    max_yaw_rate_rps: float
+
+
+LIMITS = {ActorType.PEDESTRIAN: TypeLimits(2.5, 1.5, 1.5),
+          ActorType.BICYCLE: TypeLimits(9.0, 2.5, 1.0),
+          ActorType.VEHICLE: TypeLimits(25.0, 5.0, 0.8),
+          ActorType.EGO: TypeLimits(25.0, 5.0, 0.8)}
 
 
 @dataclasses.dataclass(frozen=True)
 class UKFRolloutConfig:
-    """horizon: predicted steps; dt_s: step in seconds; stop_at_zero_speed: see module doc."""
+    """horizon: predicted steps; dt_s: step in seconds; stop_at_zero_speed, limits and
+    max_turn_rad (total heading change before the turn ends): see the module doc."""
 
     horizon: int = HORIZON
     dt_s: float = DT_S
     stop_at_zero_speed: bool = True
+    limits: bool = True
+    max_turn_rad: float = np.pi / 2
 
     def __post_init__(self):
-        if self.horizon < 1 or self.dt_s <= 0:
-            raise ValueError(f"UKFRolloutConfig: horizon >= 1 and dt_s > 0 required "
-                             f"(got {self.horizon}, {self.dt_s})")
+        if self.horizon < 1 or self.dt_s <= 0 or not self.max_turn_rad > 0:
+            raise ValueError(f"UKFRolloutConfig: horizon >= 1, dt_s > 0 and max_turn_rad > 0 "
+                             f"required (got {self.horizon}, {self.dt_s}, {self.max_turn_rad})")
 
 
 DEFAULT = UKFRolloutConfig()
-PURE_MODEL = UKFRolloutConfig(stop_at_zero_speed=False)
+PURE_MODEL = UKFRolloutConfig(stop_at_zero_speed=False, limits=False)
 
 
 def ctra_state(tracks: Tracks, cols: np.ndarray) -> np.ndarray:
@@ -58,12 +83,30 @@ def ctra_state(tracks: Tracks, cols: np.ndarray) -> np.ndarray:
                             tracks.heading_rate_rps[-1, cols]]).astype(np.float64)
 
 
-def rollout(state: np.ndarray, config: UKFRolloutConfig = DEFAULT) -> np.ndarray:
-    """(K, H, 2) positions from rolling `sim.tracker.motion_model` H steps from state (K, 6)."""
+def _limit_table(actor_type: np.ndarray) -> np.ndarray:
+    """(K, 3) [top speed, |accel|, |yaw rate|] of (K,) ActorType values."""
+    table = np.array([dataclasses.astuple(LIMITS[t]) for t in ActorType])
+    return table[np.asarray(actor_type, dtype=np.intp)]
+
+
+def rollout(state: np.ndarray, config: UKFRolloutConfig = DEFAULT,
+            actor_type: np.ndarray | None = None) -> np.ndarray:
+    """(K, H, 2) positions from rolling `sim.tracker.motion_model` H steps from state (K, 6).
+
+    actor_type: (K,) ActorType values for the per-type `LIMITS`; None applies the largest bound
+    of any type to every row."""
     from sim.tracker import motion_model  # the tracker's own model, imported where used
 
     x = np.array(state, dtype=np.float64)  # (K, 6)
     out = np.empty((x.shape[0], config.horizon, 2))
+    if config.limits:
+        lim = (_limit_table(actor_type) if actor_type is not None else
+               np.array([dataclasses.astuple(v) for v in LIMITS.values()]).max(axis=0)[None])
+        lim = np.broadcast_to(lim, (x.shape[0], 3))
+        x[:, 4] = np.clip(x[:, 4], -lim[:, 1], lim[:, 1])
+        x[:, 5] = np.clip(x[:, 5], -lim[:, 2], lim[:, 2])
+        top = np.maximum(lim[:, 0], np.abs(x[:, 3]))
+        heading0 = x[:, 2].copy()
     for h in range(config.horizon):
         prev_speed = x[:, 3].copy()
         x = np.asarray(motion_model(x, config.dt_s), dtype=np.float64)
@@ -73,6 +116,12 @@ def rollout(state: np.ndarray, config: UKFRolloutConfig = DEFAULT) -> np.ndarray
                     | ((prev_speed == 0) & (v < 0)))  # braked through zero / reversing from rest
             x[stop, 3] = 0.0
             x[stop, 4] = 0.0
+        if config.limits:
+            fast = np.abs(x[:, 3]) >= top
+            x[fast, 3] = np.sign(x[fast, 3]) * top[fast]
+            x[fast, 4] = 0.0
+            turned = np.abs(wrap_angle(x[:, 2] - heading0)) >= config.max_turn_rad
+            x[turned, 5] = 0.0
         out[:, h] = x[:, :2]
     return out
 
@@ -92,7 +141,8 @@ class UKFRolloutPredictor:
         """(K, H, 2) float64 world-frame centroids; raises as `current_columns`."""
         start = time.perf_counter()
         cols = current_columns(context.tracks, actor_ids)
-        out = rollout(ctra_state(context.tracks, cols), self.config)
+        out = rollout(ctra_state(context.tracks, cols), self.config,
+                      context.tracks.actor_type[cols])
         self.last_latency_s = time.perf_counter() - start
         return out
 
