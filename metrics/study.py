@@ -6,13 +6,16 @@ evaluation is recomputed from the checkpoints at the end.
 
 Rows (Table II, for bicyclists and pedestrians): UKF, constant velocity, Social-LSTM, RasterNet
 (FMNet + spatial fusion) at 0.1 / 0.2 / 0.3 m, without rotation, without traffic lights, without
-lane headings, with learned colours, the vehicle model applied without fine-tuning, the vehicle
-model fine-tuned. Table I ADE: every architecture trained on vehicles.
+lane headings, with learned colours, the vehicle model without / with fine-tuning. Table I ADE:
+every architecture trained on vehicles. Each row is compared with the full RasterNet row on the
+same test samples (`metrics.paper`: paired delta-ADE, 95 % interval resampling actors and
+training seeds, a verdict computed against the paper's finding): PREFIX_verdicts.md.
 
-`--preset cpu` (default) is sized for a 2-core CPU in about an hour: 64 px rasters (the field
-of view of every preset kept, so 0.1 / 0.2 / 0.3 m become 30 / 60 / 90 m views), 200 iterations
-(vehicles 250) of batch 32 at lr 1e-3 (ten times the paper's, as the runs are ~400x shorter), strided samples. `--preset paper` runs the paper's settings
-unchanged (300 px, 0.2 m, batch 64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
+`--preset cpu` (default, about an hour per training seed on 2 cores): 64 px rasters (each
+preset's field of view kept: 0.1 / 0.2 / 0.3 m become 30 / 60 / 90 m views), 200 iterations
+(vehicles 250) of batch 32 at lr 1e-3 (ten times the paper's: the runs are ~400x shorter),
+strided samples, training seeds 0-2 for every VRU RasterNet row. `--preset paper` runs the
+paper's settings (300 px, 0.2 m, batch 64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ class StudyConfig:
     social_lstm_windows: int = 10_000
     workers: int = 1
     seed: int = 0
+    model_seeds: tuple[int, ...] = (0,)  # training seeds of every VRU RasterNet row
     highway_env: str | None = "intersection-v1"  # second vehicle source for pre-training
 
     def __post_init__(self):
@@ -63,10 +67,12 @@ class StudyConfig:
             raise ValueError(f"study seeds overlap between splits: {sorted(overlap)}")
         if self.iterations < 1 or self.batch < 1:
             raise ValueError("iterations and batch must be >= 1")
+        if not self.model_seeds or len(set(self.model_seeds)) != len(self.model_seeds):
+            raise ValueError(f"model_seeds must be distinct and non-empty: {self.model_seeds}")
 
 
 PRESETS = {
-    "cpu": StudyConfig(),
+    "cpu": StudyConfig(model_seeds=(0, 1, 2)),
     "tiny": StudyConfig(scenarios=("urban_grid",), heldout_scenarios=("midblock",), duration_s=60,
                         highway_env=None,
                         raster_size=64, iterations=20, vehicle_iterations=20, batch=8,
@@ -91,6 +97,7 @@ class StudyRun:
     fusion: str = "spatial"
     init: str | None = None  # name of the run whose best.pt starts this one
     source: str = "sumo"  # training data: "sumo" (SUMO shards) or "highway" (highway-env shards)
+    seed: int = 0  # training seed
 
 
 ABLATIONS = (("RasterNet 0.2 m (paper)", "paper"), ("RasterNet 0.1 m", "res_0_1"),
@@ -108,13 +115,22 @@ def study_runs(cfg: StudyConfig) -> list[StudyRun]:
             for _, arch, fusion in ARCHS]
     if cfg.highway_env:
         runs.append(StudyRun("vehicle_highway_fmnet_spatial", "vehicle", source="highway"))
-    for atype in ("bicycle", "pedestrian"):
-        runs += [StudyRun(f"{atype}_{preset}", atype, raster=preset) for _, preset in ABLATIONS]
-        runs.append(StudyRun(f"{atype}_finetuned", atype, init="vehicle_fmnet_spatial"))
-        if cfg.highway_env:
-            runs.append(StudyRun(f"{atype}_finetuned_highway", atype,
-                                init="vehicle_highway_fmnet_spatial"))
+    for s in cfg.model_seeds:
+        tag = seed_suffix(cfg, s)
+        for atype in ("bicycle", "pedestrian"):
+            runs += [StudyRun(f"{atype}_{preset}{tag}", atype, raster=preset, seed=s)
+                     for _, preset in ABLATIONS]
+            runs.append(StudyRun(f"{atype}_finetuned{tag}", atype, init="vehicle_fmnet_spatial",
+                                 seed=s))
+            if cfg.highway_env:
+                runs.append(StudyRun(f"{atype}_finetuned_highway{tag}", atype,
+                                     init="vehicle_highway_fmnet_spatial", seed=s))
     return runs
+
+
+def seed_suffix(cfg: StudyConfig, seed: int) -> str:
+    """Run-name suffix of a training seed: "" for the first of `model_seeds`, else "_seedN"."""
+    return "" if seed == cfg.model_seeds[0] else f"_seed{seed}"
 
 
 def _run(cmd: list[str], log: Path) -> None:
@@ -164,7 +180,7 @@ def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path):
         batch=cfg.batch, lr=cfg.lr, lr_decay_every=cfg.lr_decay_every, val_seeds=cfg.val_seeds,
         test_seeds=cfg.test_seeds, test_scenarios=cfg.heldout_scenarios, stride=cfg.stride,
         val_every=cfg.val_every, val_max_samples=cfg.val_max_samples, workers=cfg.workers,
-        seed=cfg.seed, max_samples=cfg.max_samples or None)
+        seed=spec.seed, max_samples=cfg.max_samples or None)
 
 
 def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path) -> Path:
@@ -254,9 +270,13 @@ def _bar_plot(rows: list[dict], order: list[str], types: list[str], path: Path, 
     plt.close(fig)
 
 
-def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], preset: str) -> str:
+def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], preset: str,
+              prefix: str = "study") -> str:
+    """Train what is missing, evaluate everything, write PREFIX.md / .json / _table*.png and
+    PREFIX_verdicts.md into `results`; returns the markdown."""
     from predictor.registry import make_predictor
     from metrics.evaluate import summarize_errors
+    from metrics.paper import VERDICT_NOTE, verdict_rows, verdict_table
 
     data, runs = out / "data", out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
@@ -279,17 +299,24 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     hw = ["highway-env vehicle model fine-tuned"] if cfg.highway_env else []
     table2, order2 = [], list(preds) + [a for a, _ in ABLATIONS] + [
         "vehicle model, no fine-tuning", "vehicle model fine-tuned", *hw]
+    verdicts, scale = [], (f"{cfg.iterations} it x batch {cfg.batch}, "
+                           f"{cfg.raster_size or 'paper'} px, {len(cfg.model_seeds)} seed(s)")
     for atype in ("bicycle", "pedestrian"):
-        typed = dict(preds)
-        for label, preset_name in ABLATIONS:
-            typed[label] = make_predictor(f"fmnet={runs / f'{atype}_{preset_name}'}")
+        typed, seeds_of_row = dict(preds), {}
+        per_seed = [(label, f"{atype}_{preset_name}") for label, preset_name in ABLATIONS]
+        per_seed += [("vehicle model fine-tuned", f"{atype}_finetuned")]
+        per_seed += [(hw[0], f"{atype}_finetuned_highway")] if hw else []
+        for label, run in per_seed:  # every training seed of a RasterNet row is scored
+            for s in cfg.model_seeds:
+                name = label if s == cfg.model_seeds[0] else f"{label} [seed {s}]"
+                typed[name] = make_predictor(f"fmnet={runs / (run + seed_suffix(cfg, s))}")
+                seeds_of_row.setdefault(label, []).append(name)
         typed["vehicle model, no fine-tuning"] = make_predictor(
             f"fmnet={runs / 'vehicle_fmnet_spatial'}")
-        typed["vehicle model fine-tuned"] = make_predictor(f"fmnet={runs / f'{atype}_finetuned'}")
-        if cfg.highway_env:
-            typed[hw[0]] = make_predictor(f"fmnet={runs / f'{atype}_finetuned_highway'}")
+        seeds_of_row["vehicle model, no fine-tuning"] = ["vehicle model, no fine-tuning"]
         _, res = _evaluate(cfg, data, typed, [atype], split_from)
         table2 += summarize_errors(res, seed=cfg.seed)
+        verdicts += verdict_rows(res, atype, seeds_of_row, seed=cfg.seed, scale=scale)
         seen = summarize_errors(res, seed=cfg.seed, group="scenario")
         table2 += [dict(r, predictor=f"{r['predictor']} @ {r['scenario']}") for r in seen]
     # Table I: architectures on vehicles
@@ -307,7 +334,11 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
           f"Test split: seeds {list(cfg.test_seeds)} of {list(cfg.scenarios)} plus the held-out "
           f"scenario(s) {list(cfg.heldout_scenarios)} (maps never seen in training). ADE in metres "
           "with the half-width of its 95 % bootstrap interval.", "",
-          "## Table II: all test shards", "", _table(table2, order2, types), ""]
+          "## Verdicts: each row against the full RasterNet row, paired on the same test samples",
+          "", VERDICT_NOTE, "", verdict_table(verdicts), "",
+          "## Table II: all test shards", "",
+          f"RasterNet rows show training seed {cfg.model_seeds[0]}; the JSON holds every seed "
+          "(labels `[seed N]`).", "", _table(table2, order2, types), ""]
     for s in scen:
         md += [f"## Table II: scenario `{s}`" + (" (held out: unseen map)"
                                                  if s in cfg.heldout_scenarios else ""), "",
@@ -318,14 +349,17 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
                f"{p.parent.name} {json.loads(p.read_text())['wall_s']:.0f} s"
                for p in sorted(runs.glob("*/done.json"))), ""]
     text = "\n".join(md)
-    (results / "study.md").write_text(text)
-    (results / "study.json").write_text(json.dumps({"argv": argv, "preset": preset,
-                                                    "config": dataclasses.asdict(cfg),
-                                                    "table2": table2, "table1": table1},
-                                                   indent=2) + "\n")
-    _bar_plot(table2, order2, types, results / "study_table2.png", "Table II on simulated data")
+    (results / f"{prefix}.md").write_text(text)
+    (results / f"{prefix}_verdicts.md").write_text(
+        f"# Computed verdicts, preset `{preset}`\n\nCommand: `python -m metrics.study "
+        f"{' '.join(argv)}`\n\n{VERDICT_NOTE}\n\n{verdict_table(verdicts)}")
+    (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
+                                                       "config": dataclasses.asdict(cfg),
+                                                       "verdicts": verdicts, "table2": table2,
+                                                       "table1": table1}, indent=2) + "\n")
+    _bar_plot(table2, order2, types, results / f"{prefix}_table2.png", "Table II on simulated data")
     _bar_plot(table1, [a for a, _, _ in ARCHS] + ["constant velocity"], ["vehicle"],
-              results / "study_table1_ade.png", "Table I ADE (vehicles)")
+              results / f"{prefix}_table1_ade.png", "Table I ADE (vehicles)")
     return text
 
 
@@ -339,13 +373,21 @@ def main(argv=None) -> int:
     p.add_argument("--results", type=Path, default=Path("docs/results"),
                    help="where the tables and plots go")
     p.add_argument("--iterations", type=int, default=None, help="override the preset's")
+    p.add_argument("--model-seeds", type=int, nargs="+", default=None,
+                   help="training seeds of every VRU RasterNet row (override the preset's)")
+    p.add_argument("--prefix", default="study",
+                   help="output file names in --results: PREFIX.md, PREFIX_verdicts.md, ...")
     args = p.parse_args(argv)
     cfg = PRESETS[args.preset]
     try:
         if args.iterations is not None:
             cfg = dataclasses.replace(cfg, iterations=args.iterations,
                                       vehicle_iterations=args.iterations)
-        text = run_study(cfg, args.out, args.results, argv, args.preset)
+        if args.model_seeds is not None:
+            cfg = dataclasses.replace(cfg, model_seeds=tuple(args.model_seeds))
+        if not args.prefix or not args.prefix.replace("_", "").replace("-", "").isalnum():
+            raise ValueError(f"--prefix {args.prefix!r}: letters, digits, _ and - only")
+        text = run_study(cfg, args.out, args.results, argv, args.preset, args.prefix)
     except (RuntimeError, ValueError, OSError) as e:
         print(f"metrics.study: {e}", file=sys.stderr)
         return 1
