@@ -41,7 +41,8 @@ import numpy as np
 
 from sim.types import ActorType, wrap_angle
 
-__all__ = ["MOVING_MPS", "Samples", "collect", "summarize", "markdown_table", "plot", "main"]
+__all__ = ["MOVING_MPS", "Samples", "collect", "summarize", "markdown_table", "predictive_value",
+           "predictive_table", "plot", "main"]
 
 MOVING_MPS = 0.5  # velocity NEES only where the true speed is at least this
 _TYPES = (ActorType.PEDESTRIAN, ActorType.BICYCLE, ActorType.VEHICLE)
@@ -60,6 +61,7 @@ class Samples:
     values: dict
     types: dict
     tracks: dict
+    kinematics: dict | None = None  # see `collect`: per valid track-tick estimates and truth
 
 
 def _vel_nees(x: np.ndarray, p: np.ndarray, gt_heading: np.ndarray, gt_speed: np.ndarray):
@@ -79,6 +81,7 @@ def collect(shard_dirs, config, *, seed: int = 0, progress: bool = True) -> Samp
     from sim.dataset import Shard
     from sim.tracker import Tracker
 
+    kin = {k: [] for k in ("type", "track", "frame", "accel", "yaw_rate", "gt_speed", "gt_heading")}
     vals = {k: [] for k, _, _ in _METRICS}
     typs = {k: [] for k, _, _ in _METRICS}
     trks = {k: [] for k, _, _ in _METRICS}
@@ -126,11 +129,53 @@ def collect(shard_dirs, config, *, seed: int = 0, progress: bool = True) -> Samp
                                               gt.speed_mps[g][moving]))
             typs["nees_vel"].append(t[moving])
             trks["nees_vel"].append(no[moving])
+            for name, v in (("type", t), ("track", no), ("frame", np.full(len(no), int(frame))),
+                            ("accel", x[:, 4]), ("yaw_rate", x[:, 5]),
+                            ("gt_speed", gt.speed_mps[g]), ("gt_heading", gt.heading_rad[g])):
+                kin[name].append(v)
 
     def cat(d, dtype):
         return {k: np.concatenate(v).astype(dtype) if v else np.zeros(0, dtype) for k, v in d.items()}
 
-    return Samples(cat(vals, np.float64), cat(typs, np.int8), cat(trks, np.int64))
+    return Samples(cat(vals, np.float64), cat(typs, np.int8), cat(trks, np.int64),
+                   {k: np.concatenate(v) if v else np.zeros(0) for k, v in kin.items()})
+
+
+def predictive_value(samples: Samples, lag_ticks: int = 10) -> list[dict]:
+    """Does the filter's acceleration / yaw-rate estimate predict the next `lag_ticks` ticks?
+
+    Per type: Pearson correlation of the estimated accel with the realised mean acceleration
+    (true speed change over the lag / lag) and of the estimated yaw rate with the realised mean
+    yaw rate (wrapped true heading change / lag, only where the true speed is >= MOVING_MPS at
+    both ends), plus the median |estimate|. A CTRA rollout extrapolates both for 6 s: with a
+    correlation near 0 they add only noise to the constant-velocity part."""
+    k = samples.kinematics
+    if not k or k["track"].size == 0:
+        return []
+    order = np.lexsort((k["frame"], k["track"]))
+    k = {n: v[order] for n, v in k.items()}
+    code = k["track"].astype(np.int64) * 10_000_000 + k["frame"].astype(np.int64)
+    j = np.searchsorted(code, code + lag_ticks)
+    ok = j < code.size
+    ok[ok] = code[j[ok]] == code[ok] + lag_ticks
+    i, j = np.flatnonzero(ok), j[ok]
+    lag_s = lag_ticks * 0.1
+    acc = (k["gt_speed"][j] - k["gt_speed"][i]) / lag_s
+    yaw = wrap_angle(k["gt_heading"][j] - k["gt_heading"][i]) / lag_s
+    moving = (k["gt_speed"][i] >= MOVING_MPS) & (k["gt_speed"][j] >= MOVING_MPS)
+    rows = []
+    for t in _TYPES:
+        m = k["type"][i] == t
+        if m.sum() < 3:
+            continue
+        mm = m & moving
+        rows.append({"actor_type": t.label, "n": int(m.sum()), "lag_s": lag_s,
+                     "accel_corr": float(np.corrcoef(k["accel"][i][m], acc[m])[0, 1]),
+                     "accel_abs_median": float(np.median(np.abs(k["accel"][i][m]))),
+                     "yaw_corr": float(np.corrcoef(k["yaw_rate"][i][mm], yaw[mm])[0, 1])
+                     if mm.sum() > 2 else float("nan"),
+                     "yaw_abs_median": float(np.median(np.abs(k["yaw_rate"][i][m])))})
+    return rows
 
 
 def summarize(samples: Samples) -> list[dict]:
@@ -181,6 +226,16 @@ def markdown_table(rows: list[dict]) -> str:
                          f" {r[f'{key}_n']} ticks / {r[f'{key}_tracks']} tracks)")
         cells.append("yes" if r["consistent"] else "no")
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def predictive_table(rows: list[dict]) -> str:
+    """Markdown of `predictive_value`."""
+    lines = ["| type | corr(accel estimate, next 1 s) | median abs accel estimate (m/s^2) | "
+             "corr(yaw-rate estimate, next 1 s) | median abs yaw-rate estimate (rad/s) | n |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['actor_type']} | {r['accel_corr']:+.3f} | {r['accel_abs_median']:.3f} | "
+              f"{r['yaw_corr']:+.3f} | {r['yaw_abs_median']:.3f} | {r['n']} |" for r in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -272,10 +327,11 @@ def main(argv=None) -> int:
             raise ValueError(f"--data: no shards under {args.data or args.work}")
         samples = collect(shards, config, seed=args.seed, progress=not args.no_progress)
         rows = summarize(samples)
+        pv = predictive_value(samples)
     except (ValueError, TypeError, RuntimeError, OSError, ShardError) as e:
         print(f"metrics.tracker_consistency: {e}", file=sys.stderr)
         return 2
-    text = markdown_table(rows)
+    text = markdown_table(rows) + "\n" + predictive_table(pv)
     print(f"shards: {', '.join(Path(s).name for s in shards)}; overrides: {args.set or 'none'}")
     print(text)
     if args.md:
@@ -283,7 +339,8 @@ def main(argv=None) -> int:
     if args.json:
         args.json.write_text(json.dumps({"argv": sys.argv[1:] if argv is None else list(argv),
                                          "shards": [Path(s).name for s in shards],
-                                         "config": dataclasses.asdict(config), "rows": rows},
+                                         "config": dataclasses.asdict(config), "rows": rows,
+                                         "predictive_value": pv},
                                         indent=2) + "\n")
     if args.png:
         plot(samples, rows, args.png)
