@@ -54,8 +54,9 @@ class StudyConfig:
     val_max_samples: int = 256
     eval_stride: int = 30  # every 3 s: all VRUs of a frame share one predictor call
     eval_max_samples: int | None = None
-    social_lstm_epochs: int = 3
-    social_lstm_windows: int = 10_000
+    social_lstm_epochs: int = 30  # at most: stops after `social_lstm_patience` epochs without
+    social_lstm_patience: int = 3  # a better validation ADE, and keeps the best epoch
+    social_lstm_windows: int | None = None  # None: every training window
     workers: int = 1
     seed: int = 0
     model_seeds: tuple[int, ...] = (0,)  # training seeds of every VRU RasterNet row
@@ -77,7 +78,8 @@ PRESETS = {
                         highway_env=None,
                         raster_size=64, iterations=20, vehicle_iterations=20, batch=8,
                         val_every=10, val_max_samples=64, eval_max_samples=100,
-                        social_lstm_epochs=1, max_samples=2000, workers=0),
+                        social_lstm_epochs=4, social_lstm_windows=2000, social_lstm_patience=1,
+                        max_samples=2000, workers=0),
     "paper": StudyConfig(duration_s=600.0, raster_size=None, iterations=100_000,
                          vehicle_iterations=100_000, batch=64, lr=1e-4, stride=1, max_samples=None,
                          val_every=2000, val_max_samples=4096, eval_stride=1,
@@ -212,12 +214,12 @@ def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Pa
     if (out / "model.pt").is_file():
         return out
     _run([sys.executable, "-m", "predictor.baselines.social_lstm", "--data", str(data),
-          "--train-seeds", *map(str, cfg.train_seeds),
-          # no --val-seeds: the baseline keeps its last epoch, and scoring every validation
-          # window each epoch costs more than the training on a CPU
+          "--train-seeds", *map(str, cfg.train_seeds), "--val-seeds", *map(str, cfg.val_seeds),
+          "--keep-best", "--patience", str(cfg.social_lstm_patience), "--bucket",
+          "--lr-schedule", "plateau",
           *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
           "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
-          "--max-windows", str(cfg.social_lstm_windows),
+          "--max-windows", str(cfg.social_lstm_windows or 10 ** 9),
           "--seed", str(cfg.seed)], log)
     return out
 
@@ -245,31 +247,6 @@ def _table(rows: list[dict], order: list[str], types: list[str], group: str | No
     return "\n".join(lines) + "\n"
 
 
-def _bar_plot(rows: list[dict], order: list[str], types: list[str], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    by = {(r["predictor"], r["actor_type"]): r for r in rows}
-    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(order)), 4))
-    width = 0.8 / len(types)
-    for k, t in enumerate(types):
-        vals = [by[(o, t)]["ade"] if (o, t) in by else np.nan for o in order]
-        err = [[by[(o, t)]["ade"] - by[(o, t)]["ade_lo"] if (o, t) in by else 0 for o in order],
-               [by[(o, t)]["ade_hi"] - by[(o, t)]["ade"] if (o, t) in by else 0 for o in order]]
-        ax.bar(np.arange(len(order)) + k * width, vals, width, yerr=err, label=t, capsize=2)
-    ax.set_xticks(np.arange(len(order)) + width * (len(types) - 1) / 2, order, rotation=35,
-                  ha="right")
-    ax.set(ylabel="ADE over 6 s (m)", title=title)
-    ax.legend()
-    ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], preset: str,
               prefix: str = "study") -> str:
     """Train what is missing, evaluate everything, write PREFIX.md / .json / _table*.png and
@@ -277,6 +254,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     from predictor.registry import make_predictor
     from metrics.evaluate import summarize_errors
     from metrics.paper import VERDICT_NOTE, verdict_rows, verdict_table
+    from metrics.study_plots import bar_plot, learning_curve
 
     data, runs = out / "data", out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
@@ -357,9 +335,10 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
                                                        "config": dataclasses.asdict(cfg),
                                                        "verdicts": verdicts, "table2": table2,
                                                        "table1": table1}, indent=2) + "\n")
-    _bar_plot(table2, order2, types, results / f"{prefix}_table2.png", "Table II on simulated data")
-    _bar_plot(table1, [a for a, _, _ in ARCHS] + ["constant velocity"], ["vehicle"],
-              results / f"{prefix}_table1_ade.png", "Table I ADE (vehicles)")
+    bar_plot(table2, order2, types, results / f"{prefix}_table2.png", "Table II on simulated data")
+    bar_plot(table1, [a for a, _, _ in ARCHS] + ["constant velocity"], ["vehicle"],
+             results / f"{prefix}_table1_ade.png", "Table I ADE (vehicles)")
+    learning_curve(slstm / "metrics.jsonl", results / f"{prefix}_social_lstm_curve.png")
     return text
 
 

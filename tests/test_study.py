@@ -179,3 +179,27 @@ def test_paper_table_entries_name_their_source_and_only_sourced_numbers():
     assert PAPER_TABLE2[("vehicle model fine-tuned", "pedestrian")].sign == +1
     assert PAPER_TABLE2[("RasterNet 0.1 m", "pedestrian")].sign == -1
     assert PAPER_TABLE2[(FULL_ROW, "bicycle")].ade_m == 1.07 and PAPER_TABLE1 == {}
+
+
+def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path, monkeypatch):
+    import json
+
+    import metrics.study as study
+    from metrics.study_plots import learning_curve
+
+    calls = []
+    monkeypatch.setattr(study, "_run", lambda cmd, log: calls.append(cmd))
+    cfg = PRESETS["cpu"]
+    study.train_social_lstm(cfg, tmp_path / "data", tmp_path / "runs", tmp_path / "log")
+    cmd = calls[0]
+    for flag in ("--keep-best", "--bucket"):
+        assert flag in cmd
+    assert cmd[cmd.index("--val-seeds") + 1] == str(cfg.val_seeds[0])
+    assert cmd[cmd.index("--patience") + 1] == "3" and cmd[cmd.index("--epochs") + 1] == "30"
+    assert int(cmd[cmd.index("--max-windows") + 1]) >= 10 ** 9  # every training window
+    log = tmp_path / "metrics.jsonl"
+    log.write_text("".join(json.dumps({"epoch": e, "nll": 3.0 - e / 10, "val_ade_m": a}) + "\n"
+                           for e, a in ((1, 1.2), (2, 1.0), (3, 1.1))))
+    assert learning_curve(log, tmp_path / "curve.png") and (tmp_path / "curve.png").stat().st_size
+    (tmp_path / "empty.jsonl").write_text("")
+    assert not learning_curve(tmp_path / "empty.jsonl", tmp_path / "none.png")
