@@ -203,3 +203,11 @@ def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path,
     assert learning_curve(log, tmp_path / "curve.png") and (tmp_path / "curve.png").stat().st_size
     (tmp_path / "empty.jsonl").write_text("")
     assert not learning_curve(tmp_path / "empty.jsonl", tmp_path / "none.png")
+
+
+def test_prefix_must_be_a_plain_name(tmp_path, capsys):
+    from metrics.study import main
+
+    assert main(["--preset", "tiny", "--out", str(tmp_path), "--prefix", "../escape"]) == 1
+    assert "--prefix" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing started
