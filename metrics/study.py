@@ -78,7 +78,7 @@ PRESETS = {
                         highway_env=None,
                         raster_size=64, iterations=20, vehicle_iterations=20, batch=8,
                         val_every=10, val_max_samples=64, eval_max_samples=100,
-                        social_lstm_epochs=4, social_lstm_windows=2000, social_lstm_patience=1,
+                        social_lstm_epochs=8, social_lstm_windows=2000, social_lstm_patience=2,
                         max_samples=2000, workers=0),
     "paper": StudyConfig(duration_s=600.0, raster_size=None, iterations=100_000,
                          vehicle_iterations=100_000, batch=64, lr=1e-4, stride=1, max_samples=None,
