@@ -35,7 +35,10 @@ class TrackerConfig(Checked):
     ego (0 = unlimited; applied only when an ego position is given).
     Process noise (continuous white noise, per type): `*_jerk_std_mps3` drives speed/accel,
     `*_yaw_accel_std_rps2` drives heading/yaw rate, `*_pos_std_mps` is a position random walk
-    (m/sqrt(s)) for lateral motion CTRA cannot express (side steps, lane changes).
+    (m/sqrt(s)) for lateral motion CTRA cannot express (side steps, lane changes). The process
+    noise defaults are tuned so that every type's NEES and NIS means lie in their chi-square
+    bands on SUMO tracks (`python -m metrics.tracker_consistency`, docs/tracker.md); the
+    measurement noise equals the synthetic sensor's (the same fields drive sim.perception).
     Birth: the state starts at the detection with speed 0 (std `*_init_speed_std_mps`), accel 0
     (std `init_accel_std_mps2`) and yaw rate 0 (std `init_yaw_rate_std_rps`).
     Jumps: when a detection's normalised innovation squared exceeds `reset_nis` (chi-square, 3
