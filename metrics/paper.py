@@ -6,8 +6,10 @@ actor type, the paper's ADE (m) where we have the number and the sign of the pap
 that row against the full RasterNet row (0.2 m, rotated, traffic lights, lane headings):
 +1 the paper found it worse, -1 better, 0 no difference, None no claim recorded here. Each entry
 names its source. Only what could be sourced is recorded: the paper's tables are images in every
-copy this project could read, so numbers come from issue 11's quotation of Table II and effect
-directions from the paper's Sec. IV text; the rest is None and its verdict says so.
+copy this project could read, so numbers come from issue 11's quotation of Table II and the other
+effect directions from the paper's Sec. IV text as a third-party summary of the paper restates it
+(not read from the paper itself: check them against the paper when it is at hand); the rest is
+None and its verdict says so.
 Table I (architectures) is not recorded: no sourced number is available (`PAPER_TABLE1` is empty
 on purpose, so no Table I verdict can be typed).
 
