@@ -42,6 +42,7 @@ __all__ = [
 
 PED_TYPE, PED_RED_TYPE, PED_DIST = "ped", "ped_red", "ped_dist"
 BIKE_TYPE, CAR_TYPE = "bike", "car"
+BIKE_OK_TYPE, BIKE_RED_TYPE = "bike_ok", "bike_red"
 # randomTrips.py errors that mean "this network has no trips for the class", not a failure
 _NOTHING_TO_GENERATE = ("no valid edges", "Trips couldn't be generated")
 _LEADING_COMMENT = re.compile(rb"\s*<!--.*?-->", re.DOTALL)
@@ -92,12 +93,23 @@ def write_vtypes(demand: DemandSpec, path: Path) -> Path:
     ET.SubElement(root, "vTypeDistribution", {"id": PED_DIST,
                                               "vTypes": f"{PED_TYPE} {PED_RED_TYPE}",
                                               "probabilities": f"{1.0 - p:g} {p:g}"})
-    ET.SubElement(root, "vType", {
-        "id": BIKE_TYPE, "vClass": "bicycle", "length": "1.7", "width": "0.65", "minGap": "0.5",
+    bike = {
+        "vClass": "bicycle", "length": "1.7", "width": "0.65", "minGap": "0.5",
         "maxSpeed": f"{demand.bike_max_speed_mps:g}",
         "speedFactor": _speed_factor(demand.bike_speed_dev),
         "latAlignment": demand.bike_lat_alignment, "minGapLat": f"{demand.bike_min_gap_lat_m:g}",
-        "maxSpeedLat": f"{demand.bike_max_speed_lat_mps:g}", "laneChangeModel": "SL2015"})
+        "maxSpeedLat": f"{demand.bike_max_speed_lat_mps:g}", "laneChangeModel": "SL2015"}
+    q = demand.bike_red_violation_prob
+    if q == 0:  # one vType (the file stays as it was before red-running bicycles existed)
+        ET.SubElement(root, "vType", {"id": BIKE_TYPE, **bike})
+    else:  # trips name BIKE_TYPE: make it a distribution of compliant and red-running bikes
+        ET.SubElement(root, "vType", {"id": BIKE_OK_TYPE, **bike})
+        ET.SubElement(root, "vType", {"id": BIKE_RED_TYPE, **bike, "color": "1,0,1",
+                                      "jmDriveAfterRedTime":
+                                          f"{demand.bike_red_violation_window_s:g}"})
+        ET.SubElement(root, "vTypeDistribution", {"id": BIKE_TYPE,
+                                                  "vTypes": f"{BIKE_OK_TYPE} {BIKE_RED_TYPE}",
+                                                  "probabilities": f"{1.0 - q:g} {q:g}"})
     ET.SubElement(root, "vType", {"id": CAR_TYPE, "vClass": "passenger",
                                   "speedFactor": _speed_factor(demand.veh_speed_dev)})
     ET.indent(root)

@@ -1,8 +1,8 @@
 """Closed-loop gymnasium environment: an ego car on a SUMO scenario among pedestrians and bicycles.
 
 `VRUHarnessEnv` (id "VRUHarness-v0") runs the world (`sim.world.SumoWorld`) and the tracker
-(`sim.tracker.Tracker`) itself. The ego drives the route `sim.ego.pick_ego_route` picks for the
-network; its speed is commanded through libsumo every tick with all of SUMO's safety checks off
+(`sim.tracker.Tracker`) itself. The ego drives the scenario's `[ego] edges` when set
+(`sim.ego.route_from_edges`), else the route `sim.ego.pick_ego_route` picks for the network; its speed is commanded through libsumo every tick with all of SUMO's safety checks off
 (speed mode 0), so it really can hit a pedestrian. SUMO runs with --collision.check-junctions and
 --collision.action warn; collisions come from `simulation.getCollisions()`.
 
@@ -14,9 +14,14 @@ Reward: metres progressed / 10, minus 10 per VRU collision. Terminated when the 
 end of its route; truncated after `episode_s` seconds of ego driving. `info` holds the per-tick
 metrics: t_s, frame, ego_s_m, ego_speed_mps, ego_accel_mps2, min_vru_gap_m and min_vru_ttc_s
 (`vru_safety` over ground truth; inf without VRUs), conflict_ids, vru_collisions,
-other_collisions, route_length_m. Planners read `prediction_context()` (map, last HISTORY+1
+other_collisions, collision_events (ego speed and the other's position along the ego's heading at
+each ego collision: what at-fault scoring needs), route_length_m. Planners read `prediction_context()` (map, last HISTORY+1
 tracked ticks, signals), `ego` and `route`. `reset(seed=None)` follows
-Gymnasium (see `reset`).
+Gymnasium (see `reset`). `step` refuses NaN / wrong-shape actions (ValueError) and a step
+before reset, after the episode ended or after close (RuntimeError), as Gymnasium's envs do.
+
+Length: a little over 400 lines: lifecycle, stepping with its input checks, collision events and
+the observation views are one gymnasium class.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from typing import TYPE_CHECKING
 import gymnasium as gym
 import numpy as np
 
-from sim.ego import EgoRoute, pick_ego_route
+from sim.ego import EgoRoute, pick_ego_route, route_from_edges
 from sim.geometry import rotate_to_actor, to_actor_frame
 from sim.safety import vru_safety
 from sim.track_window import TrackRows, tracks_window
@@ -107,6 +112,7 @@ class ScenarioSource:
         self.scenario = dataclasses.replace(load_scenario(name), duration_s=float(duration_s))
         self.net_file = build_network(self.scenario)
         self.tracker_config = self.scenario.tracker
+        self.ego_edges = self.scenario.ego.edges  # () = automatic route
 
     def inputs(self, seed: int, workdir: Path):
         from sim.demand import build_demand
@@ -142,7 +148,9 @@ class VRUHarnessEnv(gym.Env):
         self.source = source or ScenarioSource(config.scenario,
                                                config.warmup_s + config.episode_s + 10.0)
         self.hdmap = load_hdmap(self.source.net_file)
-        self.route: EgoRoute = pick_ego_route(self.source.net_file)
+        edges = tuple(getattr(self.source, "ego_edges", ()) or ())
+        self.route: EgoRoute = (route_from_edges(self.source.net_file, edges) if edges
+                                else pick_ego_route(self.source.net_file))
         k = config.k_nearest
         self.action_space = gym.spaces.Box(config.accel_min_mps2, config.accel_max_mps2, (1,),
                                            np.float32)
@@ -163,7 +171,9 @@ class VRUHarnessEnv(gym.Env):
         self._frames: collections.deque = collections.deque(maxlen=HISTORY + 1)  # (t_s, trk, sig)
         self.vru_collided: set[str] = set()
         self._t0_s = 0.0  # time the ego entered
+        self._state = "new"  # "running" after reset, "ended" after terminated/truncated, "closed"
         self.last_step_wall_s = 0.0  # wall time of the last step, kept out of info
+        self.collision_events: list[dict] = []  # ego collisions of the last tick (_collision_event)
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, *, seed: int | None = None, options=None):
@@ -173,6 +183,9 @@ class VRUHarnessEnv(gym.Env):
         Gymnasium. None draws the simulation seed from `np_random`: a fresh random one on the
         first reset, the continuation of the stream on later ones (never the same seed again by
         construction). Raises WorldError on SUMO failures."""
+        if self._state == "closed":
+            raise RuntimeError("VRUHarnessEnv.reset: the env is closed")
+        self._state = "new"  # until this reset succeeds
         super().reset(seed=seed)
         from sim.tracker import Tracker
         from sim.world import SumoWorld, WorldError
@@ -203,6 +216,7 @@ class VRUHarnessEnv(gym.Env):
                              f"{self.config.insert_timeout_s} s")
         traci.vehicle.setSpeedMode(EGO_ID, 0)
         self._t0_s = float(self.tick.t_s)
+        self._state = "running"
         return self._obs(), self._info([], [])
 
     def close_world(self) -> None:
@@ -212,14 +226,20 @@ class VRUHarnessEnv(gym.Env):
         self.ego = None
 
     def close(self) -> None:
+        """Stop SUMO and remove the temporary inputs; idempotent. step/reset afterwards raise."""
         self.close_world()
         self._tmp.cleanup()
+        self._state = "closed"
 
     # ------------------------------------------------------------------ stepping
     def step(self, action):
-        """Apply the acceleration (m/s^2, clipped to the action space), advance 0.1 s."""
-        a = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0],
-                          self.config.accel_min_mps2, self.config.accel_max_mps2))
+        """Apply the acceleration (m/s^2, clipped to the action space), advance 0.1 s.
+
+        Raises ValueError for an action that is not one finite number (shape (1,) or a scalar),
+        RuntimeError for a step before reset, after the episode ended (terminated or truncated:
+        call reset) or after close."""
+        a = float(np.clip(self._check_action(action), self.config.accel_min_mps2,
+                          self.config.accel_max_mps2))
         v_cmd = float(np.clip(self.ego.speed_mps + a * DT_S, 0.0, self.config.max_speed_mps))
         s_before = self.ego.s_m
         self.world.traci.vehicle.setSpeed(EGO_ID, v_cmd)
@@ -234,7 +254,27 @@ class VRUHarnessEnv(gym.Env):
         progress = max(self.ego.s_m - s_before, 0.0)
         reward = progress / 10.0 - 10.0 * len(vru_hits)
         info = self._info(vru_hits, other_hits)
+        if terminated or truncated:
+            self._state = "ended"
         return self._obs(), float(reward), bool(terminated), bool(truncated), info
+
+    def _check_action(self, action) -> float:
+        if self._state != "running":
+            why = {"new": "before reset()", "ended": "after the episode ended (terminated or "
+                   "truncated); call reset()", "closed": "after close()"}[self._state]
+            raise RuntimeError(f"VRUHarnessEnv.step: called {why}")
+        try:
+            arr = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"VRUHarnessEnv.step: action must be a number or shape (1,) array "
+                             f"of m/s^2, got {action!r}") from None
+        if arr.shape not in ((), (1,)):
+            raise ValueError(f"VRUHarnessEnv.step: action must have shape (1,) (acceleration "
+                             f"m/s^2), got shape {arr.shape}")
+        a = float(arr.reshape(-1)[0])
+        if not np.isfinite(a):
+            raise ValueError(f"VRUHarnessEnv.step: action must be finite, got {a}")
+        return a
 
     def _advance(self, *, track: bool) -> tuple[bool, list, list]:
         """One SUMO tick; updates ground truth, tracks, the ego state and collisions."""
@@ -243,12 +283,15 @@ class VRUHarnessEnv(gym.Env):
         traci = self.world.traci
         arrived = EGO_ID in traci.simulation.getArrivedIDList()
         vru_hits, other_hits = [], []
+        self.collision_events = []
+        prev = self.ego
         for c in traci.simulation.getCollisions():
             if EGO_ID not in (c.collider, c.victim):
                 continue
             other = c.victim if c.collider == EGO_ID else c.collider
             is_vru = other in traci.person.getIDList() or self._type_of(other) in VRU_TYPES
             (vru_hits if is_vru else other_hits).append(other)
+            self.collision_events.append(self._collision_event(other, is_vru, prev))
         self.vru_collided.update(vru_hits)
         self._update_ego(tick)
         if track:
@@ -256,6 +299,20 @@ class VRUHarnessEnv(gym.Env):
             self._frames.append((tick.t_s, self.tracker.step(tick.t_s, tick.actors, ego_xy),
                                  tick.signals))
         return arrived, vru_hits, other_hits
+
+    def _collision_event(self, other: str, is_vru: bool, prev) -> dict:
+        """{id, is_vru, ego_speed_mps (just before), other_lon_m (the other's centroid along the
+        ego's heading from the ego's centroid; nan when unknown)} of one ego collision."""
+        ids = self.tick.actors.actor_ids
+        hit = np.flatnonzero(ids == other)
+        lon = float("nan")
+        if hit.size and prev is not None:
+            rel = self.tick.actors.xy_m[hit[0]] - prev.xy_m
+            lon = float(rel[0] * np.cos(prev.heading_rad) + rel[1] * np.sin(prev.heading_rad))
+        return {"id": str(other), "is_vru": bool(is_vru),
+                "ego_speed_mps": float(prev.speed_mps) if prev is not None else 0.0,
+                "other_lon_m": lon,
+                "ego_length_m": float(prev.length_m) if prev is not None else 5.0}
 
     def _type_of(self, actor_id: str):
         ids = self.tick.actors.actor_ids
@@ -348,6 +405,7 @@ class VRUHarnessEnv(gym.Env):
                 "min_vru_ttc_s": float(ttc.min()) if ttc.size else float("inf"),
                 "conflict_ids": list(vru_states.actor_ids[conflict]),
                 "vru_collisions": list(vru_hits), "other_collisions": list(other_hits),
+                "collision_events": list(self.collision_events),
                 "route_length_m": self.route.length_m}
 
 

@@ -38,6 +38,7 @@ __all__ = [
     "CrossingSpec",
     "DemandSpec",
     "EdgeSpec",
+    "EgoSpec",
     "GridSpec",
     "NetworkSpec",
     "NodeSpec",
@@ -255,7 +256,9 @@ class DemandSpec(Checked):
     Rates are departures per hour over [0, duration_s]. `*_speed_dev` is the deviation of SUMO's
     speedFactor "normc(1,dev,0.2,2)". Red-light violation: a `ped_red_violation_prob` fraction of
     pedestrians get jmDriveAfterRedTime = `ped_red_violation_window_s` (what the striping model
-    honours: they still enter a crossing whose red started less than that many seconds ago).
+    honours: they still enter a crossing whose red started less than that many seconds ago); a
+    `bike_red_violation_prob` share of bicycles gets jmDriveAfterRedTime =
+    `bike_red_violation_window_s` (they pass a red light that began less than that ago).
     """
 
     pedestrians_per_hour: float = spec(1200.0, ge=0)
@@ -271,6 +274,8 @@ class DemandSpec(Checked):
     ped_impatience: float = spec(0.1, ge=0, le=1)
     ped_red_violation_prob: float = spec(0.05, ge=0, le=1)
     ped_red_violation_window_s: float = spec(30.0, gt=0)
+    bike_red_violation_prob: float = spec(0.0, ge=0, le=1)
+    bike_red_violation_window_s: float = spec(5.0, gt=0)
     bike_max_speed_mps: float = spec(6.0, gt=0)
     bike_lat_alignment: str = spec("right", choices=(
         "right", "center", "left", "arbitrary", "nice", "compact"))
@@ -284,7 +289,7 @@ class SumoSpec(Checked):
     laterally); time_to_teleport_s = -1 never teleports jammed vehicles."""
 
     lateral_resolution_m: float = spec(0.8, gt=0)
-    pedestrian_model: str = spec("striping", choices=("striping", "nonInteracting"))
+    pedestrian_model: str = spec("striping", choices=("striping", "nonInteracting", "jupedsim"))
     collision_check_junctions: bool = True
     collision_action: str = spec("warn", choices=("none", "warn", "teleport", "remove"))
     time_to_teleport_s: float = spec(300.0, ge=-1)
@@ -293,6 +298,15 @@ class SumoSpec(Checked):
 
     def _cross_check(self):
         _check_options(self.extra_args)
+
+
+@dataclasses.dataclass(frozen=True)
+class EgoSpec(Checked):
+    """The closed-loop ego's route: `edges` (SUMO edge ids in driving order) fixes it, e.g. to
+    make it take a given turn; empty = `sim.ego.pick_ego_route`'s automatic choice. Whether the
+    edges exist and connect is checked when the env builds the route (RouteError)."""
+
+    edges: tuple[str, ...] = ()
 
 
 DEFAULT_DEMAND = DemandSpec()
@@ -311,6 +325,7 @@ class Scenario(Checked):
     demand: DemandSpec = DEFAULT_DEMAND
     sumo: SumoSpec = DEFAULT_SUMO
     tracker: TrackerConfig = TRACKER_DEFAULT
+    ego: EgoSpec = EgoSpec()
 
     def _cross_check(self):
         if not self.name or any(c in self.name for c in "/\\ \t"):
