@@ -11,7 +11,10 @@ returns a `RunResult`:
 - safety: ego-VRU collisions reported by SUMO, conflicts (a VRU within 1.5 m of the ego's box or
   with a time to collision under 1 s; counted per VRU), minimum gap and TTC to any VRU;
 - comfort / progress: hard-brake events (deceleration > 4 m/s^2, counted once per episode of
-  braking), travel time to the end of the route (nan when not reached);
+  braking);
+- the scores of `metrics.closed_loop_scores.score_run` (VRU encounters, at-fault collisions,
+  TTC / PET at conflict points, progress, travel time (the episode length when timed out),
+  jerk / comfort, the PDM-form composite `pdm_score`);
 - runtime: predictor latency per call (median, p99) and the real-time factor of the whole loop
   (simulated seconds / wall seconds, world + tracker + planner + scoring).
 
@@ -160,6 +163,49 @@ class _Tally:
         self._braking = hard
 
 
+class _TrackLog:
+    """The ego's track, the ground-truth VRUs within `radius_m` of it and the ego's collisions,
+    per tick, for `metrics.closed_loop_scores.score_run`."""
+
+    def __init__(self, radius_m: float = 120.0):
+        self.radius_m = radius_m
+        self.ego: list[tuple] = []
+        self.vru: list[tuple] = []  # (tick, ids, xy, width)
+        self.collisions: list = []
+
+    def add(self, env, events: list) -> None:
+        from metrics.closed_loop_scores import CollisionEvent
+
+        e, k = env.ego, len(self.ego)
+        self.ego.append((env.t_s, e.s_m, e.speed_mps, e.accel_mps2,
+                         env.route.speed_limit_at(e.s_m), float(e.xy_m[0]), float(e.xy_m[1]),
+                         e.length_m, e.width_m))
+        a = env.tick.actors
+        sel = a.is_vru & (np.linalg.norm(a.xy_m - e.xy_m, axis=1) <= self.radius_m)
+        if sel.any():
+            self.vru.append((k, a.actor_ids[sel], a.xy_m[sel], a.width_m[sel]))
+        self.collisions += [CollisionEvent(k, c["id"], c["is_vru"], c["ego_speed_mps"],
+                                           c["other_lon_m"]) for c in events]
+
+    def scores(self, env, *, completed: bool, episode_s: float) -> dict:
+        from metrics.closed_loop_scores import EgoTrack, VruRows, score_run
+
+        e = np.array(self.ego, dtype=np.float64)
+        ego = EgoTrack(e[:, 0], e[:, 1], e[:, 2], e[:, 3], e[:, 4], e[:, 5:7],
+                       float(e[0, 7]), float(e[0, 8]))
+        if self.vru:
+            vrus = VruRows(np.concatenate([np.full(len(ids), k, np.int64)
+                                           for k, ids, _, _ in self.vru]),
+                           np.concatenate([np.asarray(ids, dtype=object)
+                                           for _, ids, _, _ in self.vru]),
+                           np.concatenate([xy for _, _, xy, _ in self.vru]),
+                           np.concatenate([w for _, _, _, w in self.vru]).astype(np.float64))
+        else:
+            vrus = VruRows.empty()
+        return score_run(ego, vrus, self.collisions, env.route, completed=completed,
+                         episode_s=episode_s, route_length_m=env.route.length_m)
+
+
 @dataclasses.dataclass(frozen=True)
 class RecordedFuture:
     """FutureSource (predictor.baselines.oracle) over a recording {frame: {VRU id: (2,) xy}}:
@@ -249,7 +295,8 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
     env.reset(seed=spec.seed)
     if recorder is not None:
         recorder.on_reset(env)
-    scorer, tally = OnlineScorer(), _Tally()
+    scorer, tally, tracks = OnlineScorer(), _Tally(), _TrackLog()
+    tracks.add(env, [])
     ticks, n_vrus, start = 0, [], time.perf_counter()
     t0, s0, done = env.t_s, env.ego.s_m, False
     terminated = False
@@ -266,6 +313,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
             scorer.observe(env.frame, env.tick.actors)
             scorer.score_ready(env.frame)
             tally.add(info)
+            tracks.add(env, info["collision_events"])
             if recorder is not None:
                 recorder.on_tick(env, planner.last_result, planner)
             ticks += 1
@@ -283,8 +331,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
         "conflicts": len(tally.conflict_ids), "conflict_ticks": tally.conflict_ticks,
         "min_vru_gap_m": tally.min_gap, "min_vru_ttc_s": tally.min_ttc,
         "hard_brakes": tally.hard_brakes, "max_decel_mps2": tally.max_decel,
-        "completed": bool(terminated), "travel_time_s": sim_s if terminated else float("nan"),
-        "distance_m": env.ego.s_m - s0, "route_length_m": env.route.length_m,
+        "completed": bool(terminated), "distance_m": env.ego.s_m - s0, "route_length_m": env.route.length_m,
         "mean_speed_mps": (env.ego.s_m - s0) / sim_s if sim_s > 0 else float("nan"),
         "predict_calls": int(lat.size),
         "mean_vrus_per_call": float(np.mean(n_vrus)) if n_vrus else 0.0,
@@ -293,6 +340,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
         "oracle_fill_frac": (planner.predictor.fill_fraction
                              if isinstance(planner.predictor, OraclePredictor) else float("nan")),
     }
+    metrics.update(tracks.scores(env, completed=bool(terminated), episode_s=spec.duration_s))
     for label in ("all", "pedestrian", "bicycle"):
         sel = np.ones(len(preds["ade_m"]), bool) if label == "all" else preds["actor_type"] == label
         metrics[f"n_scored_{label}"] = int(sel.sum())
