@@ -1,25 +1,29 @@
 """`python -m metrics.batch`: closed-loop runs over (scenario x seed x predictor), one process each.
 
 Every input is checked before any run starts (unknown scenario or predictor, missing or wrong
-checkpoint, bad seeds): one line on stderr and exit status 2. Runs go to a spawn-context process
-pool (`--workers`) or to Ray (`--ray`, optional extra `pip install .[ray]`). Results in --out:
-runs.parquet (one row per run), predictions.parquet (one row per scored prediction),
-summary.md (per-predictor table) and plots (ade_by_type.png, safety.png, latency.png).
+checkpoint, bad seeds, an --out that cannot be written): one line on stderr and exit status 2.
+Runs go to spawn-context processes (`--workers`) or to Ray (`--ray`, a local instance, or
+`--ray-address` of a cluster; `pip install .[ray]`), through `metrics.batch_exec`: each run's
+result is written to --out/runs/ as it finishes; a run that crashes or exceeds `--run-timeout`
+is recorded as failed with its error while the others finish; re-running the same command skips
+the finished runs. Results in --out: runs.parquet (one row per run, failed ones with `status`
+"failed" and `error`), predictions.parquet (one row per scored prediction), summary.md
+(per-predictor table, the ran / failed / skipped counts) and plots (ade_by_type.png, safety.png,
+latency.png). Exit status 1 when a run failed, else 0.
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing
+import os
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 
 from metrics.closed_loop import RunResult, RunSpec, run_closed_loop
 
-__all__ = ["parse_seeds", "validate", "run_batch", "write_results", "summarize_runs", "main"]
+__all__ = ["parse_seeds", "validate", "write_results", "summarize_runs", "check_out_dir", "main"]
 
 
 class BatchInputError(ValueError):
@@ -64,33 +68,6 @@ def _run_one(spec: RunSpec) -> RunResult:
     return run_closed_loop(spec, recorder=recorder)
 
 
-def run_batch(specs: list[RunSpec], *, workers: int = 1, use_ray: bool = False) -> list[RunResult]:
-    """Run every spec in its own process (spawn) or Ray task, with a tqdm bar over runs."""
-    from tqdm import tqdm
-
-    results = []
-    if use_ray:
-        import ray
-
-        ray.init(ignore_reinit_error=True, num_cpus=max(1, workers), log_to_driver=False)
-        remote = ray.remote(max_calls=1)(_run_one)
-        refs = [remote.remote(s) for s in specs]
-        with tqdm(total=len(refs), desc="runs", unit="run") as bar:
-            pending = list(refs)
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                results.extend(ray.get(done))
-                bar.update(len(done))
-        return sorted(results, key=lambda r: specs.index(r.spec))
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
-                             max_tasks_per_child=1) as pool:
-        futures = {pool.submit(_run_one, s): s for s in specs}
-        for fut in tqdm(as_completed(futures), total=len(futures), desc="runs", unit="run"):
-            results.append(fut.result())
-    return sorted(results, key=lambda r: specs.index(r.spec))
-
-
 def _wmean(values, weights) -> float:
     v, w = np.asarray(values, float), np.asarray(weights, float)
     ok = np.isfinite(v) & (w > 0)
@@ -116,8 +93,14 @@ def summarize_runs(results: list[RunResult]) -> list[dict]:
             row[k] = int(sum(x[k] for x in m))
         row["min_vru_gap_m"] = float(min(x["min_vru_gap_m"] for x in m))
         row["completed"] = int(sum(x["completed"] for x in m))
-        row["travel_time_s"] = float(np.nanmean([x["travel_time_s"] for x in m])) if any(
-            x["completed"] for x in m) else float("nan")
+        # timed-out runs count with their episode length (closed_loop_scores)
+        row["travel_time_s"] = float(np.mean([x["travel_time_s"] for x in m]))
+        for k in ("vru_encounters", "at_fault_vru_collisions", "at_fault_vehicle_collisions"):
+            row[k] = int(sum(x.get(k, 0) for x in m))
+        for k in ("progress", "comfort", "pdm_score"):
+            row[k] = float(np.mean([x.get(k, np.nan) for x in m]))
+        pet = [x.get("min_pet_s", np.nan) for x in m]
+        row["min_pet_s"] = float(np.nanmin(pet)) if np.isfinite(pet).any() else float("nan")
         row["mean_speed_mps"] = _wmean([x["mean_speed_mps"] for x in m], [x["sim_s"] for x in m])
         lat = np.concatenate([r.latencies_s for r in rs]) * 1e3
         row["latency_median_ms"] = float(np.median(lat)) if lat.size else float("nan")
@@ -133,6 +116,9 @@ _TABLE = (("predictor", "predictor", "{}"), ("runs", "runs", "{}"),
           ("VRU coll.", "vru_collisions", "{}"), ("conflicts", "conflicts", "{}"),
           ("min gap (m)", "min_vru_gap_m", "{:.2f}"), ("hard brakes", "hard_brakes", "{}"),
           ("done", "completed", "{}"), ("travel (s)", "travel_time_s", "{:.1f}"),
+          ("encounters", "vru_encounters", "{}"), ("min PET (s)", "min_pet_s", "{:.2f}"),
+          ("progress", "progress", "{:.2f}"), ("comfort", "comfort", "{:.2f}"),
+          ("PDM", "pdm_score", "{:.3f}"),
           ("speed (m/s)", "mean_speed_mps", "{:.2f}"), ("lat. med (ms)", "latency_median_ms", "{:.3f}"),
           ("lat. p99 (ms)", "latency_p99_ms", "{:.3f}"), ("RTF", "rtf", "{:.1f}"))
 
@@ -190,15 +176,32 @@ def _plots(rows: list[dict], out: Path) -> list[Path]:
     return paths
 
 
-def write_results(results: list[RunResult], out: Path) -> dict:
-    """Write runs.parquet, predictions.parquet, summary.md and the plots; returns their paths."""
+def write_results(results: list[RunResult], out: Path, *, failures=(), counts: str = "") -> dict:
+    """Write runs.parquet (finished runs, then `failures` = [(RunSpec, error)] rows with
+    status "failed"), predictions.parquet, summary.md (with the `counts` line) and the plots;
+    returns their paths."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     out.mkdir(parents=True, exist_ok=True)
-    runs = {k: [r.metrics[k] for r in results] for k in results[0].metrics}
+    keys = list(dict.fromkeys(k for r in results for k in r.metrics))
+    runs = {k: [r.metrics.get(k) for r in results] for k in keys}
     runs["latencies_s"] = [r.latencies_s.tolist() for r in results]
+    runs["status"], runs["error"] = ["ok"] * len(results), [""] * len(results)
+    from predictor.registry import spec_label
+
+    for spec, error in failures:
+        row = {"run_id": spec.run_id, "scenario": spec.scenario, "seed": spec.seed,
+               "predictor": spec_label(spec.predictor), "predictor_spec": spec.predictor}
+        for k in keys:
+            runs[k].append(row.get(k))
+        runs["latencies_s"].append([])
+        runs["status"].append("failed")
+        runs["error"].append(error)
     pq.write_table(pa.table(runs), out / "runs.parquet")
+    if not results:
+        (out / "summary.md").write_text(f"# Closed-loop batch\n\n{counts}\n\nNo run finished.\n")
+        return {"runs": out / "runs.parquet", "summary": out / "summary.md", "plots": []}
     cols = ("frame", "actor_id", "actor_type", "ade_m", "fde_m")
     preds = {"run_id": np.concatenate([[r.spec.run_id] * len(r.predictions["ade_m"])
                                        for r in results]).astype(str),
@@ -211,9 +214,11 @@ def write_results(results: list[RunResult], out: Path) -> dict:
     pq.write_table(pa.table(preds), out / "predictions.parquet")
     rows = summarize_runs(results)
     md = out / "summary.md"
-    md.write_text("# Closed-loop batch\n\n" + markdown_table(rows) + "\n\nADE/FDE: online, each "
+    md.write_text("# Closed-loop batch\n\n" + (counts + "\n\n" if counts else "") +
+                  markdown_table(rows) + "\n\nADE/FDE: online, each "
                   "prediction scored once its 6 s future happened. RTF: simulated s / wall s of the "
-                  "whole loop.\n")
+                  "whole loop. Travel: time to the route's end, the episode length for a run "
+                  "that timed out. PDM: mean per-run score (docs/closed_loop.md).\n")
     return {"runs": out / "runs.parquet", "predictions": out / "predictions.parquet",
             "summary": md, "plots": _plots(rows, out)}
 
@@ -222,8 +227,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m metrics.batch",
         description="Closed-loop scenario batch runs: every (scenario, seed, predictor) drives the "
-                    "ego planner in SUMO in its own process; writes Parquet, a Markdown table and "
-                    "plots.",
+                    "ego planner in SUMO in its own process (or Ray task); each result is saved "
+                    "as it finishes, failed or over-time runs are recorded and the rest go on, "
+                    "and re-running the same command skips finished runs. Writes Parquet, a "
+                    "Markdown table and plots.",
         epilog="Example: python -m metrics.batch --scenarios urban_grid --seeds 0..3 "
                "--predictors cv ukf oracle fmnet=runs/ped_fmnet --out out/batch --workers 2")
     p.add_argument("--scenarios", nargs="+", default=["urban_grid"],
@@ -234,7 +241,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "social_lstm=RUN_DIR")
     p.add_argument("--out", type=Path, required=True, help="results folder (created)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
-    p.add_argument("--ray", action="store_true", help="run on Ray instead of a process pool")
+    p.add_argument("--ray", action="store_true",
+                   help="run on Ray instead of local processes (a local instance with --workers "
+                        "CPUs, or the cluster of --ray-address)")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster to join (e.g. HEAD_IP:6379 after `ray start --head`); "
+                        "implies --ray. Every node needs this repo; --out is written by this "
+                        "process, --rrd-dir by the workers (a shared folder)")
+    p.add_argument("--run-timeout", type=float, default=None,
+                   help="per-run wall-clock limit in s: a run past it is killed and recorded as "
+                        "failed (default: none)")
     p.add_argument("--duration", type=float, default=120.0, help="ego driving seconds per run")
     p.add_argument("--warmup", type=float, default=30.0, help="SUMO seconds before the ego enters")
     p.add_argument("--predict-hz", type=float, default=None,
@@ -244,18 +260,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_out_dir(out: Path) -> None:
+    """Raise BatchInputError unless --out is (or can be created as) a writable folder; creates
+    nothing (the nearest existing ancestor must be a writable folder)."""
+    p = out.resolve()
+    while not p.exists():
+        p = p.parent
+    if p == out.resolve() and not p.is_dir():
+        raise BatchInputError(f"--out: {out} exists and is not a folder")
+    if not p.is_dir() or not os.access(p, os.W_OK | os.X_OK):
+        raise BatchInputError(f"--out: cannot write {out} ({p} is not a writable folder)")
+
+
 def main(argv=None) -> int:
+    from metrics.batch_exec import execute, load_failure, load_result
+
     args = build_parser().parse_args(argv)
     try:
+        check_out_dir(args.out)
         seeds = parse_seeds(args.seeds)
         if args.workers < 1:
             raise BatchInputError(f"--workers: must be >= 1, got {args.workers}")
         if not args.duration > 0 or not args.warmup >= 1:
             raise BatchInputError("--duration must be > 0 and --warmup >= 1")
+        if args.run_timeout is not None and not args.run_timeout > 0:
+            raise BatchInputError(f"--run-timeout: must be > 0, got {args.run_timeout}")
         if args.predict_hz is not None and not (0 < args.predict_hz <= 10 and
                                                 abs(10 / args.predict_hz - round(10 / args.predict_hz)) < 1e-9):
             raise BatchInputError(f"--predict-hz: must divide 10 Hz, got {args.predict_hz}")
-        if args.ray:
+        use_ray = args.ray or args.ray_address is not None
+        if use_ray:
             try:
                 import ray  # noqa: F401
             except ImportError:
@@ -272,19 +306,26 @@ def main(argv=None) -> int:
     specs = [RunSpec(sc, sd, p, args.duration, args.warmup, args.predict_hz,
                      str(args.rrd_dir / f"{RunSpec(sc, sd, p).run_id}.rrd") if args.rrd_dir else None)
              for sc in args.scenarios for sd in seeds for p in args.predictors]
-    if args.rrd_dir is not None:
-        args.rrd_dir.mkdir(parents=True, exist_ok=True)
     try:
-        results = run_batch(specs, workers=args.workers, use_ray=args.ray)
-    except Exception as e:  # a SUMO failure inside a run: one line
-        print(f"metrics.batch: run failed: {type(e).__name__}: {' '.join(str(e).split())}",
-              file=sys.stderr)
-        return 1
-    paths = write_results(results, args.out)
-    print(markdown_table(summarize_runs(results)))
-    print(f"\nwrote {paths['runs']}, {paths['predictions']}, {paths['summary']}, "
+        args.out.mkdir(parents=True, exist_ok=True)
+        if args.rrd_dir is not None:
+            args.rrd_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"metrics.batch: --out: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    summary = execute(specs, args.out, workers=args.workers, use_ray=use_ray,
+                      run_timeout_s=args.run_timeout, ray_address=args.ray_address)
+    results = [r for r in (load_result(args.out, s) for s in specs) if r is not None]
+    failures = [(s, load_failure(args.out, s) or "no result") for s in specs
+                if load_result(args.out, s) is None]
+    paths = write_results(results, args.out, failures=failures, counts=summary.line())
+    if results:
+        print(markdown_table(summarize_runs(results)))
+    for spec, error in failures:
+        print(f"metrics.batch: run {spec.run_id} failed: {error}", file=sys.stderr)
+    print(f"\n{summary.line()}\nwrote {paths['runs']}, {paths['summary']}, "
           f"{len(paths['plots'])} plots in {args.out}")
-    return 0
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ def test_a_predictor_name_given_twice_exits_2(tmp_path, capsys):
 def run_result(predictor: str, seed: int, preds: dict, lat_ms, **metrics) -> RunResult:
     base = {"predictor": predictor, "vru_collisions": 0, "other_collisions": 0, "conflicts": 0,
             "hard_brakes": 0, "min_vru_gap_m": np.inf, "completed": False,
-            "travel_time_s": float("nan"), "mean_speed_mps": 1.0, "sim_s": 10.0, "wall_s": 1.0}
+            "travel_time_s": 10.0, "mean_speed_mps": 1.0, "sim_s": 10.0, "wall_s": 1.0}
     table = {k: np.asarray(preds.get(k, []), dtype=object if k == "actor_type" else float)
              for k in ("actor_type", "ade_m", "fde_m")}
     return RunResult(RunSpec("urban_grid", seed, predictor), base | metrics, table,
@@ -69,7 +69,7 @@ def test_summary_pools_predictions_and_aggregates_runs():
                      wall_s=2.0)
     cv2 = run_result("cv", 1, {"actor_type": ["pedestrian"], "ade_m": [4.0], "fde_m": [8.0]},
                      [4], conflicts=1, hard_brakes=2, min_vru_gap_m=1.5, mean_speed_mps=5.0,
-                     sim_s=30.0, wall_s=2.0)
+                     sim_s=30.0, wall_s=2.0, travel_time_s=60.0)  # timed out at 60 s
     ukf = run_result("ukf", 0, {}, [], min_vru_gap_m=3.0)
     cv, uk = summarize_runs([cv1, ukf, cv2])
     assert (cv["predictor"], cv["runs"], uk["predictor"], uk["runs"]) == ("cv", 2, "ukf", 1)
@@ -77,15 +77,26 @@ def test_summary_pools_predictions_and_aggregates_runs():
     assert cv["fde_pedestrian_m"] == pytest.approx(14 / 3) and cv["n_pedestrian"] == 3
     assert cv["ade_bicycle_m"] == 3.0 and cv["n_bicycle"] == 1
     assert (cv["vru_collisions"], cv["conflicts"], cv["hard_brakes"]) == (1, 3, 3)
-    assert cv["min_vru_gap_m"] == 0.5 and cv["completed"] == 1 and cv["travel_time_s"] == 40.0
+    assert cv["min_vru_gap_m"] == 0.5 and cv["completed"] == 1
+    assert cv["travel_time_s"] == 50.0  # a timed-out run counts with its episode length
     assert cv["mean_speed_mps"] == pytest.approx((2.0 * 10 + 5.0 * 30) / 40)  # time-weighted
     assert cv["latency_median_ms"] == pytest.approx(2.5) and cv["rtf"] == pytest.approx(10.0)
     assert np.isnan(uk["ade_pedestrian_m"]) and uk["n_pedestrian"] == 0
-    assert np.isnan(uk["travel_time_s"]) and np.isnan(uk["latency_p99_ms"])
+    assert uk["travel_time_s"] == 10.0 and np.isnan(uk["latency_p99_ms"])
     lines = markdown_table([cv, uk]).splitlines()
     assert lines[2].startswith(
-        "| cv | 2 | 2.33 | 4.67 | 3.00 | 6.00 | 1 | 3 | 0.50 | 3 | 1 | 40.0 |")
-    assert lines[3].startswith("| ukf | 1 | nan | nan | nan | nan | 0 | 0 | 3.00 | 0 | 0 | nan |")
+        "| cv | 2 | 2.33 | 4.67 | 3.00 | 6.00 | 1 | 3 | 0.50 | 3 | 1 | 50.0 |")
+    assert lines[3].startswith("| ukf | 1 | nan | nan | nan | nan | 0 | 0 | 3.00 | 0 | 0 | 10.0 |")
+
+
+def test_an_out_that_cannot_be_written_exits_2_before_any_run(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc = main(["--out", str(blocker / "o"), "--predictors", "cv"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("metrics.batch: --out:") and "\n" not in err
+    rc = main(["--out", str(blocker), "--predictors", "cv"])
+    assert rc == 2 and "not a folder" in capsys.readouterr().err
 
 
 def test_cli_help_and_no_traceback():
@@ -114,7 +125,10 @@ def test_end_to_end_tiny_batch(tmp_path):
             assert isinstance(runs[k][i], int) and runs[k][i] >= 0, k
         assert runs["conflict_ticks"][i] >= (runs["conflicts"][i] > 0)
         assert runs["min_vru_gap_m"][i] > 0 and runs["max_decel_mps2"][i] >= 0
-        assert runs["completed"][i] is False and math.isnan(runs["travel_time_s"][i])
+        assert runs["completed"][i] is False and runs["timed_out"][i] == 1
+        assert runs["travel_time_s"][i] == 8.0 and 0 <= runs["progress"][i] < 1
+        assert runs["status"][i] == "ok" and runs["error"][i] == ""
+        assert 0 <= runs["pdm_score"][i] <= 1 and runs["vru_encounters"][i] >= 0
         assert runs["distance_m"][i] == pytest.approx(runs["mean_speed_mps"][i] * runs["sim_s"][i])
         assert 0 < runs["latency_median_ms"][i] <= runs["latency_p99_ms"][i] < 1000
         assert runs["predict_calls"][i] == len(runs["latencies_s"][i]) <= 80
@@ -147,3 +161,76 @@ def test_end_to_end_tiny_batch(tmp_path):
     assert any(k.startswith("rasters/") for k in entities)  # VRUs near the ego as images
     for png in ("ade_by_type.png", "safety.png", "latency.png"):
         assert (out / png).stat().st_size > 1000
+
+
+TINY = dict(duration_s=3.0, warmup_s=2.0)
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_a_crash_is_recorded_the_rest_finish_and_a_rerun_skips_finished_runs(tmp_path):
+    import pyarrow.parquet as pq
+
+    from metrics.batch import write_results
+    from metrics.batch_exec import execute, failure_path, load_failure, load_result
+
+    good = RunSpec("zebra", 0, "cv", **TINY)
+    bad = RunSpec("no_such_scenario", 0, "cv", **TINY)  # raises inside its run
+    summary = execute([bad, good], tmp_path, workers=2, progress=False)
+    assert (summary.ran, summary.failed, summary.skipped) == (1, 1, 0)
+    assert "unknown scenario 'no_such_scenario'" in load_failure(tmp_path, bad)
+    first = load_result(tmp_path, good)
+    assert first is not None and first.metrics["ticks"] == 30 and load_result(tmp_path, bad) is None
+    mtime = (tmp_path / "runs" / f"{good.run_id}.json").stat().st_mtime_ns
+    again = execute([bad, good], tmp_path, workers=2, progress=False)
+    assert (again.ran, again.failed, again.skipped) == (0, 1, 1)  # failures are retried
+    assert (tmp_path / "runs" / f"{good.run_id}.json").stat().st_mtime_ns == mtime
+    assert "1 failed, 1 skipped" in again.line()
+    longer = RunSpec("zebra", 0, "cv", duration_s=4.0, warmup_s=2.0)  # another spec: not skipped
+    assert load_result(tmp_path, longer) is None
+    write_results([first], tmp_path / "w", failures=[(bad, load_failure(tmp_path, bad))],
+                  counts=again.line())
+    rows = pq.read_table(tmp_path / "w" / "runs.parquet").to_pydict()
+    assert rows["status"] == ["ok", "failed"] and rows["run_id"][1] == bad.run_id
+    assert "unknown scenario" in rows["error"][1] and rows["ticks"] == [30, None]
+    assert again.line() in (tmp_path / "w" / "summary.md").read_text()
+    assert failure_path(tmp_path, good).exists() is False
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_a_run_past_the_time_limit_is_killed_and_recorded(tmp_path):
+    from metrics.batch_exec import execute, load_failure
+
+    spec = RunSpec("zebra", 1, "cv", duration_s=60.0, warmup_s=2.0)
+    summary = execute([spec], tmp_path, run_timeout_s=1.0, progress=False)
+    assert (summary.ran, summary.failed) == (0, 1)
+    assert load_failure(tmp_path, spec).startswith("TimeoutError: run exceeded the per-run limit")
+
+
+_TIMING = {"wall_s", "rtf", "latency_median_ms", "latency_p99_ms"}
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_ray_gives_the_same_run_rows_as_the_process_pool(tmp_path):
+    ray = pytest.importorskip("ray")
+    from metrics.batch_exec import execute, load_result
+
+    spec = RunSpec("zebra", 2, "cv", **TINY)
+    try:
+        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    except Exception as e:  # noqa: BLE001 - no local Ray here: skip, do not fail
+        pytest.skip(f"ray cannot start: {e}")
+    try:
+        execute([spec], tmp_path / "ray", use_ray=True, progress=False)
+    finally:
+        ray.shutdown()
+    execute([spec], tmp_path / "pool", progress=False)
+    a, b = load_result(tmp_path / "ray", spec), load_result(tmp_path / "pool", spec)
+    assert a is not None and b is not None
+    strip = lambda m: json.dumps({k: v for k, v in m.items() if k not in _TIMING},  # noqa: E731
+                                 sort_keys=True)  # NaN / inf compare as text
+    assert strip(a.metrics) == strip(b.metrics)
+    for k in a.predictions:
+        assert np.array_equal(a.predictions[k], b.predictions[k])
