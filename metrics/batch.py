@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.closed_loop import RunResult, RunSpec, run_closed_loop
+from metrics.closed_loop import RunResult, RunSpec
 
 __all__ = ["parse_seeds", "validate", "write_results", "summarize_runs", "check_out_dir", "main"]
 
@@ -56,16 +56,6 @@ def validate(scenarios: list[str], predictors: list[str]) -> None:
         make_predictors(predictors)
     except PredictorSpecError as e:
         raise BatchInputError(f"--predictors: {e}") from None
-
-
-def _run_one(spec: RunSpec) -> RunResult:
-    """Child-process entry point (also used by Ray). Writes spec.rrd_path when set."""
-    recorder = None
-    if spec.rrd_path:
-        from metrics.closed_loop import RerunRecorder
-
-        recorder = RerunRecorder(spec.rrd_path)
-    return run_closed_loop(spec, recorder=recorder)
 
 
 def _wmean(values, weights) -> float:

@@ -120,10 +120,20 @@ def _one_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {' '.join(str(e).split())}"
 
 
+def _run_one(spec: RunSpec) -> RunResult:
+    """One run (in a child process or a Ray worker); writes spec.rrd_path when set."""
+    from metrics.closed_loop import run_closed_loop
+
+    recorder = None
+    if spec.rrd_path:
+        from metrics.closed_loop import RerunRecorder
+
+        recorder = RerunRecorder(spec.rrd_path)
+    return run_closed_loop(spec, recorder=recorder)
+
+
 def _child(spec: RunSpec, out_dir: str) -> None:
     """Process entry point: run, write the result or the error (the exit code says which)."""
-    from metrics.batch import _run_one
-
     try:
         _write_result(Path(out_dir), _run_one(spec))
     except BaseException as e:  # noqa: BLE001 - every failure is recorded, then the exit code
@@ -133,8 +143,6 @@ def _child(spec: RunSpec, out_dir: str) -> None:
 
 
 def _ray_task(spec: RunSpec) -> RunResult:
-    from metrics.batch import _run_one
-
     return _run_one(spec)
 
 

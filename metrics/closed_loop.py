@@ -38,6 +38,7 @@ from typing import Protocol
 
 import numpy as np
 
+from metrics.closed_loop_scores import TrackLog
 from metrics.displacement import ade, fde
 from predictor.baselines.oracle import OraclePredictor
 from predictor.registry import spec_label
@@ -163,49 +164,6 @@ class _Tally:
         self._braking = hard
 
 
-class _TrackLog:
-    """The ego's track, the ground-truth VRUs within `radius_m` of it and the ego's collisions,
-    per tick, for `metrics.closed_loop_scores.score_run`."""
-
-    def __init__(self, radius_m: float = 120.0):
-        self.radius_m = radius_m
-        self.ego: list[tuple] = []
-        self.vru: list[tuple] = []  # (tick, ids, xy, width)
-        self.collisions: list = []
-
-    def add(self, env, events: list) -> None:
-        from metrics.closed_loop_scores import CollisionEvent
-
-        e, k = env.ego, len(self.ego)
-        self.ego.append((env.t_s, e.s_m, e.speed_mps, e.accel_mps2,
-                         env.route.speed_limit_at(e.s_m), float(e.xy_m[0]), float(e.xy_m[1]),
-                         e.length_m, e.width_m))
-        a = env.tick.actors
-        sel = a.is_vru & (np.linalg.norm(a.xy_m - e.xy_m, axis=1) <= self.radius_m)
-        if sel.any():
-            self.vru.append((k, a.actor_ids[sel], a.xy_m[sel], a.width_m[sel]))
-        self.collisions += [CollisionEvent(k, c["id"], c["is_vru"], c["ego_speed_mps"],
-                                           c["other_lon_m"]) for c in events]
-
-    def scores(self, env, *, completed: bool, episode_s: float) -> dict:
-        from metrics.closed_loop_scores import EgoTrack, VruRows, score_run
-
-        e = np.array(self.ego, dtype=np.float64)
-        ego = EgoTrack(e[:, 0], e[:, 1], e[:, 2], e[:, 3], e[:, 4], e[:, 5:7],
-                       float(e[0, 7]), float(e[0, 8]))
-        if self.vru:
-            vrus = VruRows(np.concatenate([np.full(len(ids), k, np.int64)
-                                           for k, ids, _, _ in self.vru]),
-                           np.concatenate([np.asarray(ids, dtype=object)
-                                           for _, ids, _, _ in self.vru]),
-                           np.concatenate([xy for _, _, xy, _ in self.vru]),
-                           np.concatenate([w for _, _, _, w in self.vru]).astype(np.float64))
-        else:
-            vrus = VruRows.empty()
-        return score_run(ego, vrus, self.collisions, env.route, completed=completed,
-                         episode_s=episode_s, route_length_m=env.route.length_m)
-
-
 @dataclasses.dataclass(frozen=True)
 class RecordedFuture:
     """FutureSource (predictor.baselines.oracle) over a recording {frame: {VRU id: (2,) xy}}:
@@ -295,7 +253,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
     env.reset(seed=spec.seed)
     if recorder is not None:
         recorder.on_reset(env)
-    scorer, tally, tracks = OnlineScorer(), _Tally(), _TrackLog()
+    scorer, tally, tracks = OnlineScorer(), _Tally(), TrackLog()
     tracks.add(env, [])
     ticks, n_vrus, start = 0, [], time.perf_counter()
     t0, s0, done = env.t_s, env.ego.s_m, False

@@ -37,7 +37,7 @@ import dataclasses
 import numpy as np
 
 __all__ = ["ScoreConfig", "EgoTrack", "VruRows", "CollisionEvent", "score_run", "time_to_reach",
-           "hard_brake_count", "PDM_WEIGHTS"]
+           "hard_brake_count", "PDM_WEIGHTS", "TrackLog"]
 
 PDM_WEIGHTS = {"ttc": 5.0, "progress": 5.0, "comfort": 2.0}  # NAVSIM's weighted mean
 
@@ -235,3 +235,42 @@ def score_run(ego: EgoTrack, vrus: VruRows, collisions, route, *, completed: boo
         "progress": progress, "timed_out": int(not completed), "travel_time_s": travel,
         "dac": dac, "no_at_fault_collision": nc, **comfort, "pdm_score": float(pdm),
     }
+
+
+class TrackLog:
+    """The ego's track, the ground-truth VRUs within `radius_m` of it and the ego's collisions,
+    per tick, for `metrics.closed_loop_scores.score_run`."""
+
+    def __init__(self, radius_m: float = 120.0):
+        self.radius_m = radius_m
+        self.ego: list[tuple] = []
+        self.vru: list[tuple] = []  # (tick, ids, xy, width)
+        self.collisions: list = []
+
+    def add(self, env, events: list) -> None:
+        e, k = env.ego, len(self.ego)
+        self.ego.append((env.t_s, e.s_m, e.speed_mps, e.accel_mps2,
+                         env.route.speed_limit_at(e.s_m), float(e.xy_m[0]), float(e.xy_m[1]),
+                         e.length_m, e.width_m))
+        a = env.tick.actors
+        sel = a.is_vru & (np.linalg.norm(a.xy_m - e.xy_m, axis=1) <= self.radius_m)
+        if sel.any():
+            self.vru.append((k, a.actor_ids[sel], a.xy_m[sel], a.width_m[sel]))
+        self.collisions += [CollisionEvent(k, c["id"], c["is_vru"], c["ego_speed_mps"],
+                                           c["other_lon_m"]) for c in events]
+
+    def scores(self, env, *, completed: bool, episode_s: float) -> dict:
+        e = np.array(self.ego, dtype=np.float64)
+        ego = EgoTrack(e[:, 0], e[:, 1], e[:, 2], e[:, 3], e[:, 4], e[:, 5:7],
+                       float(e[0, 7]), float(e[0, 8]))
+        if self.vru:
+            vrus = VruRows(np.concatenate([np.full(len(ids), k, np.int64)
+                                           for k, ids, _, _ in self.vru]),
+                           np.concatenate([np.asarray(ids, dtype=object)
+                                           for _, ids, _, _ in self.vru]),
+                           np.concatenate([xy for _, _, xy, _ in self.vru]),
+                           np.concatenate([w for _, _, _, w in self.vru]).astype(np.float64))
+        else:
+            vrus = VruRows.empty()
+        return score_run(ego, vrus, self.collisions, env.route, completed=completed,
+                         episode_s=episode_s, route_length_m=env.route.length_m)

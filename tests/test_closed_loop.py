@@ -204,3 +204,50 @@ def test_replay_oracle_run_beats_cv_online():
     assert oracle["n_scored_all"] > 0 and cv["n_scored_all"] > 0
     assert oracle["ade_all_m"] < 0.5 * cv["ade_all_m"]
     assert np.isfinite(oracle["fde_all_m"])
+
+
+def _rows(values: dict) -> dict:
+    """runs.parquet-like columns from {(scenario, seed, predictor): {metric: value}}."""
+    from metrics.closed_loop_compare import METRICS
+
+    keys = list(values)
+    cols = {"scenario": [k[0] for k in keys], "seed": [k[1] for k in keys],
+            "predictor": [k[2] for k in keys]}
+    for m, _, _ in METRICS:
+        cols[m] = [values[k].get(m, 0.0) for k in keys]
+    return cols
+
+
+def test_paired_differences_use_only_same_scenario_and_seed():
+    from metrics.closed_loop_compare import bootstrap_mean_ci, paired_table
+
+    vals = {}
+    for sd in range(6):
+        vals[("a", sd, "ukf")] = {"hard_brakes": 10.0 + sd}
+        vals[("a", sd, "fmnet")] = {"hard_brakes": 7.0 + sd}  # always 3 fewer
+    vals[("a", 9, "fmnet")] = {"hard_brakes": 100.0}  # no ukf partner: left out
+    rows = _rows(vals)
+    t = paired_table(rows, "ukf", seed=0)
+    r = next(x for x in t if x["scenario"] == "a" and x["metric"] == "hard_brakes")
+    assert (r["n"], r["mean"], r["lo"], r["hi"]) == (6, -3.0, -3.0, -3.0)
+    m, lo, hi = bootstrap_mean_ci([0.0, 1.0, 2.0, 3.0], seed=1)
+    assert m == 1.5 and 0.0 <= lo < 1.5 < hi <= 3.0
+    assert bootstrap_mean_ci([0.0, 1.0, 2.0, 3.0], seed=1) == (m, lo, hi)  # seeded
+
+
+def test_goal_verdict_is_computed_from_the_pairs():
+    from metrics.closed_loop_compare import goal_check
+
+    def batch(fm_brakes, fm_travel):
+        vals = {}
+        for sd in range(8):
+            vals[("a", sd, "ukf")] = {"conflicts": 4.0, "hard_brakes": 10.0, "travel_time_s": 50.0}
+            vals[("a", sd, "fmnet")] = {"conflicts": 4.0, "hard_brakes": fm_brakes + sd % 2,
+                                        "travel_time_s": fm_travel}
+        return _rows(vals)
+
+    assert goal_check(batch(2.0, 51.0), seed=0)["verdict"] == "met"
+    assert goal_check(batch(2.0, 60.0), seed=0)["verdict"] == "not met"  # 20 % slower
+    assert goal_check(batch(9.0, 50.0), seed=0)["verdict"] == "not met"
+    g = goal_check(batch(2.0, 51.0), seed=0)
+    assert g["n"] == 8 and g["hard_brakes"][0] == pytest.approx(20 / 80)

@@ -169,3 +169,43 @@ def test_vru_safety_gap_and_ttc():
 def test_config_validation():
     with pytest.raises(ValueError):
         EnvConfig(accel_min_mps2=1.0)
+
+
+def test_step_refuses_bad_actions_and_keeps_the_episode(env):
+    env.reset(seed=1)
+    frame = env.frame
+    for bad, needle in (([np.nan], "finite"), (np.array([np.inf], np.float32), "finite"),
+                        (np.zeros(2, np.float32), "shape"), (np.zeros((1, 1)), "shape"),
+                        ("fast", "number")):
+        with pytest.raises(ValueError, match=needle):
+            env.step(bad)
+    assert env.frame == frame  # nothing advanced
+    env.step(np.array([1.0], np.float32))
+    env.step(0.5)  # a scalar is one acceleration
+    assert env.frame == frame + 2
+
+
+def test_step_after_the_episode_ended_raises_until_reset(env):
+    env.reset(seed=2)
+    done = False
+    while not done:
+        _, _, term, trunc, _ = env.step(np.array([2.0], np.float32))
+        done = term or trunc
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        env.step(np.array([0.0], np.float32))
+    env.reset(seed=2)
+    env.step(np.array([0.0], np.float32))
+
+
+def test_step_before_reset_and_after_close_raise(env):
+    env.close_world()  # libsumo: one simulation per process (the next reset of `env` restarts)
+    e = VRUHarnessEnv(dataclasses.replace(QUICK_ENV, episode_s=2.0))
+    with pytest.raises(RuntimeError, match="before reset"):
+        e.step(np.array([0.0], np.float32))
+    e.reset(seed=0)
+    e.close()
+    e.close()  # idempotent
+    with pytest.raises(RuntimeError, match="after close"):
+        e.step(np.array([0.0], np.float32))
+    with pytest.raises(RuntimeError, match="closed"):
+        e.reset(seed=0)
