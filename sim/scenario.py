@@ -289,7 +289,7 @@ class SumoSpec(Checked):
     laterally); time_to_teleport_s = -1 never teleports jammed vehicles."""
 
     lateral_resolution_m: float = spec(0.8, gt=0)
-    pedestrian_model: str = spec("striping", choices=("striping", "nonInteracting", "jupedsim"))
+    pedestrian_model: str = spec("striping", choices=("striping", "nonInteracting"))
     collision_check_junctions: bool = True
     collision_action: str = spec("warn", choices=("none", "warn", "teleport", "remove"))
     time_to_teleport_s: float = spec(300.0, ge=-1)
