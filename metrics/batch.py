@@ -229,7 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--predictors", nargs="+", default=["cv"],
                    help="predictor specs: cv, ukf, oracle (replay oracle), fmnet=RUN_DIR, "
                         "social_lstm=RUN_DIR")
-    p.add_argument("--out", type=Path, required=True, help="results folder (created)")
+    p.add_argument("--out", type=Path, required=True, help="results folder (created); runs/ in it holds one result file per run, "
+                        "which a re-run of the same command skips")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument("--ray", action="store_true",
                    help="run on Ray instead of local processes (a local instance with --workers "
@@ -241,7 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-timeout", type=float, default=None,
                    help="per-run wall-clock limit in s: a run past it is killed and recorded as "
                         "failed (default: none)")
-    p.add_argument("--duration", type=float, default=120.0, help="ego driving seconds per run")
+    p.add_argument("--duration", type=float, default=120.0, help="ego driving seconds per run: the time-out of a run that has not reached "
+                        "its route's end (default 120)")
     p.add_argument("--warmup", type=float, default=30.0, help="SUMO seconds before the ego enters")
     p.add_argument("--predict-hz", type=float, default=None,
                    help="planner prediction rate (default: the predictor's own predict_hz, "
