@@ -204,7 +204,10 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
     pq.write_table(pa.table(preds), out / "predictions.parquet")
     rows = summarize_runs(results)
     md = out / "summary.md"
-    md.write_text("# Closed-loop batch\n\n" + (counts + "\n\n" if counts else "") +
+    quiet = sum(r.metrics.get("vru_encounters", 0) == 0 for r in results)
+    counts = (counts + "; " if counts else "") + f"runs without a VRU encounter: {quiet} of " \
+        f"{len(results)}"
+    md.write_text("# Closed-loop batch\n\n" + counts + "\n\n" +
                   markdown_table(rows) + "\n\nADE/FDE: online, each "
                   "prediction scored once its 6 s future happened. RTF: simulated s / wall s of the "
                   "whole loop. Travel: time to the route's end, the episode length for a run "

@@ -193,7 +193,8 @@ def test_a_crash_is_recorded_the_rest_finish_and_a_rerun_skips_finished_runs(tmp
     rows = pq.read_table(tmp_path / "w" / "runs.parquet").to_pydict()
     assert rows["status"] == ["ok", "failed"] and rows["run_id"][1] == bad.run_id
     assert "unknown scenario" in rows["error"][1] and rows["ticks"] == [30, None]
-    assert again.line() in (tmp_path / "w" / "summary.md").read_text()
+    md = (tmp_path / "w" / "summary.md").read_text()
+    assert again.line() in md and "runs without a VRU encounter: " in md
     assert failure_path(tmp_path, good).exists() is False
 
 
