@@ -12,7 +12,8 @@ conflicts or hard brakes at no more than 5 % more travel time, as ratios of pool
 bootstrap intervals over the (scenario, seed) pairs: "met" when the upper bound of the conflict
 or the hard-brake ratio is <= 0.5 and that of the travel-time ratio <= 1.05, "not met" when the
 lower bounds say it cannot be (both count ratios > 0.5 or the travel ratio > 1.05), else
-"undecided at this scale".
+"undecided at this scale"; with fewer than 20 pairs always "undecided" (percentile bootstrap
+intervals are too narrow on few pairs).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ METRICS = (  # (column, label, better: -1 lower is better, +1 higher)
     ("travel_time_s", "travel time (s)", -1),
 )
 N_BOOT = 10_000
+MIN_PAIRS = 20  # the issue's >= 20 seeds; percentile bootstrap intervals are too narrow below
 
 
 def bootstrap_mean_ci(x, *, seed: int, n_boot: int = N_BOOT) -> tuple[float, float, float]:
@@ -77,8 +79,10 @@ def paired_table(rows: dict, ref: str, *, seed: int) -> list[dict]:
     return out
 
 
-def goal_check(rows: dict, *, seed: int, predictor: str = "fmnet", ref: str = "ukf") -> dict:
-    """The issue-12 goal (module docstring) from paired (scenario, seed) totals."""
+def goal_check(rows: dict, *, seed: int, predictor: str = "fmnet", ref: str = "ukf",
+               min_pairs: int = MIN_PAIRS) -> dict:
+    """The issue-12 goal (module docstring) from paired (scenario, seed) totals; fewer than
+    `min_pairs` pairs give "undecided" whatever the intervals say."""
     pairs = {}
     for i, (sc, sd, p) in enumerate(zip(rows["scenario"], rows["seed"], rows["predictor"])):
         pairs.setdefault((sc, sd), {})[p] = i
@@ -96,7 +100,9 @@ def goal_check(rows: dict, *, seed: int, predictor: str = "fmnet", ref: str = "u
             point = a.sum() / b.sum() if b.sum() > 0 else float("nan")
         res[m] = (float(point), float(np.nanquantile(boot, 0.025)), float(np.nanquantile(boot, 0.975)))
     c, h, t = res["conflicts"], res["hard_brakes"], res["travel_time_s"]
-    if (c[2] <= 0.5 or h[2] <= 0.5) and t[2] <= 1.05:
+    if len(keys) < min_pairs:
+        verdict = f"undecided at this scale (fewer than {min_pairs} pairs)"
+    elif (c[2] <= 0.5 or h[2] <= 0.5) and t[2] <= 1.05:
         verdict = "met"
     elif (c[1] > 0.5 and h[1] > 0.5) or t[1] > 1.05:
         verdict = "not met"
@@ -107,7 +113,7 @@ def goal_check(rows: dict, *, seed: int, predictor: str = "fmnet", ref: str = "u
 
 
 def _fmt(x: float) -> str:
-    return "nan" if not np.isfinite(x) else f"{x:+.3g}"
+    return "nan" if not np.isfinite(x) else f"{x:+.2f}"
 
 
 def _markdown(tables: dict, goal: dict, counts: dict) -> str:

@@ -246,8 +246,9 @@ def test_goal_verdict_is_computed_from_the_pairs():
                                         "travel_time_s": fm_travel}
         return _rows(vals)
 
-    assert goal_check(batch(2.0, 51.0), seed=0)["verdict"] == "met"
-    assert goal_check(batch(2.0, 60.0), seed=0)["verdict"] == "not met"  # 20 % slower
-    assert goal_check(batch(9.0, 50.0), seed=0)["verdict"] == "not met"
+    assert goal_check(batch(2.0, 51.0), seed=0, min_pairs=8)["verdict"] == "met"
+    assert goal_check(batch(2.0, 60.0), seed=0, min_pairs=8)["verdict"] == "not met"  # 20 % slower
+    assert goal_check(batch(9.0, 50.0), seed=0, min_pairs=8)["verdict"] == "not met"
+    assert goal_check(batch(2.0, 51.0), seed=0)["verdict"].startswith("undecided")  # 8 < 20
     g = goal_check(batch(2.0, 51.0), seed=0)
     assert g["n"] == 8 and g["hard_brakes"][0] == pytest.approx(20 / 80)
