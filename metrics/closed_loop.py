@@ -11,7 +11,10 @@ returns a `RunResult`:
 - safety: ego-VRU collisions reported by SUMO, conflicts (a VRU within 1.5 m of the ego's box or
   with a time to collision under 1 s; counted per VRU), minimum gap and TTC to any VRU;
 - comfort / progress: hard-brake events (deceleration > 4 m/s^2, counted once per episode of
-  braking), travel time to the end of the route (nan when not reached);
+  braking);
+- the scores of `metrics.closed_loop_scores.score_run` (VRU encounters, at-fault collisions,
+  TTC / PET at conflict points, progress, travel time (the episode length when timed out),
+  jerk / comfort, the PDM-form composite `pdm_score`);
 - runtime: predictor latency per call (median, p99) and the real-time factor of the whole loop
   (simulated seconds / wall seconds, world + tracker + planner + scoring).
 
@@ -35,6 +38,7 @@ from typing import Protocol
 
 import numpy as np
 
+from metrics.closed_loop_scores import TrackLog
 from metrics.displacement import ade, fde
 from predictor.baselines.oracle import OraclePredictor
 from predictor.registry import spec_label
@@ -249,7 +253,8 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
     env.reset(seed=spec.seed)
     if recorder is not None:
         recorder.on_reset(env)
-    scorer, tally = OnlineScorer(), _Tally()
+    scorer, tally, tracks = OnlineScorer(), _Tally(), TrackLog()
+    tracks.add(env, [])
     ticks, n_vrus, start = 0, [], time.perf_counter()
     t0, s0, done = env.t_s, env.ego.s_m, False
     terminated = False
@@ -266,6 +271,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
             scorer.observe(env.frame, env.tick.actors)
             scorer.score_ready(env.frame)
             tally.add(info)
+            tracks.add(env, info["collision_events"])
             if recorder is not None:
                 recorder.on_tick(env, planner.last_result, planner)
             ticks += 1
@@ -283,8 +289,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
         "conflicts": len(tally.conflict_ids), "conflict_ticks": tally.conflict_ticks,
         "min_vru_gap_m": tally.min_gap, "min_vru_ttc_s": tally.min_ttc,
         "hard_brakes": tally.hard_brakes, "max_decel_mps2": tally.max_decel,
-        "completed": bool(terminated), "travel_time_s": sim_s if terminated else float("nan"),
-        "distance_m": env.ego.s_m - s0, "route_length_m": env.route.length_m,
+        "completed": bool(terminated), "distance_m": env.ego.s_m - s0, "route_length_m": env.route.length_m,
         "mean_speed_mps": (env.ego.s_m - s0) / sim_s if sim_s > 0 else float("nan"),
         "predict_calls": int(lat.size),
         "mean_vrus_per_call": float(np.mean(n_vrus)) if n_vrus else 0.0,
@@ -293,6 +298,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
         "oracle_fill_frac": (planner.predictor.fill_fraction
                              if isinstance(planner.predictor, OraclePredictor) else float("nan")),
     }
+    metrics.update(tracks.scores(env, completed=bool(terminated), episode_s=spec.duration_s))
     for label in ("all", "pedestrian", "bicycle"):
         sel = np.ones(len(preds["ade_m"]), bool) if label == "all" else preds["actor_type"] == label
         metrics[f"n_scored_{label}"] = int(sel.sum())

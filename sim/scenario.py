@@ -38,6 +38,7 @@ __all__ = [
     "CrossingSpec",
     "DemandSpec",
     "EdgeSpec",
+    "EgoSpec",
     "GridSpec",
     "NetworkSpec",
     "NodeSpec",
@@ -257,7 +258,9 @@ class DemandSpec(Checked):
     Rates are departures per hour over [0, duration_s]. `*_speed_dev` is the deviation of SUMO's
     speedFactor "normc(1,dev,0.2,2)". Red-light violation: a `ped_red_violation_prob` fraction of
     pedestrians get jmDriveAfterRedTime = `ped_red_violation_window_s` (what the striping model
-    honours: they still enter a crossing whose red started less than that many seconds ago).
+    honours: they still enter a crossing whose red started less than that many seconds ago); a
+    `bike_red_violation_prob` share of bicycles gets jmDriveAfterRedTime =
+    `bike_red_violation_window_s` (they pass a red light that began less than that ago).
     """
 
     pedestrians_per_hour: float = spec(1200.0, ge=0, le=MAX_RATE_PER_HOUR)
@@ -273,6 +276,8 @@ class DemandSpec(Checked):
     ped_impatience: float = spec(0.1, ge=0, le=1)
     ped_red_violation_prob: float = spec(0.05, ge=0, le=1)
     ped_red_violation_window_s: float = spec(30.0, gt=0, le=3600)
+    bike_red_violation_prob: float = spec(0.0, ge=0, le=1)
+    bike_red_violation_window_s: float = spec(5.0, gt=0, le=3600)
     bike_max_speed_mps: float = spec(6.0, gt=0, le=20)
     bike_lat_alignment: str = spec("right", choices=(
         "right", "center", "left", "arbitrary", "nice", "compact"))
@@ -297,6 +302,15 @@ class SumoSpec(Checked):
         _check_options(self.extra_args)
 
 
+@dataclasses.dataclass(frozen=True)
+class EgoSpec(Checked):
+    """The closed-loop ego's route: `edges` (SUMO edge ids in driving order) fixes it, e.g. to
+    make it take a given turn; empty = `sim.ego.pick_ego_route`'s automatic choice. Whether the
+    edges exist and connect is checked when the env builds the route (RouteError)."""
+
+    edges: tuple[str, ...] = ()
+
+
 DEFAULT_DEMAND = DemandSpec()
 DEFAULT_SUMO = SumoSpec()
 
@@ -313,6 +327,7 @@ class Scenario(Checked):
     demand: DemandSpec = DEFAULT_DEMAND
     sumo: SumoSpec = DEFAULT_SUMO
     tracker: TrackerConfig = TRACKER_DEFAULT
+    ego: EgoSpec = EgoSpec()
 
     def _cross_check(self):
         if not self.name or any(c in self.name for c in "/\\ \t"):
