@@ -17,16 +17,18 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import pyarrow as pa
 
-from sim.dataset import Shard, ShardWriter, is_complete, write_shard
-from sim.types import DT_S, ActorType, VRU_TYPES, World
+from sim.dataset import SIGNAL_SCHEMA, Shard, ShardWriter, is_complete
+from sim.types import DT_S, HISTORY, HORIZON, ActorType, VRU_TYPES, World
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.hdmap import HDMap
     from sim.tracker import TrackerConfig
+
+_SAMPLE_TYPES = (*VRU_TYPES, ActorType.VEHICLE)  # sample counts in the summary
 
 __all__ = ["ShardJob", "ShardSummary", "generate_shard", "main", "run_jobs", "shard_name"]
 
@@ -70,14 +72,53 @@ def _versions() -> dict:
             "numpy": v("numpy"), "pyarrow": v("pyarrow"), "highway-env": v("highway-env")}
 
 
-def _actor_counts(tracks: pa.Table) -> dict:
-    """{actor type label: number of distinct actors} from a tracks table."""
-    import pyarrow.compute as pc
+class _ShardCounts:
+    """Actor and sample counts of a streamed shard, fed one tracks row group at a time
+    (`add`), with the reader's own sample definition (`Shard.samples`) in bounded memory.
 
-    pairs = pa.table({"a": tracks.column("actor_id"), "t": tracks.column("actor_type")})
-    distinct = pairs.group_by(["a", "t"]).aggregate([])
-    counts = pc.value_counts(distinct.column("t")).to_pylist()
-    return {c["values"]: int(c["counts"]) for c in sorted(counts, key=lambda c: c["values"])}
+    A sample at frame f needs the rows of frames f-HISTORY..f+HORIZON, so each row group is
+    counted together with the last HISTORY + HORIZON frames before it (`_tail`), for the frames
+    not counted yet; `close` counts the frames left at the end of the shard.
+    """
+
+    def __init__(self, hdmap: "HDMap"):
+        self._hdmap = hdmap
+        self._types: dict[str, str] = {}  # actor id -> type label
+        self._tail: pa.Table | None = None
+        self._counted = -1  # samples at frames <= this are counted
+        self.samples = {ActorType(t).label: 0 for t in _SAMPLE_TYPES}
+
+    def add(self, tracks: pa.Table, *, final: bool = False) -> None:
+        import pyarrow.compute as pc
+
+        pairs = pa.table({"a": tracks.column("actor_id"), "t": tracks.column("actor_type")})
+        for a, t in zip(*pairs.group_by(["a", "t"]).aggregate([]).to_pydict().values()):
+            self._types.setdefault(a, t)
+        window = tracks if self._tail is None else pa.concat_tables([self._tail, tracks])
+        if window.num_rows == 0:
+            return
+        last = int(pc.max(window.column("frame")).as_py())
+        upto = last if final else last - HORIZON
+        if upto > self._counted:
+            shard = Shard(Path("."), self._hdmap, window, SIGNAL_SCHEMA.empty_table(), {})
+            for t in _SAMPLE_TYPES:
+                f = shard.samples((t,))["frame"]
+                self.samples[ActorType(t).label] += int(((f > self._counted) & (f <= upto)).sum())
+            self._counted = upto
+        self._tail = window.filter(pc.greater(window.column("frame"), last - HISTORY - HORIZON))
+
+    def close(self) -> None:
+        """Count the samples of the frames after the last full window (end of the shard)."""
+        if self._tail is not None:
+            self.add(self._tail.schema.empty_table(), final=True)
+
+    @property
+    def actors(self) -> dict:
+        """{actor type label: number of distinct actors}, sorted by label."""
+        out: dict[str, int] = {}
+        for t in self._types.values():
+            out[t] = out.get(t, 0) + 1
+        return dict(sorted(out.items()))
 
 
 def _scenario(job: ShardJob):
@@ -127,8 +168,11 @@ def _open_world(job: ShardJob, workdir: Path,
     return SumoWorld(inputs, seed=job.seed), hdmap, scenario.tracker, scenario.duration_s
 
 
-def generate_shard(job: ShardJob) -> ShardSummary:
-    """Simulate and track one (scenario, seed); write its shard. Runs in a child process."""
+def generate_shard(job: ShardJob, *, on_tick: Callable[[int], None] | None = None) -> ShardSummary:
+    """Simulate and track one (scenario, seed) and stream its shard to disk (`ShardWriter.stream`:
+    a row group every ROW_GROUP_TICKS ticks into a staging folder renamed at the end and removed
+    on any failure), so memory stays flat whatever the duration. Runs in a child process.
+    `on_tick(ticks_done)`, when given, is called after every tick (benchmarks/memory.py)."""
     from tqdm import tqdm
 
     from sim.tracker import Tracker
@@ -144,30 +188,31 @@ def generate_shard(job: ShardJob) -> ShardSummary:
         duration = float(job.duration_s or default_duration)
         ticks = int(round(duration / DT_S))
         tracker = Tracker(tracker_cfg, seed=job.seed)
-        writer = ShardWriter()
-        with world, tqdm(total=ticks, desc=out_name, position=job.position, leave=True,
-                         disable=not job.progress, unit="tick", dynamic_ncols=True) as bar:
-            for _ in range(ticks):
-                tick = world.step()
-                trk = tracker.step(tick.t_s, tick.actors)
-                writer.add_tick(tick.frame, tick.t_s, tick.actors, trk, tick.signals)
-                bar.update(1)
-                if tick.frame % 20 == 0:
-                    bar.set_postfix(alive=tick.actors.num, refresh=False)
-            teleports, collisions = world.teleports, world.collisions
-        tracks, signals = writer.tables()
-        actors = _actor_counts(tracks)
-        meta = {"scenario": name, "seed": int(job.seed), "backend": job.backend,
-                "duration_s": duration, "ticks": ticks, "dt_s": DT_S, "versions": _versions(),
-                "net": str(job.net) if job.net else "", "counts": {
-                    "actors": actors, "rows": tracks.num_rows, "teleports": int(teleports),
-                    "collisions": int(collisions)},
-                "tracker": dataclasses.asdict(tracker_cfg)}
-        path = write_shard(job.out_dir, out_name, hdmap, tracks, signals, meta)
-    shard = Shard(path, hdmap, tracks, signals, meta)  # in memory: no re-read for the summary
-    samples = {ActorType(t).label: int(len(shard.samples((t,)))) for t in
-               (*VRU_TYPES, ActorType.VEHICLE)}
-    return ShardSummary(out_name, False, actors, samples, ticks, time.perf_counter() - start)
+        counts = _ShardCounts(hdmap)
+        with ShardWriter.stream(job.out_dir, out_name, on_flush=counts.add) as writer:
+            with world, tqdm(total=ticks, desc=out_name, position=job.position, leave=True,
+                             disable=not job.progress, unit="tick", dynamic_ncols=True) as bar:
+                for k in range(ticks):
+                    tick = world.step()
+                    trk = tracker.step(tick.t_s, tick.actors)
+                    writer.add_tick(tick.frame, tick.t_s, tick.actors, trk, tick.signals)
+                    bar.update(1)
+                    if tick.frame % 20 == 0:
+                        bar.set_postfix(alive=tick.actors.num, refresh=False)
+                    if on_tick is not None:
+                        on_tick(k + 1)
+                teleports, collisions = world.teleports, world.collisions
+            writer.flush()
+            counts.close()
+            meta = {"scenario": name, "seed": int(job.seed), "backend": job.backend,
+                    "duration_s": duration, "ticks": ticks, "dt_s": DT_S,
+                    "versions": _versions(), "net": str(job.net) if job.net else "", "counts": {
+                        "actors": counts.actors, "rows": writer.rows, "teleports": int(teleports),
+                        "collisions": int(collisions)},
+                    "tracker": dataclasses.asdict(tracker_cfg)}
+            writer.finish(hdmap, meta)
+    return ShardSummary(out_name, False, counts.actors, counts.samples, ticks,
+                        time.perf_counter() - start)
 
 
 def run_jobs(jobs: list[ShardJob], workers: int = 1) -> list[ShardSummary]:
