@@ -3,8 +3,10 @@
 (a) bare libsumo stepping that reads every actor's position and angle each tick, two ways:
     a1 per-actor getters (getIDList + getPosition/getAngle), a2 variable subscriptions;
 (b) the full generate path for one shard: SUMO world + centroid/heading conversion + perception +
-    batched UKF + column accumulation + Parquet write (sim.generate.generate_shard).
-Prints seconds for each and the ratios b/a1 and b/a2. Target: b/a <= 3.
+    batched UKF + streamed Parquet row groups (sim.generate.generate_shard), of which
+(c) the tick loop alone (first to last tick through generate_shard's on_tick hook: without the
+    network / demand build, map loading and the final file, which (a) does not pay either).
+Prints seconds for each and the ratios b/a1, b/a2 and c/a2. Target: b/a2 <= 2 (stretch 1.5).
 
     python benchmarks/generate.py [--scenario urban_grid] [--duration 300] [--seed 0]
 """
@@ -12,23 +14,28 @@ Prints seconds for each and the ratios b/a1 and b/a2. Target: b/a <= 3.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import libsumo
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # as sim.generate
+    os.environ.setdefault(_var, "1")
+
+import libsumo  # noqa: E402
 
 
-def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int]:
-    """Seconds for `ticks` steps reading every actor's position and angle; actor-ticks read."""
+def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
+    """(wall s, actor-ticks read, CPU s of this process) for `ticks` steps reading every actor's
+    position and angle."""
     cmd = ["sumo", "-n", str(inputs.net_file), "-r", ",".join(map(str, inputs.route_files)),
            *inputs.sumo_args, "--no-warnings", "true"]
     if inputs.additional_files:
         cmd += ["-a", ",".join(map(str, inputs.additional_files))]
     libsumo.start(cmd)
     n = 0
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         for _ in range(ticks):
             libsumo.simulationStep()
@@ -44,7 +51,7 @@ def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int]:
                         d.getPosition(a)
                         d.getAngle(a)
                         n += 1
-        return time.perf_counter() - start, n
+        return time.perf_counter() - start, n, time.process_time() - cpu
     finally:
         libsumo.close()
 
@@ -67,18 +74,32 @@ def main(argv=None) -> int:
         net = build_network(scenario)
         inputs = build_demand(scenario, net, seed=args.seed, workdir=tmp / "demand",
                               end_s=args.duration)
-        a1, n1 = _bare(inputs, ticks, subscribe=False)
-        a2, n2 = _bare(inputs, ticks, subscribe=True)
+        a1, n1, _ = _bare(inputs, ticks, subscribe=False)
+        a2, n2, a2_cpu = _bare(inputs, ticks, subscribe=True)
         job = ShardJob(args.scenario, args.seed, args.duration, tmp / "out", progress=False)
+        stamps = {}
+
+        def on_tick(k: int) -> None:
+            if k == 1 or k == ticks:
+                stamps[k] = time.perf_counter(), time.process_time()
+
         start = time.perf_counter()
-        summary = generate_shard(job)
+        summary = generate_shard(job, on_tick=on_tick)
         b = time.perf_counter() - start
+        c, c_cpu = (stamps[ticks][i] - stamps[1][i] for i in (0, 1))  # ticks 2..ticks
     print(f"scenario {scenario.name}, seed {args.seed}, {ticks} ticks, {n1} actor-ticks")
     print(f"(a1) bare SUMO + per-actor getters      {a1:8.2f} s")
     print(f"(a2) bare SUMO + subscriptions          {a2:8.2f} s")
     print(f"(b)  full generate path (one shard)     {b:8.2f} s  (incl. map, demand, Parquet, "
           f"sample index; {summary.samples})")
-    print(f"ratio b/a1 = {b / a1:.2f}   ratio b/a2 = {b / a2:.2f}   (target <= 3)")
+    scale = ticks / max(ticks - 1, 1)  # per-tick rate of ticks 2..n, scaled to all ticks
+    c, c_cpu = c * scale, c_cpu * scale
+    print(f"(c)  of which the tick loop             {c:8.2f} s  (setup + final file "
+          f"{b - c:.2f} s)")
+    print(f"ratio b/a1 = {b / a1:.2f}   ratio b/a2 = {b / a2:.2f}   (target <= 2, stretch 1.5)   "
+          f"ratio c/a2 = {c / a2:.2f}")
+    print(f"CPU time of this process (robust to other jobs on the machine): tick loop {c_cpu:.2f} s, "
+          f"bare SUMO + subscriptions {a2_cpu:.2f} s, ratio c/a2 = {c_cpu / a2_cpu:.2f}")
     return 0
 
 

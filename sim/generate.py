@@ -19,9 +19,10 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+import numpy as np
 import pyarrow as pa
 
-from sim.dataset import SIGNAL_SCHEMA, Shard, ShardWriter, is_complete
+from sim.dataset import ShardWriter, is_complete
 from sim.types import DT_S, HISTORY, HORIZON, ActorType, VRU_TYPES, World
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -72,17 +73,21 @@ def _versions() -> dict:
             "numpy": v("numpy"), "pyarrow": v("pyarrow"), "highway-env": v("highway-env")}
 
 
-class _ShardCounts:
-    """Actor and sample counts of a streamed shard, fed one tracks row group at a time
-    (`add`), with the reader's own sample definition (`Shard.samples`) in bounded memory.
+def _codes(column: pa.ChunkedArray) -> tuple[np.ndarray, list]:
+    """(int codes (N,), distinct values) of a string column."""
+    enc = column.combine_chunks().dictionary_encode()
+    return enc.indices.to_numpy(zero_copy_only=False), enc.dictionary.to_pylist()
 
-    A sample at frame f needs the rows of frames f-HISTORY..f+HORIZON, so each row group is
-    counted together with the last HISTORY + HORIZON frames before it (`_tail`), for the frames
-    not counted yet; `close` counts the frames left at the end of the shard.
+
+class _ShardCounts:
+    """Actor and sample counts of a streamed shard, fed one tracks row group at a time (`add`)
+    in bounded memory. A sample is what `Shard.samples` counts: an actor tracked at every frame
+    f-HISTORY..f with rows at every frame f+1..f+HORIZON (tests/test_writer.py checks the two
+    agree). Each row group is counted together with the last HISTORY + HORIZON frames before it
+    (`_tail`), for the frames not counted yet; `close` counts the frames left at the end.
     """
 
-    def __init__(self, hdmap: "HDMap"):
-        self._hdmap = hdmap
+    def __init__(self):
         self._types: dict[str, str] = {}  # actor id -> type label
         self._tail: pa.Table | None = None
         self._counted = -1  # samples at frames <= this are counted
@@ -91,19 +96,34 @@ class _ShardCounts:
     def add(self, tracks: pa.Table, *, final: bool = False) -> None:
         import pyarrow.compute as pc
 
-        pairs = pa.table({"a": tracks.column("actor_id"), "t": tracks.column("actor_type")})
-        for a, t in zip(*pairs.group_by(["a", "t"]).aggregate([]).to_pydict().values()):
-            self._types.setdefault(a, t)
         window = tracks if self._tail is None else pa.concat_tables([self._tail, tracks])
         if window.num_rows == 0:
             return
-        last = int(pc.max(window.column("frame")).as_py())
+        code, names = _codes(window.column("actor_id"))
+        tcode, labels = _codes(window.column("actor_type"))
+        first = np.unique(code, return_index=True)[1]
+        for a, t in zip(np.asarray(names, object)[code[first]], np.asarray(labels, object)[tcode[first]]):
+            self._types.setdefault(a, t)
+        frame = window.column("frame").to_numpy()
+        last = int(frame.max())
         upto = last if final else last - HORIZON
         if upto > self._counted:
-            shard = Shard(Path("."), self._hdmap, window, SIGNAL_SCHEMA.empty_table(), {})
-            for t in _SAMPLE_TYPES:
-                f = shard.samples((t,))["frame"]
-                self.samples[ActorType(t).label] += int(((f > self._counted) & (f <= upto)).sum())
+            order = np.lexsort((frame, code))  # by actor, then frame
+            code, frame, tcode = code[order], frame[order], tcode[order]
+            trk = window.column("trk_valid").to_numpy(zero_copy_only=False)[order]
+            n, idx = len(order), np.arange(len(order))
+            new_seg = np.ones(n, bool)  # a new actor or a gap in frames
+            new_seg[1:] = (code[1:] != code[:-1]) | (frame[1:] != frame[:-1] + 1)
+            seg_start = np.flatnonzero(new_seg)
+            seg_end = np.append(seg_start[1:], n)[np.cumsum(new_seg) - 1]
+            prev = np.concatenate([[False], trk[:-1]])
+            run_start = np.maximum.accumulate(np.where(trk & (new_seg | ~prev), idx, -1))
+            ok = trk & (idx - run_start + 1 >= HISTORY + 1) & (seg_end - idx - 1 >= HORIZON)
+            ok &= (frame > self._counted) & (frame <= upto)
+            per_label = np.bincount(tcode[ok], minlength=len(labels))
+            for label, k in zip(labels, per_label):
+                if label in self.samples:
+                    self.samples[label] += int(k)
             self._counted = upto
         self._tail = window.filter(pc.greater(window.column("frame"), last - HISTORY - HORIZON))
 
@@ -188,7 +208,7 @@ def generate_shard(job: ShardJob, *, on_tick: Callable[[int], None] | None = Non
         duration = float(job.duration_s or default_duration)
         ticks = int(round(duration / DT_S))
         tracker = Tracker(tracker_cfg, seed=job.seed)
-        counts = _ShardCounts(hdmap)
+        counts = _ShardCounts()
         with ShardWriter.stream(job.out_dir, out_name, on_flush=counts.add) as writer:
             with world, tqdm(total=ticks, desc=out_name, position=job.position, leave=True,
                              disable=not job.progress, unit="tick", dynamic_ncols=True) as bar:

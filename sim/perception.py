@@ -59,14 +59,17 @@ class Perception:
         self._pos_std_m = config.per_type("pos_noise_m")
         self._heading_std_rad = config.per_type("heading_noise_rad")
 
-    def detect(self, states: ActorStates, ego_xy_m: np.ndarray | None = None) -> Detections:
+    def detect(self, states: ActorStates, ego_xy_m: np.ndarray | None = None, *,
+               types: np.ndarray | None = None) -> Detections:
         """Detect every non-ego actor in `states` (world frame, m / rad).
 
         ego_xy_m: optional (2,) ego position; with `sensor_range_m > 0` only actors within that
-        distance of it are detected. Raises ValueError on bad shapes or actor types.
+        distance of it are detected. types: `actor_types(states)` when the caller has it already.
+        Raises ValueError on bad shapes or actor types.
         """
         states.validate()
-        types = actor_types(states)
+        if types is None:
+            types = actor_types(states)
         n = states.num
         noise = self._rng.standard_normal((n, 3))  # (N, 3)
         kept = self._rng.random(n) >= self.config.dropout_prob  # (N,)

@@ -216,8 +216,8 @@ class Tracker:
         not increase, ids repeat, or shapes / actor types are bad.
         """
         dt_s = self._dt(t_s)
-        det = self.perception.detect(states, ego_xy_m)
         types = actor_types(states)
+        det = self.perception.detect(states, ego_xy_m, types=types)
         rows = self._carry_tracks(states, dt_s)
         rows = self._update_tracks(rows, det)
         rows = self._birth(states, det, types, rows)

@@ -4,8 +4,9 @@ State x = [x_m, y_m, heading_rad, speed_mps, accel_mps2, yaw_rate_rps] (CTRA: co
 and acceleration); measurement z = [x_m, y_m, heading_rad]. Heading residuals are wrapped to
 (-pi, pi] and heading means are circular. The sigma points are Van der Merwe's scaled points,
 defined exactly as filterpy's `MerweScaledSigmaPoints`, and predict/update follow filterpy's
-`UnscentedKalmanFilter` step for step (tests/test_tracker.py checks this to 1e-6), but run all
-N filters in one set of array operations.
+`UnscentedKalmanFilter` (tests/test_tracker.py checks this to 1e-6), but run all N filters in one
+set of array operations; the update, whose measurement model is linear, is done in closed form
+(the unscented transform is exact for linear maps, so it is the same update).
 """
 
 from __future__ import annotations
@@ -59,13 +60,18 @@ def _ctra_rows(px, py, th, v, a, w, dt_s: float):
     h = 0.5 * phi
     sin_h, cos_h = np.sin(h), np.cos(h)
     small = np.abs(phi) < _SERIES_MAX_PHI
-    inv_p = 1.0 / np.where(small, 1.0, phi)
-    g = np.where(small, 1.0 - (h * h) * (1.0 / 6.0), (2.0 * sin_h) * inv_p)
+    any_small = bool(small.any())  # the series (and its np.where) only when some point needs it
+    inv_p = 1.0 / (np.where(small, 1.0, phi) if any_small else phi)
+    two_sin_h = 2.0 * sin_h
+    g = two_sin_h * inv_p
+    if any_small:
+        g = np.where(small, 1.0 - (h * h) * (1.0 / 6.0), g)
     c1, s1 = g * cos_h, g * sin_h
     c2 = c1 - 0.5 * (g * g)
-    sin_p, cos_p = (2.0 * sin_h) * cos_h, 1.0 - (2.0 * sin_h) * sin_h  # sin, cos of phi
-    s2 = np.where(small, phi * (1.0 / 3.0 - (phi * phi) * (1.0 / 30.0)),
-                  (sin_p - phi * cos_p) * (inv_p * inv_p))
+    sin_p, cos_p = two_sin_h * cos_h, 1.0 - two_sin_h * sin_h  # sin, cos of phi
+    s2 = (sin_p - phi * cos_p) * (inv_p * inv_p)
+    if any_small:
+        s2 = np.where(small, phi * (1.0 / 3.0 - (phi * phi) * (1.0 / 30.0)), s2)
     a_dt = a * dt_s
     lx = dt_s * (v * c1 + a_dt * c2)  # displacement in the start heading's frame
     ly = dt_s * (v * s1 + a_dt * s2)
@@ -222,7 +228,7 @@ class BatchedUKF:
 
     Each step is filterpy's UnscentedKalmanFilter step with x_mean_fn / z_mean_fn = circular
     heading means, residual_x / residual_z = wrapped heading differences, state_add = wrapped
-    sum, and the update drawing fresh sigma points from the predicted (x, P), as filterpy does.
+    sum; the update equals filterpy's (fresh sigma points of the predicted (x, P)) in closed form.
     """
 
     def __init__(self, x: np.ndarray, P: np.ndarray, *, alpha: float = 1.0, beta: float = 2.0,
@@ -252,34 +258,30 @@ class BatchedUKF:
         """Fuse measurements z (N, 3) with noise R ((3, 3) or (N, 3, 3)) where mask (N,) is True
         (all rows when None). Rows outside the mask, and their z, are untouched / ignored.
 
+        The measurement model h(x) = x[:3] is linear, and the unscented transform is exact for
+        linear maps: filterpy's unscented update (sigma points of the predicted (x, P), circular
+        mean, wrapped residuals) gives z_pred = x[:3], Pxz = P[:, :3], S = P[:3, :3] + R, as long
+        as no sigma point is more than pi from the mean heading. So this is that update in closed
+        form (the Kalman update with H = [I3 0]), with the heading innovation wrapped.
+
         Returns (N,) float64 normalised innovation squared y^T S^-1 y (NaN outside the mask)."""
-        nis = np.full(self.x.shape[0], np.nan)
-        every = mask is None or bool(np.all(mask))
-        idx = slice(None) if every else np.flatnonzero(mask)
-        if not every and idx.size == 0:
-            return nis
-        x, p = self.x[idx], self.P[idx]
-        r_idx = R if np.ndim(R) == 2 else np.asarray(R)[idx]
-        sig = _sigma_rows(x, p, self.alpha, self.kappa)  # (6, K, 13); h(x) = sig[:3]
-        zp = sig[:MEAS_DIM] @ self.Wm  # (3, K)
-        th = sig[HEADING]
-        zp[HEADING] = np.arctan2(np.sin(th) @ self.Wm, np.cos(th) @ self.Wm)
-        res = np.empty((STATE_DIM + MEAS_DIM,) + th.shape)  # (9, K, 13): [x residual; z residual]
-        np.subtract(sig, x.T[:, :, None], out=res[:STATE_DIM])
-        np.subtract(sig[:MEAS_DIM], zp[:, :, None], out=res[STATE_DIM:])
-        res[HEADING] = _wrap(res[HEADING])
-        res[STATE_DIM + HEADING] = _wrap(res[STATE_DIM + HEADING])
-        cov = _weighted_outer(res, res[STATE_DIM:], self.Wc)  # (K, 9, 3)
-        pxz, s = cov[:, :STATE_DIM], cov[:, STATE_DIM:] + r_idx
-        s_inv = _inv_sym3(_symmetric(s))
-        gain = pxz @ s_inv  # (K, 6, 3)
-        y = np.asarray(z, dtype=np.float64)[idx] - zp.T  # (K, 3)
+        x, p = self.x, self.P
+        if x.shape[0] == 0:
+            return np.zeros(0)
+        # Every row is updated and rows outside the mask are then kept as they were: cheaper than
+        # gathering and scattering the masked rows, and each row's arithmetic is the same.
+        pxz = p[:, :, :MEAS_DIM]  # (N, 6, 3) = P H^T
+        s_inv = _inv_sym3(p[:, :MEAS_DIM, :MEAS_DIM] + R)  # P and R symmetric: S is
+        gain = pxz @ s_inv  # (N, 6, 3)
+        y = np.asarray(z, dtype=np.float64) - x[:, :MEAS_DIM]  # (N, 3)
         y[:, HEADING] = _wrap(y[:, HEADING])
         x_new = state_add(x, (gain @ y[:, :, None])[:, :, 0])
         p_new = _symmetric(p - gain @ np.swapaxes(pxz, -1, -2))
-        if every:
+        nis = np.einsum("ki,kij,kj->k", y, s_inv, y)
+        if mask is None:
             self.x, self.P = x_new, p_new
-        else:
-            self.x[idx], self.P[idx] = x_new, p_new
-        nis[idx] = np.einsum("ki,kij,kj->k", y, s_inv, y)
-        return nis
+            return nis
+        mask = np.asarray(mask, dtype=bool)
+        self.x = np.where(mask[:, None], x_new, x)
+        self.P = np.where(mask[:, None, None], p_new, p)
+        return np.where(mask, nis, np.nan)

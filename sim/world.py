@@ -79,6 +79,7 @@ class SumoWorld:
         self.teleports = 0
         self.collisions = 0
         self._meta: dict[str, tuple[int, float, float]] = {}  # id -> (type, length, width)
+        self._signal_rows: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # by state lengths
         self._traci = _libsumo()
         self._start()
         _ACTIVE.append(self)
@@ -187,32 +188,39 @@ class SumoWorld:
     def _read_actors(self) -> ActorStates:
         results = dict(self._traci.vehicle.getAllSubscriptionResults())
         results.update(self._traci.person.getAllSubscriptionResults())
-        ids = sorted(a for a, r in results.items() if _VAR_POSITION in r and a in self._meta)
+        meta = self._meta
+        ids = sorted(results)
+        try:  # one (N, 7) conversion: x, y, angle, speed, type, length, width
+            vals = [(*r[_VAR_POSITION][:2], r[_VAR_ANGLE], r[_VAR_SPEED], *meta[a])
+                    for a, r in zip(ids, map(results.__getitem__, ids))]
+        except KeyError:  # an actor without results yet (or unknown): skip it
+            ids = [a for a in ids if _VAR_POSITION in results[a] and a in meta]
+            vals = [(*r[_VAR_POSITION][:2], r[_VAR_ANGLE], r[_VAR_SPEED], *meta[a])
+                    for a, r in zip(ids, map(results.__getitem__, ids))]
         if not ids:
             return ActorStates.empty()
-        rows = [results[a] for a in ids]
-        xy = np.array([r[_VAR_POSITION][:2] for r in rows], dtype=np.float64)
-        angle = np.array([r[_VAR_ANGLE] for r in rows], dtype=np.float64)
-        speed = np.array([r[_VAR_SPEED] for r in rows], dtype=np.float64)
-        meta = np.array([self._meta[a] for a in ids], dtype=np.float64)
-        heading = sumo_angle_to_heading(angle)
-        length = meta[:, 1]
-        centroid = xy - (length / 2.0)[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)
-        return ActorStates(np.array(ids, dtype=object), meta[:, 0].astype(np.int8), centroid,
-                           heading, speed, length.copy(), meta[:, 2].copy())
+        vals = np.array(vals, dtype=np.float64)
+        heading = sumo_angle_to_heading(vals[:, 2])
+        length = vals[:, 5].copy()
+        centroid = vals[:, :2] - (length / 2.0)[:, None] * np.stack([np.cos(heading),
+                                                                     np.sin(heading)], 1)
+        return ActorStates(np.array(ids, dtype=object), vals[:, 4].astype(np.int8), centroid,
+                           heading, vals[:, 3].copy(), length, vals[:, 6].copy())
 
     def _read_signals(self) -> SignalStates:
         results = self._traci.trafficlight.getAllSubscriptionResults()
-        tls_ids, links, states = [], [], []
-        for tls in self._tls_ids:
-            state = results.get(tls, {}).get(_TL_STATE, "")
-            tls_ids.extend([tls] * len(state))  # every index of the state string, never -1
-            links.extend(range(len(state)))
-            states.extend(state)
-        if not tls_ids:
+        states = [results.get(tls, {}).get(_TL_STATE, "") for tls in self._tls_ids]
+        lengths = tuple(map(len, states))
+        rows = self._signal_rows.get(lengths)
+        if rows is None:  # every index of each state string, never -1; fixed per program
+            rows = (np.array([t for t, n in zip(self._tls_ids, lengths) for _ in range(n)],
+                             dtype=object),
+                    np.array([i for n in lengths for i in range(n)], dtype=np.int32))
+            self._signal_rows[lengths] = rows
+        if not rows[1].size:
             return SignalStates.empty()
-        return SignalStates(np.array(tls_ids, dtype=object), np.array(links, dtype=np.int32),
-                            np.array(states, dtype="<U1"))
+        return SignalStates(rows[0].copy(), rows[1].copy(),
+                            np.array(list("".join(states)), dtype="<U1"))
 
     def is_finished(self) -> bool:
         """True when no vehicle or person is left and none is waiting to depart."""

@@ -35,6 +35,9 @@ __all__ = ["ROW_GROUP_TICKS", "ShardWriter", "staging_dir", "write_shard"]
 _LABELS = np.array([t.label for t in ActorType], dtype=object)
 ROW_GROUP_TICKS = 600  # ticks per streamed row group (60 s at 0.1 s: ~50k rows in urban_grid)
 _PARQUET = dict(compression="zstd")  # every shard file is written with these options
+# Dictionary pages only for the string columns: on float columns Parquet's dictionary attempt
+# (abandoned once the dictionary grows) cost 4x the write time and made files ~40 % larger.
+_DICT = {"tracks": ["actor_id", "actor_type"], "signals": ["tls_id", "state"]}
 _HASHED = ("map.parquet", "tracks.parquet", "signals.parquet")
 
 
@@ -119,9 +122,9 @@ class ShardWriter:
         self._tmp.mkdir()
         try:
             self._writers = {
-                "tracks": pq.ParquetWriter(self._tmp / "tracks.parquet", TRACK_SCHEMA, **_PARQUET),
-                "signals": pq.ParquetWriter(self._tmp / "signals.parquet", SIGNAL_SCHEMA,
-                                            **_PARQUET)}
+                key: pq.ParquetWriter(self._tmp / f"{key}.parquet", schema,
+                                      use_dictionary=_DICT[key], **_PARQUET)
+                for key, schema in (("tracks", TRACK_SCHEMA), ("signals", SIGNAL_SCHEMA))}
         except BaseException:
             self.abort()
             raise
@@ -248,8 +251,10 @@ def write_shard(out_dir: Path, name: str, hdmap: HDMap, tracks: pa.Table, signal
     tmp.mkdir()
     try:
         pq.write_table(map_to_table(hdmap), tmp / "map.parquet", **_PARQUET)
-        pq.write_table(tracks, tmp / "tracks.parquet", row_group_size=1 << 20, **_PARQUET)
-        pq.write_table(signals, tmp / "signals.parquet", **_PARQUET)
+        pq.write_table(tracks, tmp / "tracks.parquet", row_group_size=1 << 20,
+                       use_dictionary=_DICT["tracks"], **_PARQUET)
+        pq.write_table(signals, tmp / "signals.parquet", use_dictionary=_DICT["signals"],
+                       **_PARQUET)
         return _finish_folder(tmp, final, meta)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
