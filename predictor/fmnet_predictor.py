@@ -2,6 +2,7 @@
 
     make_predictor("fmnet=runs/ped_fmnet")           # the run's best.pt
     make_predictor("fmnet=runs/ped_fmnet/last.pt")   # a given checkpoint of the run
+    make_predictor("fmnet_onnx=runs/ped_fmnet")      # its network run by onnxruntime (CPU)
 
 Per tick, all requested actors are rasterized in one `Rasterizer.render` call and predicted in one
 batched forward pass (chunks of `batch_size`); actor-frame outputs go back to the world frame with
@@ -123,6 +124,24 @@ class FMNetPredictor:
 
 @register_predictor("fmnet")
 def _fmnet_factory(arg: str | None) -> FMNetPredictor:
-    """`fmnet=RUN_DIR` or `fmnet=CKPT.pt`: any raster model trained by predictor.train."""
+    """`fmnet=RUN_DIR` or `fmnet=CKPT.pt`: any raster model trained by predictor.train, run by
+    torch (CUDA when available)."""
     device = "cuda" if torch.cuda.is_available() else "cpu"
     return FMNetPredictor(require_path("fmnet", arg), device=device)
+
+
+@register_predictor("fmnet_onnx")
+def _fmnet_onnx_factory(arg: str | None) -> FMNetPredictor:
+    """`fmnet_onnx=RUN_DIR` or `fmnet_onnx=CKPT.pt`: the same predictor with its network exported
+    to ONNX and run by onnxruntime on the CPU (`predictor.models.onnx_export.OnnxModel`, exported
+    at the first prediction; as many threads as torch has). Needs `pip install .[onnx]`."""
+    from predictor.models.onnx_export import OnnxModel
+    from predictor.registry import PredictorSpecError
+
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        raise PredictorSpecError("predictor 'fmnet_onnx' needs onnxruntime: pip install .[onnx]") from None
+    predictor = FMNetPredictor(require_path("fmnet_onnx", arg), device="cpu")
+    predictor.model = OnnxModel(predictor.model)
+    return predictor
