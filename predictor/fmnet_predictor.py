@@ -125,9 +125,13 @@ class FMNetPredictor:
 @register_predictor("fmnet")
 def _fmnet_factory(arg: str | None) -> FMNetPredictor:
     """`fmnet=RUN_DIR` or `fmnet=CKPT.pt`: any raster model trained by predictor.train, run by
-    torch (CUDA when available)."""
+    torch (CUDA when available). On the CPU the weights are kept channels-last, which measured
+    1.4-1.8x faster for the shipped model at batch 5-32 (docs/results/benchmarks.md)."""
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    return FMNetPredictor(require_path("fmnet", arg), device=device)
+    predictor = FMNetPredictor(require_path("fmnet", arg), device=device)
+    if device == "cpu":
+        predictor.model = predictor.model.to(memory_format=torch.channels_last)
+    return predictor
 
 
 @register_predictor("fmnet_onnx")

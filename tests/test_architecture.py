@@ -114,3 +114,21 @@ def test_cli_bad_value_in_a_subprocess_has_no_traceback():
 def test_cases_cover_the_six_rows():
     assert [c.label for c in arch_mod.CASES] == [
         "alexnet", "resnet18", "mobilenet_v2_0.5", "mnasnet_0.5", "fmnet_concat", "fmnet_spatial"]
+
+
+def test_cli_onnx_column_beside_torch(tmp_path):
+    """The onnxruntime latency column and its ratio line are written beside torch's."""
+    argv = ["--archs", "fmnet_spatial,mobilenet_v2_0.5", "--input-size", "64", "--batch", "2",
+            "--repeats", "2", "--warmup", "1", "--device", "cpu", "--threads", "1",
+            "--out", str(tmp_path)]
+    assert main(argv) == 0
+    md = (tmp_path / "architecture.md").read_text()
+    assert "onnx b2 median (ms)" in md and "cpu b2 median (ms)" in md
+    assert "- onnx: " in md and "- cpu: " in md
+    with (tmp_path / "architecture.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert all(float(r["latency_onnx_median_ms"]) > 0 and float(r["latency_cpu_median_ms"]) > 0
+               for r in rows)
+    assert main(argv + ["--no-onnx"]) == 0
+    md = (tmp_path / "architecture.md").read_text()
+    assert "onnx b2 median" not in md and "- onnx: " not in md
