@@ -1,8 +1,9 @@
-"""Closed-loop speed: real-time factor of one run of the default scenario with `cv` and with
-`fmnet` (2 Hz predictions for every VRU within 50 m, one raster call + one forward pass per
-prediction tick), against bare SUMO stepping of the same scenario and seed, all in this run.
+"""Closed-loop speed: real-time factor of one run of the default scenario with `cv`, with `fmnet`
+(torch) at its own 2 Hz and at `--hz` (10), and with `fmnet_onnx` (onnxruntime) at `--hz` —
+predictions for every VRU within 50 m, one raster call + one forward pass per prediction tick —
+against bare SUMO stepping of the same scenario and seed, all in this run.
 
-    python benchmarks/closed_loop.py [--fmnet RUN_DIR] [--duration 60] [--warmup 20]
+    python benchmarks/closed_loop.py [--fmnet RUN_DIR] [--duration 60] [--warmup 20] [--hz 10]
 
 Without --fmnet an UNTRAINED FMNet at the PAPER raster (300 x 300, 0.2 m/px) is built here and
 saved to a temporary run directory (the speed does not depend on the weights); the output says
@@ -66,6 +67,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=60.0, help="ego driving seconds per run")
     p.add_argument("--warmup", type=float, default=20.0)
+    p.add_argument("--hz", type=float, default=10.0,
+                   help="prediction rate of the fmnet @ hz and fmnet_onnx rows (default 10)")
     p.add_argument("--torch-threads", type=int, default=1,
                    help="intra-op threads for the predictor (default 1: the loop's SUMO, tracker "
                         "and planner share the cores; more threads spin against them)")
@@ -82,9 +85,10 @@ def main(argv=None) -> int:
             fm_dir, which = args.fmnet, f"checkpoint {args.fmnet}"
         bare = bare_sumo_rtf(args.scenario, args.seed, args.warmup + args.duration)
         rows = [("bare SUMO stepping", bare, "", "")]
-        for spec in ("cv", f"fmnet={fm_dir}"):
+        for spec, hz in (("cv", None), (f"fmnet={fm_dir}", None), (f"fmnet={fm_dir}", args.hz),
+                         (f"fmnet_onnx={fm_dir}", args.hz)):
             r = run_closed_loop(RunSpec(args.scenario, args.seed, spec, args.duration,
-                                        args.warmup)).metrics
+                                        args.warmup, predict_hz=hz)).metrics
             rows.append((f"closed loop {r['predictor']} @ {r['predict_hz']:g} Hz", r["rtf"],
                          f"{r['latency_median_ms']:.1f} / {r['latency_p99_ms']:.1f}",
                          f"{r['mean_vrus_per_call']:.1f}"))

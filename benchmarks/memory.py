@@ -56,11 +56,15 @@ def main(argv=None) -> int:
         return 2
     warmup_s = min(args.warmup, args.duration / 2)
     every = max(1, int(round(args.every / DT_S)))
+    import pyarrow as pa
+
     samples: list[tuple[float, float]] = []  # (simulated s, RSS MB)
+    arrow_mb: list[float] = []  # bytes held by Arrow's memory pool (MB) at each sample
 
     def on_tick(k: int) -> None:
         if k % every == 0:
             samples.append((k * DT_S, rss_mb()))
+            arrow_mb.append(pa.total_allocated_bytes() / 2 ** 20)
 
     start_rss = rss_mb()
     with tempfile.TemporaryDirectory(prefix="vru-mem-") as tmp:
@@ -82,6 +86,8 @@ def main(argv=None) -> int:
     print(f"RSS before the run {start_rss:7.1f} MB")
     marks = np.linspace(0, len(t) - 1, min(len(t), 11)).round().astype(int)
     print("RSS by simulated time: " + ", ".join(f"{t[i]:.0f} s {r[i]:.0f} MB" for i in marks))
+    print(f"Arrow pool ({pa.default_memory_pool().backend_name}) at the same times: "
+          + ", ".join(f"{arrow_mb[i]:.0f}" for i in marks) + " MB")
     print(f"RSS after warm-up ({warmup_s:.0f} s) {warm:7.1f} MB   (reference)")
     print(f"RSS at the end           {r[-1]:7.1f} MB   ({r[-1] - warm:+.1f} MB since warm-up)")
     print(f"peak RSS                 {peak:7.1f} MB   (target < {PEAK_LIMIT_MB:.0f} MB: "
