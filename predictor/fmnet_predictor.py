@@ -126,7 +126,7 @@ class FMNetPredictor:
 def _fmnet_factory(arg: str | None) -> FMNetPredictor:
     """`fmnet=RUN_DIR` or `fmnet=CKPT.pt`: any raster model trained by predictor.train, run by
     torch (CUDA when available). On the CPU the weights are kept channels-last, which measured
-    1.4-1.8x faster for the shipped model at batch 5-32 (docs/results/benchmarks.md)."""
+    1.6-2.2x faster for the shipped model at batch 5-32 (benchmarks/runtimes.py)."""
     device = "cuda" if torch.cuda.is_available() else "cpu"
     predictor = FMNetPredictor(require_path("fmnet", arg), device=device)
     if device == "cpu":
