@@ -25,8 +25,9 @@ from sim.types import DT_S, HISTORY, HORIZON, ActorType, PredictionContext, Sign
 MODELS = Path(__file__).resolve().parent.parent / "models"
 SPECS = {"cv": "cv", "ukf": "ukf", "oracle": "oracle",
          "fmnet": f"fmnet={MODELS / 'fmnet_pedestrian'}",
+         "fmnet_onnx": f"fmnet_onnx={MODELS / 'fmnet_pedestrian'}",
          "social_lstm": f"social_lstm={MODELS / 'social_lstm'}"}
-RATES_HZ = {"cv": 10.0, "ukf": 10.0, "oracle": 10.0, "fmnet": 2.0,
+RATES_HZ = {"cv": 10.0, "ukf": 10.0, "oracle": 10.0, "fmnet": 2.0, "fmnet_onnx": 2.0,
             "social_lstm": DEFAULT_PREDICT_HZ}  # social_lstm sets none: the registry's default
 
 # id, type, xy at the current tick (m), velocity (m/s), valid at the current tick
