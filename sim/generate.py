@@ -26,21 +26,18 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
-import numpy as np
-import pyarrow as pa
 
 from sim.dataset import ShardWriter, is_complete
+from sim.dataset.counts import ShardCounts
 from sim.dataset.identity import check_shard, file_sha256, shard_identity, stamp_shard
 from sim.dataset.lock import clean_stale, publish, shard_lock, stage_dir
 from sim.outputs import OutputError, check_out_dir
-from sim.types import DT_S, HISTORY, HORIZON, ActorType, VRU_TYPES, World
+from sim.types import DT_S, World
 from sim.workers import JobError, die_with_parent
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.hdmap import HDMap
     from sim.tracker import TrackerConfig
-
-_SAMPLE_TYPES = (*VRU_TYPES, ActorType.VEHICLE)  # sample counts in the summary
 
 __all__ = ["JobError", "ShardJob", "ShardSummary", "generate_shard", "job_identity", "main",
            "run_job", "run_jobs", "shard_name"]
@@ -89,74 +86,6 @@ def _versions() -> dict:
             return ""
     return {"sumo": v("eclipse-sumo"), "libsumo": v("libsumo"), "package": v("vru-harness"),
             "numpy": v("numpy"), "pyarrow": v("pyarrow"), "highway-env": v("highway-env")}
-
-
-def _codes(column: pa.ChunkedArray) -> tuple[np.ndarray, list]:
-    """(int codes (N,), distinct values) of a string column."""
-    enc = column.combine_chunks().dictionary_encode()
-    return enc.indices.to_numpy(zero_copy_only=False), enc.dictionary.to_pylist()
-
-
-class _ShardCounts:
-    """Actor and sample counts of a streamed shard, fed one tracks row group at a time (`add`)
-    in bounded memory. A sample is what `Shard.samples` counts: an actor tracked at every frame
-    f-HISTORY..f with rows at every frame f+1..f+HORIZON (tests/test_writer.py checks the two
-    agree). Each row group is counted together with the last HISTORY + HORIZON frames before it
-    (`_tail`), for the frames not counted yet; `close` counts the frames left at the end.
-    """
-
-    def __init__(self):
-        self._types: dict[str, str] = {}  # actor id -> type label
-        self._tail: pa.Table | None = None
-        self._counted = -1  # samples at frames <= this are counted
-        self.samples = {ActorType(t).label: 0 for t in _SAMPLE_TYPES}
-
-    def add(self, tracks: pa.Table, *, final: bool = False) -> None:
-        import pyarrow.compute as pc
-
-        window = tracks if self._tail is None else pa.concat_tables([self._tail, tracks])
-        if window.num_rows == 0:
-            return
-        code, names = _codes(window.column("actor_id"))
-        tcode, labels = _codes(window.column("actor_type"))
-        first = np.unique(code, return_index=True)[1]
-        for a, t in zip(np.asarray(names, object)[code[first]], np.asarray(labels, object)[tcode[first]]):
-            self._types.setdefault(a, t)
-        frame = window.column("frame").to_numpy()
-        last = int(frame.max())
-        upto = last if final else last - HORIZON
-        if upto > self._counted:
-            order = np.lexsort((frame, code))  # by actor, then frame
-            code, frame, tcode = code[order], frame[order], tcode[order]
-            trk = window.column("trk_valid").to_numpy(zero_copy_only=False)[order]
-            n, idx = len(order), np.arange(len(order))
-            new_seg = np.ones(n, bool)  # a new actor or a gap in frames
-            new_seg[1:] = (code[1:] != code[:-1]) | (frame[1:] != frame[:-1] + 1)
-            seg_start = np.flatnonzero(new_seg)
-            seg_end = np.append(seg_start[1:], n)[np.cumsum(new_seg) - 1]
-            prev = np.concatenate([[False], trk[:-1]])
-            run_start = np.maximum.accumulate(np.where(trk & (new_seg | ~prev), idx, -1))
-            ok = trk & (idx - run_start + 1 >= HISTORY + 1) & (seg_end - idx - 1 >= HORIZON)
-            ok &= (frame > self._counted) & (frame <= upto)
-            per_label = np.bincount(tcode[ok], minlength=len(labels))
-            for label, k in zip(labels, per_label):
-                if label in self.samples:
-                    self.samples[label] += int(k)
-            self._counted = upto
-        self._tail = window.filter(pc.greater(window.column("frame"), last - HISTORY - HORIZON))
-
-    def close(self) -> None:
-        """Count the samples of the frames after the last full window (end of the shard)."""
-        if self._tail is not None:
-            self.add(self._tail.schema.empty_table(), final=True)
-
-    @property
-    def actors(self) -> dict:
-        """{actor type label: number of distinct actors}, sorted by label."""
-        out: dict[str, int] = {}
-        for t in self._types.values():
-            out[t] = out.get(t, 0) + 1
-        return dict(sorted(out.items()))
 
 
 def _scenario(job: ShardJob):
@@ -245,7 +174,7 @@ def generate_shard(job: ShardJob, *, on_tick: Callable[[int], None] | None = Non
         duration = float(job.duration_s or default_duration)
         ticks = int(round(duration / DT_S))
         tracker = Tracker(tracker_cfg, seed=job.seed)
-        counts = _ShardCounts()
+        counts = ShardCounts()
         with ShardWriter.stream(job.out_dir, out_name, on_flush=counts.add) as writer:
             with world, tqdm(total=ticks, desc=out_name, position=job.position, leave=True,
                              disable=not job.progress, unit="tick", dynamic_ncols=True) as bar:

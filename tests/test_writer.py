@@ -15,7 +15,7 @@ import pytest
 
 from sim.dataset import Shard, ShardWriter, list_shards
 from sim.dataset.writer import staging_dir
-from sim.generate import _ShardCounts
+from sim.dataset.counts import ShardCounts
 from sim.tracker import Tracker
 from sim.types import ActorStates, SignalStates
 from tests.test_dataset import _map
@@ -115,7 +115,7 @@ def test_streamed_sample_counts_match_the_reader(tmp_path):
     """generate's per-row-group counts (with the carried tail of HISTORY + HORIZON frames) give
     the counts of Shard.samples on the whole shard, for row groups shorter than a sample."""
     ticks = _ticks()
-    counts = _ShardCounts()
+    counts = ShardCounts()
     shard = Shard.open(_stream(tmp_path, "toy_s000", ticks, row_group_ticks=17,
                                on_flush=counts.add))
     counts.close()
