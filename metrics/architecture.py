@@ -41,7 +41,7 @@ from torch.fx.passes.shape_prop import ShapeProp, TensorMetadata
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
-from predictor.models import build_model
+from predictor.models import MotionModel, build_model
 
 __all__ = [
     "ArchCase",
@@ -169,7 +169,7 @@ def graph_stats(model: nn.Module, *inputs: torch.Tensor) -> tuple[int, int]:
 
     Raises torch.fx errors for a model that cannot be symbolically traced.
     """
-    graph_module = symbolic_trace(model)
+    graph_module = symbolic_trace(model.plain() if isinstance(model, MotionModel) else model)
     with torch.no_grad():
         ShapeProp(graph_module).propagate(*inputs)
     ops, mac = 0, 0

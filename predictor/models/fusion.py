@@ -134,6 +134,23 @@ class MotionModel(nn.Module):
         features = self.forward_features(raster, state)
         return self.head.forward_modes(features) if modes else self.forward_head(features)
 
+    def plain(self) -> nn.Module:
+        """This model as a module whose forward is just (raster, state) -> (B, horizon, 2), with no
+        keyword flag: what tracers and exporters (torch.fx, torch.onnx) take."""
+        return PlainForward(self)
+
     def forward_modes(self, raster: torch.Tensor, state: torch.Tensor) -> ModalOutput:
         """All modes: ModalOutput(xy (B, M, H, 2), logits (B, M), spread (B, M, H) or None)."""
         return self.head.forward_modes(self.forward_features(raster, state))
+
+
+class PlainForward(nn.Module):
+    """`MotionModel.plain()`: forward(raster, state) -> the trajectory (the most likely mode)."""
+
+    def __init__(self, model: MotionModel):
+        super().__init__()
+        self.model = model
+        self.train(model.training)  # a fresh Module is in training mode: mirror the model's
+
+    def forward(self, raster: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.model.forward_head(self.model.forward_features(raster, state))

@@ -21,6 +21,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from predictor.models.fusion import MotionModel
+
 __all__ = ["OPSET", "OnnxModel", "OnnxUnavailable", "export_onnx", "onnx_session"]
 
 OPSET = 17
@@ -95,6 +97,8 @@ def export_onnx(model: nn.Module, raster: torch.Tensor, state: torch.Tensor, *,
     (B, D) float32; the batch dimension stays free (any B at run time), C, H, W and D are fixed.
     Outputs are named out0, out1, ... in the model's output order."""
     model = _exportable(model.eval(), raster, state)
+    if isinstance(model, MotionModel):  # export its flag-free forward
+        model = model.plain()
     with torch.no_grad():
         example = model(raster, state)
     n_out = len(example) if isinstance(example, (tuple, list)) else 1
