@@ -19,7 +19,7 @@ from predictor.baselines import ConstantVelocityPredictor
 from predictor.baselines.oracle import bind_truth
 from predictor.registry import (DEFAULT_PREDICT_HZ, PredictorSpecError, list_predictors,
                                 make_predictor, make_predictors, predict_hz_of, spec_label)
-from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
+from tests.map_fixtures import tiny_map
 from sim.types import DT_S, HISTORY, HORIZON, ActorType, PredictionContext, SignalStates, Tracks
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
@@ -36,15 +36,6 @@ ACTORS = [("ped_a", ActorType.PEDESTRIAN, (30.0, 5.0), (1.3, 0.0), True),
           ("car_c", ActorType.VEHICLE, (10.0, -2.0), (8.0, 0.0), True),
           ("ped_gone", ActorType.PEDESTRIAN, (50.0, 5.0), (0.0, -1.0), False)]
 LIVE = ["ped_a", "bike_b"]
-
-
-def tiny_map() -> HDMap:
-    road = PolygonLayer.from_list(["e0_0"], [[(0, -4), (100, -4), (100, 4), (0, 4)]])
-    walk = PolygonLayer.from_list(["e0_sw"], [[(0, 4), (100, 4), (100, 6), (0, 6)]])
-    cross = PolygonLayer.from_list([":c_0"], [[(48, -4), (52, -4), (52, 4), (48, 4)]], ["J"], [3])
-    lanes = Centerlines.from_list(["e0_0", "e1_0"], [[(0, -2), (100, -2)], [(100, 2), (0, 2)]])
-    stops = StopLines.from_list([[(47, -4), (47, 0)]], ["J"], [0], ["lane"], ["e0_0"])
-    return HDMap({"road": road, "sidewalk": walk, "crosswalk": cross}, lanes, stops, name="tiny")
 
 
 def context() -> PredictionContext:

@@ -18,7 +18,7 @@ import pytest
 
 from sim import rerun_log as rp
 from sim.rerun_recorder import ClosedLoopRecorder
-from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
+from tests.map_fixtures import tiny_map
 from sim.types import HISTORY, HORIZON, ActorStates, ActorType, Tracks
 
 RERUN = str(Path(sys.executable).parent / "rerun")
@@ -26,15 +26,6 @@ CV_RGB = (1, 2, 3)
 
 
 # ----------------------------------------------------------------------------- fixtures in code
-
-def tiny_map() -> HDMap:
-    road = PolygonLayer.from_list(["e0_0"], [[(0, -4), (100, -4), (100, 4), (0, 4)]])
-    walk = PolygonLayer.from_list(["e0_sw"], [[(0, 4), (100, 4), (100, 6), (0, 6)]])
-    cross = PolygonLayer.from_list([":c_0"], [[(48, -4), (52, -4), (52, 4), (48, 4)]], ["J"], [3])
-    lanes = Centerlines.from_list(["e0_0", "e1_0"], [[(0, -2), (100, -2)], [(100, 2), (0, 2)]])
-    stops = StopLines.from_list([[(47, -4), (47, 0)]], ["J"], [0], ["lane"], ["e0_0"])
-    return HDMap({"road": road, "sidewalk": walk, "crosswalk": cross}, lanes, stops, name="tiny")
-
 
 def actors() -> ActorStates:
     return ActorStates(
