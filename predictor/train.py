@@ -345,11 +345,15 @@ def _loaders(cfg: TrainConfig, dist: Dist, run: _Run, train_ds, val_ds):
     except ValueError as e:
         raise TrainError(f"--batch {cfg.batch}: {e}") from None
     pin = dist.device.startswith("cuda")
-    train_dl = DataLoader(train_ds, batch_sampler=sampler, num_workers=cfg.workers, pin_memory=pin)
+    # Each loader gets its own generator: a loader draws its workers' base seed when an iterator
+    # starts, and from the global RNG that draw would shift the stream at every resume.
+    train_dl = DataLoader(train_ds, batch_sampler=sampler, num_workers=cfg.workers, pin_memory=pin,
+                          generator=torch.Generator().manual_seed(cfg.seed))
     val_dl = None
     if val_ds is not None and dist.is_main:
         val_dl = DataLoader(val_ds, batch_size=cfg.batch, shuffle=False, num_workers=cfg.workers,
-                            pin_memory=pin, persistent_workers=cfg.workers > 0)
+                            pin_memory=pin, persistent_workers=cfg.workers > 0,
+                            generator=torch.Generator().manual_seed(cfg.seed + 1))
     return train_dl, val_dl
 
 

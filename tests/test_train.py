@@ -109,6 +109,18 @@ def test_same_seed_same_curve_and_resume_is_exact(data_dir, tmp_path):
     assert [r["loss"] for r in _rows(tmp_path / "c")] == [r["loss"] for r in _rows(tmp_path / "a")]
     with pytest.raises(TrainError, match="--resume: seed"):
         train(_cfg(data_dir, tmp_path / "c", iterations=9, seed=5), resume=True, progress=False)
+
+
+def test_resumed_checkpoint_holds_the_uninterrupted_random_state(data_dir, tmp_path):
+    """A resumed run's last.pt holds the same RNG state as an uninterrupted run's, so a second
+    resume continues the same stream (issue 14: data loaders must not draw from the global RNG
+    when they start, or every resume shifts it by one draw)."""
+    train(_cfg(data_dir, tmp_path / "a", iterations=8, val_every=4), progress=False)
+    train(_cfg(data_dir, tmp_path / "c", iterations=4, val_every=4), progress=False)
+    train(_cfg(data_dir, tmp_path / "c", iterations=8, val_every=4), resume=True, progress=False)
+    rng = [load_checkpoint(tmp_path / d / "last.pt").extra["train_state"]["rng"]["torch"]
+           for d in ("a", "c")]
+    assert torch.equal(rng[0], rng[1])
     # The study's way: the whole config as JSON to the CLI gives the same run.
     cfg = _cfg(data_dir, tmp_path / "d", iterations=8, val_every=4)
     (tmp_path / "d.json").write_text(json.dumps(cfg.as_json()))
