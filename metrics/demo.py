@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from sim.cli import SeedsAction
+
 __all__ = ["main", "SHIPPED_FMNET", "SHIPPED_SOCIAL_LSTM"]
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -47,7 +49,7 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO)
-    p.add_argument("--seeds", type=int, nargs="+", default=[100, 101],
+    p.add_argument("--seeds", action=SeedsAction, nargs="+", default=(100, 101),
                    help="fresh seeds, never used to train the shipped models")
     p.add_argument("--duration", type=float, default=120.0, help="simulated seconds per shard")
     p.add_argument("--closed-loop-duration", type=float, default=90.0,
@@ -82,7 +84,7 @@ def main(argv=None) -> int:
              "--rrd", rrd)
     _stage(5, n, "report")
     report = out / "report.md"
-    parts = ["# Demo report", "", f"Scenario `{args.scenario}`, seeds {args.seeds}, "
+    parts = ["# Demo report", "", f"Scenario `{args.scenario}`, seeds {list(args.seeds)}, "
              f"{args.duration:.0f} s each; shipped FMNet: `{SHIPPED_FMNET.relative_to(ROOT)}`.", ""]
     for title, f in (("Offline evaluation", out / "eval" / "results.md"),
                      ("Closed loop", out / "closed_loop" / "summary.md")):

@@ -36,6 +36,7 @@ import numpy as np
 from metrics.displacement import (MODAL_METRICS, ade_from_errors, complete, de_at_from_errors,
                                   displacement, fde_from_errors, modal_metrics,
                                   modal_summary_rows, summary_rows)
+from sim.cli import SeedsAction
 from sim.types import DT_S, HORIZON, ActorType, predict_modes
 
 __all__ = ["EvalError", "EvalConfig", "evaluate", "main", "select_shards", "summarize_errors",
@@ -351,8 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("train", "val", "test", "all"), default="test")
     p.add_argument("--split-from", type=Path, default=None,
                    help="training run folder whose run.json split to use")
-    p.add_argument("--val-seeds", type=int, nargs="*", default=[])
-    p.add_argument("--test-seeds", type=int, nargs="*", default=[])
+    p.add_argument("--val-seeds", action=SeedsAction, nargs="*", default=(),
+                   help="seeds of the val split (0 1, 0,1 or 0..1)")
+    p.add_argument("--test-seeds", action=SeedsAction, nargs="*", default=(),
+                   help="seeds of the test split")
     p.add_argument("--test-scenarios", nargs="*", default=[])
     p.add_argument("--predictors", nargs="+", required=True,
                    help="predictor specs: cv ukf oracle fmnet=RUN_DIR social_lstm=RUN_DIR, or "

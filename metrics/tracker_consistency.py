@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.cli import SeedsAction
 from sim.types import ActorType, wrap_angle
 
 __all__ = ["MOVING_MPS", "Samples", "collect", "summarize", "markdown_table", "predictive_value",
@@ -300,7 +301,7 @@ def main(argv=None) -> int:
     p.add_argument("--work", type=Path, default=Path("out/tracker_consistency"),
                    help="where the generated shards go (without --data)")
     p.add_argument("--scenario", default="urban_grid", help="scenario to generate (without --data)")
-    p.add_argument("--seeds", type=int, nargs="+", default=[10], help="seeds to generate")
+    p.add_argument("--seeds", action=SeedsAction, nargs="+", default=(10,), help="seeds to generate")
     p.add_argument("--duration", type=float, default=300.0, help="seconds per generated shard")
     p.add_argument("--max-shards", type=int, default=None, help="use at most this many shards")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",

@@ -13,7 +13,7 @@ import json
 import typing
 from pathlib import Path
 
-from sim.cli import SeedListError, parse_seeds
+from sim.cli import SeedsAction
 from sim.types import ActorType
 
 __all__ = ["TrainConfig", "TrainError", "config_parser", "config_from_args", "load_config"]
@@ -123,16 +123,6 @@ class TrainConfig:
 
 # ----------------------------------------------------------------------------- CLI
 
-def _seeds(flag: str):
-    """argparse type: one seed list (sim.cli.parse_seeds: "8 9", 8,9, 8..9) as a tuple."""
-    def parse(text: str) -> tuple[int, ...]:
-        try:
-            return tuple(parse_seeds([text], flag=flag))
-        except SeedListError as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
-    return parse
-
-
 def _field_option(p: argparse.ArgumentParser, f: dataclasses.Field, typ, base) -> None:
     """Add the option of TrainConfig field `f` (annotation `typ`); `base` gives the default
     (None: the field's default, and a field without one is a required option)."""
@@ -149,7 +139,7 @@ def _field_option(p: argparse.ArgumentParser, f: dataclasses.Field, typ, base) -
     if typ is bool:
         kw["action"] = "store_true"
     elif typing.get_origin(typ) is tuple and args[0] is int:
-        kw["type"] = _seeds(flag)
+        kw.update(nargs="*", action=SeedsAction)
     elif typing.get_origin(typ) is tuple:
         kw.update(nargs="*", type=args[0])
     else:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["SeedListError", "parse_seeds"]
+import argparse
+
+__all__ = ["SeedListError", "SeedsAction", "parse_seeds"]
 
 
 class SeedListError(ValueError):
@@ -30,3 +32,18 @@ def parse_seeds(items, *, flag: str = "--seeds") -> list[int]:
     if not out or min(out) < 0:
         raise SeedListError(f"{flag}: need at least one seed, all >= 0")
     return out
+
+
+class SeedsAction(argparse.Action):
+    """argparse action for a seed-list option (`nargs="+"` or `"*"`): every token goes through
+    `parse_seeds`, so `--seeds 0 1 2`, `--seeds 0,1,2` and `--seeds 0..2` mean the same in every
+    command. Stores a tuple; an empty list (nargs="*") stores (). A bad token is a one-line
+    argparse error naming the flag."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        tokens = values if isinstance(values, list) else [values]
+        try:
+            seeds = tuple(parse_seeds(tokens, flag=option_string or self.dest)) if tokens else ()
+        except SeedListError as e:
+            parser.error(str(e))
+        setattr(namespace, self.dest, seeds)

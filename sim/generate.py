@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
 
+from sim.cli import SeedsAction
 from sim.dataset import ShardWriter, is_complete
 from sim.dataset.counts import ShardCounts
 from sim.dataset.identity import check_shard, file_sha256, shard_identity, stamp_shard
@@ -289,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--net", type=Path, default=None,
                    help="any SUMO .net.xml(.gz): simulate it with the default demand instead of a "
                         "scenario (not with --scenario)")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0],
+    p.add_argument("--seeds", action=SeedsAction, nargs="+", default=(0,),
                    help=f"one shard per seed, each in 0..{MAX_SEED}")
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds per shard, at most "
