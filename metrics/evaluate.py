@@ -37,6 +37,7 @@ from metrics.displacement import (MODAL_METRICS, ade_from_errors, complete, de_a
                                   displacement, fde_from_errors, modal_metrics,
                                   modal_summary_rows, summary_rows)
 from sim.cli import SeedsAction
+from sim.outputs import atomic_path, write_text_atomic
 from sim.types import DT_S, HORIZON, ActorType, predict_modes
 
 __all__ = ["EvalError", "EvalConfig", "evaluate", "main", "select_shards", "summarize_errors",
@@ -266,7 +267,7 @@ def plot_horizon(res: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -293,20 +294,22 @@ def write_outputs(res: dict, out: Path, cfg: EvalConfig, argv: list[str]) -> str
     md.append("Median predictor latency per frame call (ms): "
               + ", ".join(f"{k} {v:.2f}" for k, v in lat.items()) + "\n")
     text = "\n".join(md)
-    (out / "results.md").write_text(text)
     cols = {k: res[k] for k in ("shard", "scenario", "frame", "actor_id", "actor_type",
                                 "predictor")} | _error_columns(res["err"], res["valid"])
     if modal_rows is not None:
         cols |= _modal_columns(res["modal"])
     table = pa.table(cols)
-    pq.write_table(table, out / "errors.parquet", compression="zstd")
-    plot_horizon(res, out / "error_vs_horizon.png")
-    (out / "eval.json").write_text(json.dumps({
+    with atomic_path(out / "errors.parquet") as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+    with atomic_path(out / "error_vs_horizon.png") as tmp:
+        plot_horizon(res, tmp)
+    write_text_atomic(out / "eval.json", json.dumps({
         "argv": argv, "config": {k: str(v) if isinstance(v, Path) else v
                                  for k, v in dataclasses.asdict(cfg).items()},
         "shards": res["shards"], "summary": rows, "latency_ms": lat}
         | ({"multimodal": _json_rows(modal_rows)} if modal_rows is not None else {}),
         indent=2) + "\n")
+    write_text_atomic(out / "results.md", text)  # last: its presence means every file is whole
     return text
 
 

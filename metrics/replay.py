@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.outputs import OutputError, check_out_file
+from sim.outputs import OutputError, atomic_path, check_out_file
 from sim.types import ActorStates, ActorType
 
 __all__ = ["ReplayConfig", "ReplayError", "replay", "build_parser", "main"]
@@ -185,19 +185,15 @@ def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
 
 # ----------------------------------------------------------------------------- driver
 
-def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
-    """Write cfg.rrd. Returns {"rrd", "frames", "prediction_ticks", "raster_ids", "scores":
-    {name: {"ade_m", "fde_m", "n"}}}. Raises ReplayError on bad input (before writing)."""
+def _record(path: Path, cfg: ReplayConfig, predictors: dict, shard, frames, rasterizer, bounds,
+            progress: bool) -> tuple[list, int, dict]:
+    """Log the shard's frames into a recording at `path`; (raster ids, prediction ticks, stats)."""
     from tqdm import tqdm
 
     from metrics.palette import predictor_rgb
     from sim import rerun_log as rp
 
-    predictors, shard, frames, rasterizer = _check_inputs(cfg)
-    first = shard.ground_truth(int(frames[0]))
-    bounds = (rp.view_bounds(_focus_xy(first, shard.hdmap), 1.2 * cfg.radius_m)
-              if cfg.radius_m > 0 else shard.hdmap.bounds_m)
-    rec = rp.new_recording("vru_replay", path=cfg.rrd,
+    rec = rp.new_recording("vru_replay", path=path,
                            blueprint=rp.default_blueprint(bounds_m=bounds))
     rp.log_map(rec, shard.hdmap)
     for name in predictors:
@@ -241,6 +237,21 @@ def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
                                             bounds_m=bounds))
     rec.flush()
     rec.disconnect()
+    return raster_ids, ticks, stats
+
+
+def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
+    """Write cfg.rrd. Returns {"rrd", "frames", "prediction_ticks", "raster_ids", "scores":
+    {name: {"ade_m", "fde_m", "n"}}}. Raises ReplayError on bad input (before writing)."""
+    from sim import rerun_log as rp
+
+    predictors, shard, frames, rasterizer = _check_inputs(cfg)
+    first = shard.ground_truth(int(frames[0]))
+    bounds = (rp.view_bounds(_focus_xy(first, shard.hdmap), 1.2 * cfg.radius_m)
+              if cfg.radius_m > 0 else shard.hdmap.bounds_m)
+    with atomic_path(cfg.rrd) as tmp:  # a killed replay leaves no half .rrd behind
+        raster_ids, ticks, stats = _record(tmp, cfg, predictors, shard, frames, rasterizer,
+                                           bounds, progress)
     scores = {name: {"ade_m": s["ade_sum"] / s["n"] if s["n"] else float("nan"),
                      "fde_m": s["fde_sum"] / s["n"] if s["n"] else float("nan"), "n": s["n"]}
               for name, s in stats.items()}

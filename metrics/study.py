@@ -28,6 +28,8 @@ import sys
 import time
 from pathlib import Path
 
+from sim.outputs import write_text_atomic
+
 __all__ = ["PRESETS", "StudyConfig", "StudyRun", "study_runs", "train_config", "main"]
 
 
@@ -210,9 +212,9 @@ def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Pat
         cmd.append("--overwrite")
     start = time.perf_counter()
     _run(cmd, log)
-    (out / "done.json").write_text(json.dumps({"wall_s": time.perf_counter() - start,
-                                               "command": cmd[1:], "config": tcfg.as_json()},
-                                              indent=2) + "\n")
+    write_text_atomic(out / "done.json", json.dumps({"wall_s": time.perf_counter() - start,
+                                                     "command": cmd[1:], "config": tcfg.as_json()},
+                                                    indent=2) + "\n")
     return out
 
 

@@ -41,7 +41,7 @@ from predictor.models.losses import ade_loss, mtp_loss
 from predictor.train_config import (TrainConfig, TrainError, config_from_args, config_parser,
                                     load_config)
 from sim.dataset import ShardError, Splits, split_shards
-from sim.outputs import OutputError, check_run_dir
+from sim.outputs import OutputError, check_run_dir, write_text_atomic
 from sim.types import HORIZON, ActorType
 
 __all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_args", "load_config",
@@ -279,7 +279,7 @@ def _write_run_json(out: Path, cfg: TrainConfig, splits: Splits, raster_cfg, siz
            "data_dir": str(Path(cfg.data_dir).resolve()), "raster_size_px": size_px,
            "model_config": _unwrap(model).config(), "world_size": dist.world_size,
            "raster_config": _jsonable(raster_cfg), "command": sys.argv}
-    (out / "run.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    write_text_atomic(out / "run.json", json.dumps(doc, indent=2, default=str) + "\n")
 
 
 def _jsonable(obj):
@@ -293,9 +293,18 @@ def _jsonable(obj):
 def _truncate_metrics(path: Path, iteration: int) -> None:
     """Drop log rows past `iteration` (written after the last checkpoint of a stopped run)."""
     if path.exists():
-        rows = [l for l in path.read_text().splitlines()
-                if l.strip() and json.loads(l)["iteration"] <= iteration]
-        path.write_text("".join(r + "\n" for r in rows))
+        rows = [r for r in map(_json_row, path.read_text().splitlines())
+                if r is not None and r.get("iteration", math.inf) <= iteration]
+        write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
+
+
+def _json_row(line: str) -> dict | None:
+    """One metrics.jsonl row, or None for a blank line or one cut short by a kill."""
+    try:
+        row = json.loads(line)
+    except json.JSONDecodeError:
+        return None
+    return row if isinstance(row, dict) else None
 
 
 def _setup(cfg: TrainConfig, dist: Dist, resume: bool):

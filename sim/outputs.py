@@ -9,10 +9,13 @@ Each raises `OutputError`, whose str() is one line naming the flag and the path.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["OutputError", "check_out_dir", "check_out_file", "check_run_dir"]
+__all__ = ["OutputError", "check_out_dir", "check_out_file", "check_run_dir", "write_text_atomic",
+           "atomic_path"]
 
 
 class OutputError(ValueError):
@@ -76,3 +79,25 @@ def check_run_dir(path: str | Path, *, resume: bool, overwrite: bool, flag: str 
                 "--overwrite replaces it (or choose another folder)"
             raise OutputError(f"{flag} {path}: already holds a run ({', '.join(found)}); {how}")
     return check_out_dir(path, flag)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path):
+    """Yield a temporary path beside `path`; when the block ends without an error the file
+    written there replaces `path` in one rename (a reader never sees half a file), else it is
+    removed."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write `text` to `path` through `atomic_path`."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
