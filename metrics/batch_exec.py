@@ -28,7 +28,7 @@ import numpy as np
 from metrics.closed_loop import RunResult, RunSpec
 
 __all__ = ["ExecSummary", "execute", "load_result", "result_path", "failure_path",
-           "load_failure", "check_writable"]
+           "load_failure"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,14 +41,6 @@ class ExecSummary:
 
     def line(self) -> str:
         return f"runs: {self.ran} ran, {self.failed} failed, {self.skipped} skipped (already done)"
-
-
-def check_writable(out_dir: Path) -> None:
-    """Create out_dir and write + remove a probe file; raises OSError if that fails."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    probe = out_dir / f".write_probe_{os.getpid()}"
-    probe.write_bytes(b"")
-    probe.unlink()
 
 
 def result_path(out_dir: Path, spec: RunSpec) -> Path:

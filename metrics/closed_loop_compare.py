@@ -181,7 +181,7 @@ def _plot(tables: dict, out: Path, metric: str, label: str) -> Path:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m metrics.closed_loop_compare", description=(
         "Paired (same scenario, same seed) differences of closed-loop runs against reference "
-        "predictors, with 95 %% bootstrap intervals; writes paired.md and plots."))
+        "predictors, with 95 % bootstrap intervals; writes paired.md and plots."))
     p.add_argument("batch", type=Path, help="a metrics.batch --out folder (runs.parquet)")
     p.add_argument("--out", type=Path, required=True, help="folder for paired.md and the plots")
     p.add_argument("--refs", nargs="+", default=["ukf", "cv"], help="reference predictors")
