@@ -101,12 +101,12 @@ class FMNetPredictor:
     @property
     def modes(self) -> int:
         """M, the number of modes the model predicts (1 for the paper's head)."""
-        return int(getattr(self.model, "modes", 1))
+        return int(self.model.modes)
 
     @property
     def spread_kind(self) -> str:
         """"laplace" / "gaussian" for a model with a spread head, else ""."""
-        kind = str(getattr(self.model, "spread", "none"))
+        kind = str(self.model.spread)
         return "" if kind == "none" else kind
 
     @torch.inference_mode()

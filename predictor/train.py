@@ -96,8 +96,7 @@ def build_run_model(cfg: TrainConfig, raster_cfg, size_px: int) -> torch.nn.Modu
 
 
 def _is_modal(model) -> bool:
-    m = _unwrap(model)
-    return getattr(m, "modes", 1) > 1 or getattr(m, "spread", "none") != "none"
+    return _unwrap(model).is_modal
 
 
 @torch.no_grad()

@@ -100,6 +100,11 @@ class MotionModel(nn.Module):
             self.head = make_head(num_features + state_dim, horizon, modes=modes,
                                   spread_kind=spread)
 
+    @property
+    def is_modal(self) -> bool:
+        """True for an MTP head (modes > 1) or a spread head: trained with `mtp_loss`."""
+        return self.modes > 1 or self.spread != "none"
+
     def config(self) -> dict:
         """Everything needed to rebuild this model: `build_model(**model.config())`."""
         return {
