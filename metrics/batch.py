@@ -289,6 +289,14 @@ def main(argv=None) -> int:
                 import ray  # noqa: F401
             except ImportError:
                 raise BatchInputError("--ray: Ray is not installed (pip install '.[ray]')") from None
+            if args.ray_address is not None:
+                from sim.ray_jobs import check_ray_address
+                from sim.workers import JobError
+
+                try:
+                    check_ray_address(args.ray_address)
+                except JobError as e:
+                    raise BatchInputError(str(e)) from None
         if args.rrd_dir is not None:
             try:
                 import rerun  # noqa: F401

@@ -298,6 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=False, help="dataset folder (created)")
     p.add_argument("--workers", type=int, default=1,
                    help=f"parallel processes, 1..{MAX_WORKERS} (default 1)")
+    p.add_argument("--ray", action="store_true",
+                   help="run the shard jobs as Ray tasks: a local Ray instance with --workers "
+                        "CPUs (pip install '.[ray]'); same shard bytes as the process pool")
+    p.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                   help="join this Ray cluster instead (implies --ray); --out must then be a "
+                        "folder every node sees at the same path (docs/dataset.md)")
     p.add_argument("--backend", choices=("sumo", "highway-env"), default="sumo")
     p.add_argument("--overwrite", action="store_true",
                    help="replace shards in --out that were made with other settings")
@@ -382,7 +388,13 @@ def main(argv=None) -> int:
         return fail(str(e))
     start = time.perf_counter()
     try:
-        summaries = run_jobs(jobs, args.workers)
+        if args.ray or args.ray_address:
+            from sim.ray_jobs import run_jobs_ray
+
+            summaries = run_jobs_ray(jobs, args.workers, args.ray_address,
+                                     progress=not args.no_progress)
+        else:
+            summaries = run_jobs(jobs, args.workers)
     except JobError as e:
         return fail(str(e), e.code)
     except Exception as e:  # a worker killed (BrokenProcessPool) or the pool failing

@@ -120,3 +120,30 @@ def test_user_net_demand_scales_with_the_network(tmp_path):
     gz.write_bytes(gzip.compress(big_net.read_bytes()))
     assert net_lane_km(gz) == big
     assert job_shard_name(ShardJob("", 7, 5.0, tmp_path, net=gz)) == "town_s007"
+
+
+@pytest.mark.slow
+def test_ray_makes_the_same_shard_bytes_as_the_process_pool(dataset, tmp_path):
+    """`--ray` (a local Ray instance, 2 CPUs) against the `--workers 2` process pool."""
+    pytest.importorskip("ray")
+    out, _ = dataset
+    r = _gen("--scenario", "urban_grid", "--seeds", 3, 4, "--duration", 30, "--out", tmp_path,
+             "--ray", "--workers", 2)
+    if r.returncode == 2 and "Ray could not start" in r.stderr:
+        pytest.skip(r.stderr.strip())
+    assert r.returncode == 0, r.stderr
+    assert "2 shard(s) written" in r.stdout
+    for name in ("urban_grid_s003", "urban_grid_s004"):
+        for f in ("map.parquet", "tracks.parquet", "signals.parquet", "meta.json"):
+            assert (tmp_path / name / f).read_bytes() == (out / name / f).read_bytes(), (name, f)
+    again = _gen("--scenario", "urban_grid", "--seeds", 3, 4, "--duration", 30, "--out",
+                 tmp_path, "--ray", "--workers", 2)
+    assert again.returncode == 0 and "2 already present" in again.stdout, again.stderr
+
+
+def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
+    out = tmp_path / "d"
+    r = _gen("--scenario", "urban_grid", "--seeds", 0, "--duration", 1, "--out", out,
+             "--ray-address", "127.0.0.1:1", timeout=60)
+    assert r.returncode == 2 and "no Ray head answers" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
