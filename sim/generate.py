@@ -381,10 +381,14 @@ def main(argv=None) -> int:
             from sim.highway import check_env_id
 
             check_env_id(scenario)
+        if args.ray_address:
+            from sim.ray_jobs import check_ray_address
+
+            check_ray_address(args.ray_address)
         check_out_dir(args.out)
         if problem := _precheck(jobs):
             return fail(problem)
-    except (ScenarioError, NetBuildError, OutputError, ValueError, OSError) as e:
+    except (ScenarioError, NetBuildError, OutputError, ValueError, OSError, JobError) as e:
         return fail(str(e))
     start = time.perf_counter()
     try:
