@@ -36,10 +36,12 @@ __all__ = ["PRESETS", "StudyConfig", "StudyRun", "study_runs", "train_config", "
 @dataclasses.dataclass(frozen=True)
 class StudyConfig:
     """Scale of the study. Seeds split the shards: train / val / test; `heldout_scenarios` get
-    only the test seed, so their maps are never seen in training."""
+    only the test seed, so their maps are never seen in training: `campus` (a generated random
+    street net) and `bad_hersfeld` (a real town centre imported from OpenStreetMap, not made by
+    netgenerate; scenarios/nets/README.md)."""
 
     scenarios: tuple[str, ...] = ("urban_grid", "midblock", "spider")
-    heldout_scenarios: tuple[str, ...] = ("campus",)
+    heldout_scenarios: tuple[str, ...] = ("campus", "bad_hersfeld")
     train_seeds: tuple[int, ...] = (0, 1)
     val_seeds: tuple[int, ...] = (2,)
     test_seeds: tuple[int, ...] = (3,)
