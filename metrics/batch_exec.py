@@ -119,8 +119,9 @@ def _run_one(spec: RunSpec) -> RunResult:
     recorder = None
     if spec.rrd_path:
         from metrics.closed_loop import RerunRecorder
+        from predictor.registry import spec_label
 
-        recorder = RerunRecorder(spec.rrd_path)
+        recorder = RerunRecorder(spec.rrd_path, label=spec_label(spec.predictor))
     return run_closed_loop(spec, recorder=recorder)
 
 

@@ -310,10 +310,14 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
 class RerunRecorder:
     """Run-loop recorder writing one Rerun .rrd through `sim.rerun_recorder.ClosedLoopRecorder`: static
     map and route, then per tick the ground-truth actors, the tracks, the ego, the planner's
-    latest predictions and the ego's acceleration, on the `sim_time` timeline."""
+    latest predictions and the ego's acceleration, on the `sim_time` timeline. `label`: the
+    predictions' entity name (world/predictions/{label}; the run's `spec_label`), else the
+    predictor's own `name`."""
 
-    def __init__(self, path, *, max_rasters: int = 6, raster_every: int = 10):
+    def __init__(self, path, *, max_rasters: int = 6, raster_every: int = 10,
+                 label: str | None = None):
         self.path = str(path)
+        self.label = label
         self._rec = None
         self._rasterizer = None
         self.max_rasters = int(max_rasters)
@@ -354,7 +358,7 @@ class RerunRecorder:
         preds, rasters = {}, None
         context = env.prediction_context()
         pred = planner.last_prediction
-        name = planner.predictor.name
+        name = self.label or planner.predictor.name
         if pred is not None and pred.num:
             preds[name] = (pred.actor_ids.astype(object), pred.xy_m)
             rasters = self._rasters(env, context, list(pred.actor_ids), pred.xy_m[:, 0])

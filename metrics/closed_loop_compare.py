@@ -1,10 +1,14 @@
-"""Paired comparison of closed-loop runs: every predictor against references (ukf, cv) on the same
-(scenario, seed), with 95 % bootstrap intervals, plus the issue-12 goal computed in code.
+"""Paired comparison of closed-loop runs: every predictor against baselines (default ukf, cv) on
+the same (scenario, seed), with 95 % bootstrap intervals, plus the issue-12 goal computed in code.
 
-`python -m metrics.closed_loop_compare BATCH_DIR --out DIR` reads BATCH_DIR/runs.parquet (rows of
-`python -m metrics.batch`; failed runs are left out and counted) and writes DIR/paired.md (one
-table per reference: mean paired difference and its 95 % interval per metric, per scenario and
-pooled) and DIR/paired_<metric>.png (the differences with their intervals).
+`python -m metrics.closed_loop_compare BATCH_DIR --out DIR [--baselines LABEL ...]` reads
+BATCH_DIR/runs.parquet (rows of `python -m metrics.batch`; failed runs are left out and counted)
+and writes DIR/paired.md (one table per baseline: mean paired difference and its 95 % interval per
+metric, per scenario and pooled) and DIR/paired_<metric>.png (the differences with their
+intervals). Predictors are matched by their label (`predictor.registry.spec_label`: the NAME, or
+LABEL of a "LABEL@SPEC"), so `--baselines fmnet_uni` compares every other predictor of the batch
+with the one run as `fmnet_uni@fmnet=RUN_DIR`; `--goal-predictor` names the label the goal
+checks against ukf (default fmnet).
 
 Intervals: percentile bootstrap over the pairs (10,000 resamples, `seed` keyword-only; the same
 seed gives the same numbers). Goal (docs/closed_loop.md): FMNet at most half of UKF's VRU
@@ -116,7 +120,7 @@ def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:+.2f}"
 
 
-def _markdown(tables: dict, goal: dict, counts: dict) -> str:
+def _markdown(tables: dict, goal: dict, counts: dict, goal_predictor: str = "fmnet") -> str:
     lines = ["# Closed loop: paired differences", "",
              f"Runs: {counts['ok']} finished, {counts['failed']} failed (left out); "
              f"scenarios {', '.join(counts['scenarios'])}; seeds per scenario and predictor: "
@@ -137,15 +141,17 @@ def _markdown(tables: dict, goal: dict, counts: dict) -> str:
                     cells.append(f"{_fmt(r['mean'])} [{_fmt(r['lo'])}, {_fmt(r['hi'])}] n={r['n']}")
                 lines.append(f"| {p} | " + " | ".join(cells) + " |")
             lines.append("")
-    lines += ["## Goal: FMNet <= 0.5 x UKF's VRU conflicts or hard brakes at <= 1.05 x travel time",
-              ""]
+    g = goal_predictor
+    title = "FMNet" if g == "fmnet" else f"{g}"
+    lines += [f"## Goal: {title} <= 0.5 x UKF's VRU conflicts or hard brakes at <= 1.05 x travel "
+              "time", ""]
     if goal.get("n"):
         for m in ("conflicts", "hard_brakes", "travel_time_s"):
             p, lo, hi = goal[m]
-            lines.append(f"- {m} ratio fmnet / ukf (pooled totals): {p:.3f} [{lo:.3f}, {hi:.3f}]")
+            lines.append(f"- {m} ratio {g} / ukf (pooled totals): {p:.3f} [{lo:.3f}, {hi:.3f}]")
         lines.append(f"- pairs: {goal['n']}; verdict (computed): **{goal['verdict']}**")
     else:
-        lines.append("- no (fmnet, ukf) pairs in this batch")
+        lines.append(f"- no ({g}, ukf) pairs in this batch")
     return "\n".join(lines) + "\n"
 
 
@@ -184,7 +190,13 @@ def main(argv=None) -> int:
         "predictors, with 95 % bootstrap intervals; writes paired.md and plots."))
     p.add_argument("batch", type=Path, help="a metrics.batch --out folder (runs.parquet)")
     p.add_argument("--out", type=Path, required=True, help="folder for paired.md and the plots")
-    p.add_argument("--refs", nargs="+", default=["ukf", "cv"], help="reference predictors")
+    p.add_argument("--baselines", "--refs", dest="baselines", nargs="+", default=["ukf", "cv"],
+                   metavar="LABEL",
+                   help="labels of the predictors every other one is paired against (default: "
+                        "ukf cv); any label of the batch, e.g. fmnet_uni for a run given as "
+                        "fmnet_uni@fmnet=RUN_DIR. --refs is the old name")
+    p.add_argument("--goal-predictor", default="fmnet", metavar="LABEL",
+                   help="the label the issue-12 goal checks against ukf (default: fmnet)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     args = p.parse_args(argv)
     runs = args.batch / "runs.parquet"
@@ -198,14 +210,15 @@ def main(argv=None) -> int:
     status = table.get("status", ["ok"] * len(table["run_id"]))
     ok = [i for i, s in enumerate(status) if s == "ok"]
     rows = {k: [v[i] for i in ok] for k, v in table.items()}
-    missing = [r for r in args.refs if r not in set(rows["predictor"])]
+    labels = list(dict.fromkeys(rows["predictor"]))
+    missing = [r for r in args.baselines if r not in labels]
     if missing:
-        print(f"metrics.closed_loop_compare: --refs: {', '.join(missing)} not in {runs}",
-              file=sys.stderr)
+        print(f"metrics.closed_loop_compare: --baselines: {', '.join(missing)} not in {runs} "
+              f"(labels there: {', '.join(labels) or 'none'})", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
-    tables = {ref: paired_table(rows, ref, seed=args.seed) for ref in args.refs}
-    goal = goal_check(rows, seed=args.seed)
+    tables = {ref: paired_table(rows, ref, seed=args.seed) for ref in dict.fromkeys(args.baselines)}
+    goal = goal_check(rows, seed=args.seed, predictor=args.goal_predictor)
     seeds = {}
     for sc, sd, pr in zip(rows["scenario"], rows["seed"], rows["predictor"]):
         seeds.setdefault((sc, pr), set()).add(sd)
@@ -213,7 +226,7 @@ def main(argv=None) -> int:
     counts = {"ok": len(ok), "failed": len(status) - len(ok),
               "scenarios": list(dict.fromkeys(rows["scenario"])),
               "seeds": "-".join(str(n) for n in (n_seeds[0], n_seeds[-1])) if n_seeds else "0"}
-    md = _markdown(tables, goal, counts)
+    md = _markdown(tables, goal, counts, args.goal_predictor)
     (args.out / "paired.md").write_text(md)
     plots = [_plot(tables, args.out, m, lab) for m, lab in (
         ("pdm_score", "PDM score"), ("conflicts", "VRU conflicts"), ("hard_brakes", "hard brakes"),

@@ -7,8 +7,15 @@ none call `reject_arg`; both raise `PredictorSpecError`. The built-in modules ar
 on first lookup so that importing the registry stays cheap and import cycles cannot form.
 
 `make_predictors(specs)` builds several at once for a command: {label: predictor} with label =
-the spec's NAME (`spec_label`); a label given twice is refused before anything is built, since
-tables, run ids and recordings are keyed by it.
+`spec_label(spec)`; a label given twice is refused before anything is built, since tables, run
+ids and recordings are keyed by it.
+
+Labels: a spec's label is its NAME ("fmnet=runs/x" -> "fmnet"), or the LABEL of an optional
+prefix "LABEL@SPEC" ("uni@fmnet=runs/a", "mtp3@fmnet=runs/b", "mine@my_preds:make=1"), so two
+predictors of one factory can sit in one command. LABEL is letters, digits, '_' and '-' (it names
+files: run ids, recordings); it may not be the name of another registered predictor ("ukf@cv"
+would put cv's numbers in ukf's rows). The '@' counts as a prefix only before the first '=', so
+a PATH / ARG may hold '@'.
 
 The rate a predictor wants to be called at is its own `predict_hz` attribute; `predict_hz_of`
 reads it, with DEFAULT_PREDICT_HZ (10 Hz: every 0.1 s tick) for a predictor that sets none.
@@ -28,6 +35,7 @@ before calling `predict`.
 from __future__ import annotations
 
 import importlib
+import re
 from pathlib import Path
 from typing import Callable
 
@@ -43,6 +51,7 @@ __all__ = [
     "DEFAULT_PREDICT_HZ",
     "list_predictors",
     "parse_spec",
+    "split_label",
     "require_path",
     "reject_arg",
 ]
@@ -56,6 +65,7 @@ _OPTIONAL_MODULES = frozenset({"predictor.fmnet_predictor"})
 
 DEFAULT_PREDICT_HZ = 10.0  # Hz; every tick of the 10 Hz simulation
 
+_LABEL = re.compile(r"[A-Za-z0-9_-]+")
 _FACTORIES: dict[str, Factory] = {}
 _builtins_loaded = False
 
@@ -100,9 +110,34 @@ def list_predictors() -> list[str]:
     return sorted(_FACTORIES)
 
 
+def split_label(spec: str) -> tuple[str | None, str]:
+    """Split an optional "LABEL@" prefix off a spec: ("uni@fmnet=runs/a") -> ("uni", "fmnet=runs/a"),
+    ("cv") -> (None, "cv"). The '@' is a prefix only before the first '=' (a PATH may hold one).
+
+    Raises PredictorSpecError (one line, naming the spec) for a LABEL that is empty or holds
+    anything but letters, digits, '_' and '-', for nothing after the '@', and for a second
+    LABEL@ prefix."""
+    text = str(spec).strip()
+    if "@" not in text.partition("=")[0]:
+        return None, text
+    label, _, rest = text.partition("@")
+    label, rest = label.strip(), rest.strip()
+    if not _LABEL.fullmatch(label):
+        raise PredictorSpecError(f"predictor spec {spec!r}: label {label!r} must be letters, "
+                                 f"digits, '_' and '-' only (LABEL@SPEC)")
+    if not rest:
+        raise PredictorSpecError(f"predictor spec {spec!r}: no predictor after '{label}@'")
+    if "@" in rest.partition("=")[0]:
+        raise PredictorSpecError(f"predictor spec {spec!r}: one LABEL@ prefix only")
+    return label, rest
+
+
 def parse_spec(spec: str) -> tuple[str, str | None]:
-    """Split "name" or "name=PATH" (or "MODULE:FACTORY=ARG") into (name, PATH / ARG or None). Raises PredictorSpecError if empty."""
-    name, sep, arg = spec.strip().partition("=")
+    """Split "name" or "name=PATH" (or "MODULE:FACTORY=ARG"), after an optional "LABEL@" prefix
+    (`split_label`, dropped here), into (name, PATH / ARG or None). Raises PredictorSpecError if
+    empty or for a bad label."""
+    _, rest = split_label(spec)
+    name, sep, arg = rest.partition("=")
     name = name.strip()
     if not name:
         raise PredictorSpecError(f"empty predictor spec {spec!r} (expected NAME or NAME=PATH)")
@@ -112,7 +147,8 @@ def parse_spec(spec: str) -> tuple[str, str | None]:
 
 
 def make_predictor(spec: str) -> Predictor:
-    """Build a predictor from "name", "name=PATH", or an external "MODULE:FACTORY[=ARG]".
+    """Build a predictor from "name", "name=PATH", or an external "MODULE:FACTORY[=ARG]", each
+    with an optional "LABEL@" prefix (ignored here: the label is the caller's key).
 
     Raises PredictorSpecError (one line) for an unknown name (listing the valid ones), a PATH that
     does not exist, a PATH missing / given where the predictor needs none / one, and for an
@@ -155,19 +191,23 @@ def _make_external(name: str, arg: str | None) -> Predictor:
 
 
 def spec_label(spec: str) -> str:
-    """The label of a spec in tables, run ids and recordings: its NAME ("fmnet=runs/x" -> "fmnet").
+    """The label of a spec in tables, run ids and recordings: the LABEL of "LABEL@SPEC", else its
+    NAME ("fmnet=runs/x" -> "fmnet", "uni@fmnet=runs/x" -> "uni").
 
-    Raises PredictorSpecError for an empty spec.
+    Raises PredictorSpecError for an empty spec, an empty PATH or a bad label (`split_label`).
     """
-    return parse_spec(spec)[0]
+    name, _ = parse_spec(spec)  # the whole spec is checked, not only its label
+    label, _ = split_label(spec)
+    return label if label is not None else name
 
 
 def make_predictors(specs) -> dict[str, Predictor]:
     """{label: predictor} for the specs, in their order; label = `spec_label(spec)`.
 
-    Raises PredictorSpecError (one line) for a label given twice (checked before anything is
-    built), for what `make_predictor` rejects, and for a predictor that fails to load (e.g. a
-    checkpoint of the wrong kind): then the message is "SPEC: ErrorType: message".
+    Raises PredictorSpecError (one line) for a label given twice and for a LABEL@ that is the
+    name of another registered predictor (both checked before anything is built), for what
+    `make_predictor` rejects, and for a predictor that fails to load (e.g. a checkpoint of the
+    wrong kind): then the message is "SPEC: ErrorType: message".
     """
     specs = [str(s) for s in specs]
     first: dict[str, str] = {}
@@ -176,9 +216,15 @@ def make_predictors(specs) -> dict[str, Predictor]:
         if label in first:
             raise PredictorSpecError(
                 f"predictor {label!r} given more than once ({first[label]!r}, {spec!r}): tables, "
-                f"run ids and recordings are keyed by the name; compare two of one kind in "
-                f"separate runs")
+                f"run ids and recordings are keyed by the label; give each its own as "
+                f"LABEL@SPEC (e.g. a@{spec.strip()})")
         first[label] = spec
+    for label, spec in first.items():
+        name = parse_spec(spec)[0]
+        if label != name and label in list_predictors():
+            raise PredictorSpecError(
+                f"predictor spec {spec!r}: label {label!r} is the name of another predictor; "
+                f"choose another LABEL")
     return {label: _build(spec) for label, spec in first.items()}
 
 
