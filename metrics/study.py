@@ -6,16 +6,24 @@ evaluation is recomputed from the checkpoints at the end.
 
 Rows (Table II, for bicyclists and pedestrians): UKF, constant velocity, Social-LSTM, RasterNet
 (FMNet + spatial fusion) at 0.1 / 0.2 / 0.3 m, without rotation, without traffic lights, without
-lane headings, with learned colours, the vehicle model without / with fine-tuning. Table I ADE:
+lane headings, with learned colours, the vehicle model without / with fine-tuning, and RasterNet
+MTP (M = 3): the full RasterNet with a 3-mode MTP head (`predictor.train --modes 3`). Table I ADE:
 every architecture trained on vehicles. Each row is compared with the full RasterNet row on the
 same test samples (`metrics.paper`: paired delta-ADE, 95 % interval resampling actors and
-training seeds, a verdict computed against the paper's finding): PREFIX_verdicts.md.
+training seeds, a verdict computed against the paper's finding): PREFIX_verdicts.md. The MTP row
+gets its own section (`metrics.study_modal`): the multimodal table (minADE_M, minFDE_M, miss rate
+at 2 m, most likely mode's ADE) beside the unimodal RasterNet, and MTP - RasterNet paired on the
+same samples with 95 % intervals.
 
 `--preset cpu` (default, about an hour per training seed on 2 cores): 64 px rasters (each
 preset's field of view kept: 0.1 / 0.2 / 0.3 m become 30 / 60 / 90 m views), 200 iterations
 (vehicles 250) of batch 32 at lr 1e-3 (ten times the paper's: the runs are ~400x shorter),
 strided samples, training seeds 0-2 for every VRU RasterNet row. `--preset paper` runs the
 paper's settings (300 px, 0.2 m, batch 64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
+
+Length: a little over 400 lines, because the run plan, the training driver and `run_study`'s one
+evaluation pass per actor type (which feeds every table, verdict and the MTP section) read best
+together; the MTP section's tables are in `metrics.study_modal`.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ import sys
 import time
 from pathlib import Path
 
+from metrics.study_modal import MTP_MODES, MTP_ROW
 from sim.outputs import write_text_atomic
 
 __all__ = ["PRESETS", "StudyConfig", "StudyRun", "study_runs", "train_config", "main"]
@@ -102,6 +111,7 @@ class StudyRun:
     init: str | None = None  # name of the run whose best.pt starts this one
     source: str = "sumo"  # training data: "sumo" (SUMO shards) or "highway" (highway-env shards)
     seed: int = 0  # training seed
+    modes: int = 1  # trajectory modes: 1 the paper's head, > 1 an MTP head (TrainConfig.modes)
 
 
 ABLATIONS = (("RasterNet 0.2 m (paper)", "paper"), ("RasterNet 0.1 m", "res_0_1"),
@@ -124,6 +134,7 @@ def study_runs(cfg: StudyConfig) -> list[StudyRun]:
         for atype in ("bicycle", "pedestrian"):
             runs += [StudyRun(f"{atype}_{preset}{tag}", atype, raster=preset, seed=s)
                      for _, preset in ABLATIONS]
+            runs.append(StudyRun(f"{atype}_mtp{MTP_MODES}{tag}", atype, modes=MTP_MODES, seed=s))
             runs.append(StudyRun(f"{atype}_finetuned{tag}", atype, init="vehicle_fmnet_spatial",
                                  seed=s))
             if cfg.highway_env:
@@ -184,7 +195,7 @@ def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path):
         batch=cfg.batch, lr=cfg.lr, lr_decay_every=cfg.lr_decay_every, val_seeds=cfg.val_seeds,
         test_seeds=cfg.test_seeds, test_scenarios=cfg.heldout_scenarios, stride=cfg.stride,
         val_every=cfg.val_every, val_max_samples=cfg.val_max_samples, workers=cfg.workers,
-        seed=spec.seed, max_samples=cfg.max_samples or None)
+        seed=spec.seed, max_samples=cfg.max_samples or None, modes=spec.modes)
 
 
 def _started(run: Path) -> bool:
@@ -261,8 +272,9 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     """Train what is missing, evaluate everything, write PREFIX.md / .json / _table*.png and
     PREFIX_verdicts.md into `results`; returns the markdown."""
     from predictor.registry import make_predictor
-    from metrics.evaluate import summarize_errors
-    from metrics.paper import VERDICT_NOTE, verdict_rows, verdict_table
+    from metrics.evaluate import _json_rows, summarize_errors
+    from metrics import study_modal
+    from metrics.paper import FULL_ROW, VERDICT_NOTE, verdict_rows, verdict_table
     from metrics.study_plots import bar_plot, learning_curve
 
     data, runs = out / "data", out / "runs"
@@ -285,7 +297,8 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     preds = {k: make_predictor(v) for k, v in labels.items()}
     hw = ["highway-env vehicle model fine-tuned"] if cfg.highway_env else []
     table2, order2 = [], list(preds) + [a for a, _ in ABLATIONS] + [
-        "vehicle model, no fine-tuning", "vehicle model fine-tuned", *hw]
+        "vehicle model, no fine-tuning", "vehicle model fine-tuned", *hw, MTP_ROW]
+    modal, modal_paired, mtp_run = [], [], f"mtp{MTP_MODES}"
     verdicts, scale = [], (f"{cfg.iterations} it x batch {cfg.batch}, "
                            f"{cfg.raster_size or 'paper'} px, {len(cfg.model_seeds)} seed(s)")
     for atype in ("bicycle", "pedestrian"):
@@ -293,6 +306,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
         per_seed = [(label, f"{atype}_{preset_name}") for label, preset_name in ABLATIONS]
         per_seed += [("vehicle model fine-tuned", f"{atype}_finetuned")]
         per_seed += [(hw[0], f"{atype}_finetuned_highway")] if hw else []
+        per_seed += [(MTP_ROW, f"{atype}_{mtp_run}")]
         for label, run in per_seed:  # every training seed of a RasterNet row is scored
             for s in cfg.model_seeds:
                 name = label if s == cfg.model_seeds[0] else f"{label} [seed {s}]"
@@ -303,7 +317,12 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
         seeds_of_row["vehicle model, no fine-tuning"] = ["vehicle model, no fine-tuning"]
         _, res = _evaluate(cfg, data, typed, [atype], split_from)
         table2 += summarize_errors(res, seed=cfg.seed)
+        mtp_labels = seeds_of_row.pop(MTP_ROW)  # its own section, not a paper verdict
         verdicts += verdict_rows(res, atype, seeds_of_row, seed=cfg.seed, scale=scale)
+        modal += study_modal.table_rows(res, [*preds, *seeds_of_row[FULL_ROW], *mtp_labels],
+                                        seed=cfg.seed)
+        modal_paired += study_modal.paired_rows(res, atype, mtp_labels, seeds_of_row[FULL_ROW],
+                                                seed=cfg.seed, scale=scale, full_row=FULL_ROW)
         seen = summarize_errors(res, seed=cfg.seed, group="scenario")
         table2 += [dict(r, predictor=f"{r['predictor']} @ {r['scenario']}") for r in seen]
     # Table I: architectures on vehicles
@@ -326,6 +345,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
           "## Table II: all test shards", "",
           f"RasterNet rows show training seed {cfg.model_seeds[0]}; the JSON holds every seed "
           "(labels `[seed N]`).", "", _table(table2, order2, types), ""]
+    md += [study_modal.section(modal, modal_paired, [*preds, FULL_ROW, MTP_ROW]), ""]
     for s in scen:
         md += [f"## Table II: scenario `{s}`" + (" (held out: unseen map)"
                                                  if s in cfg.heldout_scenarios else ""), "",
@@ -343,6 +363,8 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
                                                        "config": dataclasses.asdict(cfg),
                                                        "verdicts": verdicts, "table2": table2,
+                                                       "multimodal": _json_rows(modal),
+                                                       "multimodal_paired": modal_paired,
                                                        "table1": table1}, indent=2) + "\n")
     bar_plot(table2, order2, types, results / f"{prefix}_table2.png", "Table II on simulated data")
     bar_plot(table1, [a for a, _, _ in ARCHS] + ["constant velocity"], ["vehicle"],

@@ -151,8 +151,9 @@ def test_evaluate_and_replay_key_by_label(tiny_dataset, tmp_path):
                 {k: v for k, v in b.items() if k != "predictor"}
     rrd = tmp_path / "r.rrd"
     out = replay(ReplayConfig(tiny_dataset, "urban_grid_s000", rrd, predictors=("a@cv", "b@cv"),
-                              frames=25, every=10, max_rasters=0))
+                              start_frame=150, frames=40, every=10, radius_m=0.0, max_rasters=0))
     assert list(out["scores"]) == ["a", "b"] and out["scores"]["a"] == out["scores"]["b"]
+    assert out["scores"]["a"]["n"] > 0
     ents = set(read_recording(rrd))
     assert {"/world/predictions/a", "/world/predictions/b"} <= ents
 
@@ -166,35 +167,35 @@ def test_batch_with_two_labels_of_one_predictor_gives_identical_rows(tmp_path):
     from sim.rerun_log import read_recording
 
     out = tmp_path / "batch"
-    argv = ["--scenarios", "zebra", "--seeds", "0", "--predictors", "a@cv", "b@cv",
-            "--duration", "4", "--warmup", "2", "--workers", "1", "--out", str(out),
+    argv = ["--scenarios", "urban_grid", "--seeds", "0", "--predictors", "a@cv", "b@cv",
+            "--duration", "10", "--warmup", "30", "--workers", "1", "--out", str(out),
             "--rrd-dir", str(out / "rrd")]
     assert main(argv) == 0
     runs = pq.read_table(out / "runs.parquet").to_pydict()
     assert runs["predictor"] == ["a", "b"] and runs["predictor_spec"] == ["a@cv", "b@cv"]
-    assert runs["run_id"] == ["zebra_s000_a", "zebra_s000_b"]
+    assert runs["run_id"] == ["urban_grid_s000_a", "urban_grid_s000_b"]
     timing = {"run_id", "predictor", "predictor_spec", "wall_s", "rtf", "latency_median_ms",
               "latency_p99_ms", "latencies_s"}
     for k in set(runs) - timing:  # the same simulation and predictor: the same numbers
         a, b = runs[k]
         assert a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), k
-    assert runs["ticks"] == [40, 40] and runs["status"] == ["ok", "ok"]
+    assert runs["ticks"] == [100, 100] and runs["status"] == ["ok", "ok"]
     preds = pq.read_table(out / "predictions.parquet").to_pydict()
     assert set(preds["predictor"]) == {"a", "b"}
     per = {p: [(f, i, e) for f, i, e, q in zip(preds["frame"], preds["actor_id"], preds["ade_m"],
                                                 preds["predictor"]) if q == p] for p in "ab"}
-    assert per["a"] == per["b"] and len(per["a"]) == runs["n_scored_all"][0]
+    assert per["a"] == per["b"] and len(per["a"]) == runs["n_scored_all"][0] > 0
     md = (out / "summary.md").read_text()
     line = {p: next(ln for ln in md.splitlines() if ln.startswith(f"| {p} |")) for p in "ab"}
     assert line["a"].split("|")[2:19] == line["b"].split("|")[2:19]  # runs .. speed, not latency
     for p in "ab":  # the recording names its predictions by the label
-        ents = set(read_recording(out / "rrd" / f"zebra_s000_{p}.rrd"))
+        ents = set(read_recording(out / "rrd" / f"urban_grid_s000_{p}.rrd"))
         assert f"/world/predictions/{p}" in ents
-    stored = json.loads((out / "runs" / "zebra_s000_a.json").read_text())
+    stored = json.loads((out / "runs" / "urban_grid_s000_a.json").read_text())
     assert stored["spec"]["predictor"] == "a@cv"
-    mtime = (out / "runs" / "zebra_s000_a.json").stat().st_mtime_ns
+    mtime = (out / "runs" / "urban_grid_s000_a.json").stat().st_mtime_ns
     assert main(argv) == 0  # resume: both skipped, keyed by label
-    assert (out / "runs" / "zebra_s000_a.json").stat().st_mtime_ns == mtime
+    assert (out / "runs" / "urban_grid_s000_a.json").stat().st_mtime_ns == mtime
     assert "0 ran, 0 failed, 2 skipped" in (out / "summary.md").read_text()
     np.testing.assert_array_equal(pq.read_table(out / "runs.parquet")["ticks"].to_numpy(),
-                                  [40, 40])
+                                  [100, 100])

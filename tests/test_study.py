@@ -1,5 +1,7 @@
 """metrics.study: run plan, config checks and tables (the full study is a long job, not a test)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -211,3 +213,154 @@ def test_prefix_must_be_a_plain_name(tmp_path, capsys):
     assert main(["--preset", "tiny", "--out", str(tmp_path), "--prefix", "../escape"]) == 1
     assert "--prefix" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing started
+
+
+# ----------------------------------------------------------------------------- RasterNet MTP row
+
+def test_mtp_row_is_the_full_rasternet_with_three_modes_for_both_types_and_every_seed(tmp_path):
+    import metrics.study as study
+    from metrics.study_modal import MTP_MODES
+
+    cfg = PRESETS["cpu"]
+    runs = {r.name: r for r in study_runs(cfg)}
+    for atype in ("bicycle", "pedestrian"):
+        for tag, s in (("", 0), ("_seed1", 1), ("_seed2", 2)):
+            mtp, full = runs[f"{atype}_mtp3{tag}"], runs[f"{atype}_paper{tag}"]
+            assert (mtp.modes, mtp.seed, mtp.actor_type) == (MTP_MODES, s, atype) == (3, s, atype)
+            assert dataclasses.replace(mtp, name=full.name, modes=1) == full  # only the head differs
+            tc = study.train_config(cfg, mtp, tmp_path, tmp_path)
+            assert tc.modes == 3 and tc.raster == "paper" and (tc.arch, tc.fusion) == (
+                "fmnet", "spatial")
+    assert all(r.modes == 1 for r in runs.values() if "mtp" not in r.name)
+
+
+def _res_modal(errors: dict, min_ade: dict, n_actors=30, per_actor=5):
+    """`_res` with the multimodal columns of `metrics.evaluate` (min_ade given, min_fde and miss
+    from it)."""
+    res = _res(errors, n_actors, per_actor)
+    mins = np.concatenate([np.asarray(min_ade.get(k, v), float) for k, v in errors.items()])
+    ok = np.ones(len(mins), bool)
+    res["modal"] = {"metrics": {"min_ade": (mins, ok), "min_fde": (2 * mins, ok),
+                                "miss": ((2 * mins > 2.0).astype(float), ok)}}
+    return res
+
+
+def test_paired_mtp_rows_are_paired_deltas_on_the_same_samples():
+    from metrics.paper import FULL_ROW, paired_delta
+    from metrics.study_modal import MTP_ROW, paired_markdown, paired_rows
+
+    rng = np.random.default_rng(2)
+    full = rng.gamma(2.0, 0.3, 150)
+    res = _res_modal({FULL_ROW: full, MTP_ROW: full + 0.25}, {MTP_ROW: full - 0.1})
+    rows = {r["metric"]: r for r in paired_rows(res, "pedestrian", [MTP_ROW], [FULL_ROW])}
+    assert list(rows) == ["ade", "min_ade", "min_fde", "miss"]
+    assert rows["ade"]["delta"] == pytest.approx(0.25) and rows["ade"]["reading"] == "MTP higher"
+    assert rows["min_ade"]["delta"] == pytest.approx(-0.1) and rows["min_ade"]["reading"] == "MTP lower"
+    clusters = np.array([f"s/{a}" for a in res["actor_id"][:150]], dtype=object)
+    want = paired_delta((full - 0.1)[None], full[None], clusters, seed=0)
+    assert (rows["min_ade"]["delta"], rows["min_ade"]["lo"], rows["min_ade"]["hi"]) == want
+    assert rows["min_ade"]["full_mean"] == pytest.approx(full.mean())  # M = 1: minADE_1 = ADE
+    assert rows["ade"]["n"] == 150 and rows["ade"]["actors"] == 30
+    md = paired_markdown(list(rows.values()))
+    assert "**MTP lower**" in md and "**MTP higher**" in md and "minADE_M (m)" in md
+    assert paired_rows(res, "bicycle", [MTP_ROW], [FULL_ROW]) == []
+    shuffled = dict(res, frame=res["frame"][:150] + res["frame"][150:][::-1])
+    with pytest.raises(ValueError, match="not scored on the samples"):
+        paired_rows(shuffled, "pedestrian", [MTP_ROW], [FULL_ROW])
+
+
+def _toy_shards(data):
+    """Three code-written shards (seeds 0, 1, 2) of walking pedestrians and riding cyclists."""
+    import pyarrow as pa
+
+    from sim.dataset import write_shard
+    from sim.types import DT_S, ActorType
+    from tests.test_data import _actor_rows, toy_map
+
+    for seed in (0, 1, 2):
+        rng = np.random.default_rng(seed)
+        frames = np.arange(90, dtype=np.int64)
+        parts = []
+        for i, (atype, v) in enumerate([(ActorType.PEDESTRIAN, 1.3)] * 3 +
+                                       [(ActorType.BICYCLE, 4.0)] * 2):
+            sign = 1 if i % 2 == 0 else -1
+            vel = np.array([sign * v * rng.uniform(0.7, 1.3), rng.uniform(-0.1, 0.1)])
+            parts.append(_actor_rows(rng, f"a{seed}_{i}", atype,
+                                     np.array([rng.uniform(-30, 30), sign * 5.5]), vel, frames))
+        parts.append(_actor_rows(rng, "veh_0", ActorType.VEHICLE, np.array([-60.0, -2.0]),
+                                 np.array([8.0, 0.0]), frames))
+        cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        tracks = pa.table({k: pa.array(v.tolist() if v.dtype == object else v)
+                           for k, v in cols.items()})
+        signals = pa.table({"frame": frames, "tls_id": ["tls"] * 90,
+                            "link_index": np.zeros(90, np.int32), "state": ["G"] * 90})
+        write_shard(data, f"toy_s{seed}", toy_map(), tracks, signals,
+                    {"scenario": "toy", "seed": seed, "dt_s": DT_S})
+
+
+@pytest.mark.slow
+def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(tmp_path,
+                                                                                monkeypatch):
+    """run_study end to end at toy scale: the MTP run and the full RasterNet are really trained
+    (`predictor.train --config` children, 4 iterations); every other run of the plan is stood
+    in for by those two checkpoints (training them all is the study's long job), Social-LSTM by
+    cv. The report must carry the MTP row in Table II, the paired MTP rows and the multimodal
+    table, and leave the paper verdicts to the unimodal rows."""
+    import json
+
+    import metrics.study as study
+    import predictor.registry as registry
+    from metrics.paper import FULL_ROW
+    from metrics.study_modal import MTP_ROW
+    from tests.test_data import TINY
+
+    out, results = tmp_path / "out", tmp_path / "results"
+    _toy_shards(out / "data")
+    cfg = StudyConfig(scenarios=("toy",), heldout_scenarios=(), train_seeds=(0,), val_seeds=(1,),
+                      test_seeds=(2,), raster_size=TINY, iterations=4, vehicle_iterations=4,
+                      batch=4, val_every=2, val_max_samples=8, workers=0, eval_stride=5,
+                      max_samples=None, highway_env=None)
+    real_train, real_make = study.train_run, registry.make_predictor
+    trained = []
+
+    def train_run(cfg_, spec, data, runs, log):
+        if spec.name in ("pedestrian_paper", "pedestrian_mtp3"):
+            trained.append(spec.name)
+            return real_train(cfg_, spec, data, runs, log)
+        return runs / spec.name
+
+    def make_predictor(spec):
+        if spec.startswith("fmnet="):
+            run = "pedestrian_mtp3" if "_mtp3" in spec else "pedestrian_paper"
+            return real_make(f"fmnet={out / 'runs' / run}")
+        return real_make("cv" if spec.startswith("social_lstm=") else spec)
+
+    (out / "runs" / "social_lstm").mkdir(parents=True)
+    (out / "runs" / "social_lstm" / "metrics.jsonl").write_text("")
+    monkeypatch.setattr(study, "ensure_data", lambda *a: None)
+    monkeypatch.setattr(study, "train_run", train_run)
+    monkeypatch.setattr(study, "train_social_lstm", lambda cfg_, d, runs, log: runs / "social_lstm")
+    monkeypatch.setattr(registry, "make_predictor", make_predictor)
+    md = study.run_study(cfg, out, results, ["--preset", "toy"], "toy", prefix="t")
+    assert sorted(trained) == ["pedestrian_mtp3", "pedestrian_paper"]
+    run = json.loads((out / "runs" / "pedestrian_mtp3" / "run.json").read_text())
+    assert run["model_config"]["modes"] == 3  # the study's modes reached the trainer
+    doc = json.loads((results / "t.json").read_text())
+    modal = {(r["actor_type"], r["predictor"]): r for r in doc["multimodal"]}
+    for atype in ("bicycle", "pedestrian"):
+        mtp, full = modal[(atype, MTP_ROW)], modal[(atype, FULL_ROW)]
+        assert (mtp["modes"], full["modes"]) == (3, 1) and mtp["n"] == full["n"] > 0
+        assert mtp["min_ade"] <= mtp["ade"] + 1e-9 and full["min_ade"] == pytest.approx(full["ade"])
+        main_row = next(r for r in doc["table2"] if (r["actor_type"], r["predictor"]) == (
+            atype, MTP_ROW))
+        assert main_row["ade"] == pytest.approx(mtp["ade"])  # the main table: most likely mode
+        paired = {r["metric"]: r for r in doc["multimodal_paired"] if r["actor_type"] == atype}
+        assert set(paired) == {"ade", "min_ade", "min_fde", "miss"}
+        assert paired["ade"]["row_mean"] == pytest.approx(mtp["ade"])
+        assert paired["min_ade"]["full_mean"] == pytest.approx(full["ade"])
+        assert paired["min_ade"]["delta"] == pytest.approx(mtp["min_ade"] - full["ade"])
+        assert paired["ade"]["lo"] <= paired["ade"]["delta"] <= paired["ade"]["hi"]
+    assert all(v["row"] != MTP_ROW for v in doc["verdicts"])  # no paper claim typed for it
+    assert f"## {MTP_ROW} beside the unimodal RasterNet" in md and "### Multimodal scores" in md
+    assert f"| {MTP_ROW} |" in md and "minADE_M (m)" in md and "miss rate @2 m" in md
+    assert (results / "t.md").read_text() == md
