@@ -42,7 +42,7 @@ def parse_seeds(items: list[str]) -> list[int]:
 
 def validate(scenarios: list[str], predictors: list[str]) -> None:
     """Load every scenario and build every predictor once (`predictor.registry.make_predictors`:
-    a name given twice is refused, runs, tables and .rrd files being keyed by it); raise
+    a label given twice is refused, runs, tables and .rrd files being keyed by it); raise
     BatchInputError (one line)."""
     from predictor.registry import PredictorSpecError, make_predictors
     from sim.scenario import ScenarioError, load_scenario
@@ -231,7 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", nargs="+", default=["0"], help='seeds: "0..3" ranges and/or lists')
     p.add_argument("--predictors", nargs="+", default=["cv"],
                    help="predictor specs: cv, ukf, oracle (replay oracle), fmnet=RUN_DIR, "
-                        "social_lstm=RUN_DIR")
+                        "social_lstm=RUN_DIR, MODULE:FACTORY[=ARG]; LABEL@SPEC names one LABEL "
+                        "(e.g. uni@fmnet=runs/a mtp@fmnet=runs/b; docs/predictors.md)")
     p.add_argument("--out", type=Path, required=True, help="results folder (created); runs/ in it holds one result file per run, "
                         "which a re-run of the same command skips")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")

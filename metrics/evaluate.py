@@ -362,7 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-scenarios", nargs="*", default=[])
     p.add_argument("--predictors", nargs="+", required=True,
                    help="predictor specs: cv ukf oracle fmnet=RUN_DIR social_lstm=RUN_DIR, or "
-                        "your own MODULE:FACTORY[=ARG] (docs/predictors.md)")
+                        "your own MODULE:FACTORY[=ARG]; LABEL@SPEC names one LABEL in the "
+                        "tables (e.g. uni@fmnet=runs/a mtp@fmnet=runs/b; docs/predictors.md)")
     p.add_argument("--actor-types", nargs="+", default=["pedestrian", "bicycle"])
     p.add_argument("--stride", type=int, default=10, help="evaluate every N-th frame (default 10)")
     p.add_argument("--max-samples", type=int, default=None, help="seeded subset per shard")
@@ -373,8 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def make_predictors(specs) -> dict:
-    """{label: predictor} (`predictor.registry.make_predictors`: label = NAME, a name given twice
-    is refused); raises EvalError (one line) for a bad spec, before any work."""
+    """{label: predictor} (`predictor.registry.make_predictors`: label = NAME or LABEL of
+    "LABEL@SPEC", a label given twice is refused); raises EvalError (one line) for a bad spec,
+    before any work."""
     from predictor.registry import PredictorSpecError, make_predictors as make
 
     try:

@@ -66,7 +66,8 @@ class ReplayConfig:
 
 def _make_predictors(specs) -> dict:
     """{entity name: predictor} (`predictor.registry.make_predictors`: the name is the spec's
-    NAME, a name given twice is refused); raises ReplayError (one line)."""
+    label, its NAME or LABEL of "LABEL@SPEC", a label given twice is refused); raises
+    ReplayError (one line)."""
     from predictor.registry import PredictorSpecError, make_predictors
 
     try:
@@ -271,7 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="dataset folder (sim.generate --out)")
     p.add_argument("--shard", required=True, help="shard folder name, e.g. urban_grid_s000")
     p.add_argument("--predictors", nargs="+", default=["cv", "ukf"],
-                   help="predictor specs: cv, ukf, oracle, fmnet=RUN_DIR, social_lstm=RUN_DIR")
+                   help="predictor specs: cv, ukf, oracle, fmnet=RUN_DIR, social_lstm=RUN_DIR, "
+                        "MODULE:FACTORY[=ARG]; LABEL@SPEC names one LABEL (its entity "
+                        "world/predictions/LABEL)")
     p.add_argument("--rrd", type=Path, required=True, help="output .rrd file (folder must exist)")
     p.add_argument("--start-frame", type=int, default=None, help="first frame (default: first)")
     p.add_argument("--frames", type=int, default=None, help="frames to log (default: all)")
