@@ -8,6 +8,10 @@ only when its content key matches and its checksums verify; one made with other 
 error naming what differs (`--overwrite` replaces it); a damaged one is reported and remade. So
 re-running a killed command completes only what is missing. Workers die with the main process
 (PR_SET_PDEATHSIG on Linux, a parent watchdog elsewhere). See docs/dataset.md.
+
+Length: the shard job (identity, lock, staging, publish) and its command line (checks before
+any process starts, the process pool or Ray, the summary) are one concept; the CLI part alone
+would import all of the rest.
 """
 
 from __future__ import annotations
@@ -395,7 +399,7 @@ def main(argv=None) -> int:
         if args.ray or args.ray_address:
             from sim.ray_jobs import run_jobs_ray
 
-            summaries = run_jobs_ray(jobs, args.workers, args.ray_address,
+            summaries = run_jobs_ray(run_job, jobs, args.workers, args.ray_address,
                                      progress=not args.no_progress)
         else:
             summaries = run_jobs(jobs, args.workers)

@@ -1,6 +1,6 @@
 """`sim.generate --ray`: the same shard jobs as the process pool, one Ray task each.
 
-A task runs `sim.generate.run_job` unchanged (the shard lock, staging folder, identity stamp and
+A task runs `sim.generate.run_job` (passed in) unchanged (the shard lock, staging folder, identity stamp and
 atomic publish all happen in the task), in a fresh worker process (`max_calls=1`: libsumo is one
 simulation per process) with one BLAS thread (as the process pool: the same seed gives the same
 bytes). So a shard made by Ray is byte-identical to one made by `--workers N`
@@ -15,23 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Callable
 
 from sim.workers import JobError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from sim.generate import ShardJob, ShardSummary
 
 __all__ = ["RAY_MISSING", "check_ray_address", "run_jobs_ray"]
 
 RAY_MISSING = "--ray needs Ray: pip install '.[ray]'"
 _ONE_THREAD = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-
-
-def _task(job: "ShardJob") -> "ShardSummary":
-    from sim.generate import run_job
-
-    return run_job(job)
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
@@ -49,9 +40,10 @@ def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
                        f"with `ray start --head --port {port}`", 2) from None
 
 
-def run_jobs_ray(jobs: list["ShardJob"], workers: int = 1, address: str | None = None,
-                 progress: bool = True) -> list["ShardSummary"]:
-    """Run every job as a Ray task; summaries in job order.
+def run_jobs_ray(run_job: Callable, jobs: list, workers: int = 1, address: str | None = None,
+                 progress: bool = True) -> list:
+    """Run `run_job(job)` (sim.generate.run_job) for every job (sim.generate.ShardJob) as a Ray
+    task; its summaries in job order.
 
     `address` None starts a local Ray instance with `workers` CPUs (and shuts it down after);
     otherwise joins that cluster, whose CPUs bound the parallelism. Raises JobError (code 2) when
@@ -79,7 +71,7 @@ def run_jobs_ray(jobs: list["ShardJob"], workers: int = 1, address: str | None =
                        f"{type(e).__name__}: {e}", 2) from None
     try:
         remote = ray.remote(num_cpus=1, max_calls=1, max_retries=0,
-                            runtime_env={"env_vars": _ONE_THREAD})(_task)
+                            runtime_env={"env_vars": _ONE_THREAD})(run_job)
         refs = [remote.remote(j) for j in jobs]
         index = {ref: i for i, ref in enumerate(refs)}
         results: list = [None] * len(jobs)
