@@ -3,11 +3,18 @@
     make_predictor("fmnet=runs/ped_fmnet")           # the run's best.pt
     make_predictor("fmnet=runs/ped_fmnet/last.pt")   # a given checkpoint of the run
     make_predictor("fmnet_onnx=runs/ped_fmnet")      # its network run by onnxruntime (CPU)
+    make_predictor("fmnet=models")                   # one model per actor type (below)
 
 Per tick, all requested actors are rasterized in one `Rasterizer.render` call and predicted in one
 batched forward pass (chunks of `batch_size`); actor-frame outputs go back to the world frame with
 the tracked pose at the current tick. A model trained on one actor type is applied to whatever ids
 are given.
+
+Per actor type: a PATH that is a folder with no run.json of its own is a folder of runs. Every
+subfolder holding a run.json is loaded (its best.pt; other subfolders, e.g. models/social_lstm,
+are skipped) and keyed by its run.json's config.actor_type; `predictor.by_type.ByTypePredictor`
+then sends each actor to its type's model. Two runs of one type, a folder with no run, or an
+actor of a type no run was trained on each raise a one-line error naming the type and the paths.
 
 A model with an MTP head (`--modes M`) and / or a spread head (`--spread`) is served by
 `predict_modes` (M world-frame modes, softmax probabilities, spreads in metres); its `predict`
@@ -23,12 +30,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from predictor.by_type import ByTypePredictor
 from predictor.data import state_features
 from sim.geometry import to_world_frame
-from predictor.registry import register_predictor, require_path
-from sim.types import HORIZON, MultiModal, PredictionContext
+from predictor.registry import PredictorSpecError, register_predictor, require_path
+from sim.types import HORIZON, ActorType, MultiModal, PredictionContext
 
-__all__ = ["FMNetPredictor", "load_run_config"]
+__all__ = ["FMNetPredictor", "find_runs", "load_run_config"]
 
 _MAX_CACHED_MAPS = 4
 
@@ -49,6 +57,32 @@ def load_run_config(run_dir_or_ckpt) -> tuple[Path, dict]:
     if "config" not in run:
         raise ValueError(f"{run_json}: field 'config' missing")
     return ckpt, run
+
+
+def find_runs(folder) -> dict[str, Path]:
+    """{actor-type label: run directory} of the predictor.train runs directly under `folder` (the
+    subfolders holding a run.json), in name order; other subfolders are skipped.
+
+    Raises PredictorSpecError naming the folder when it holds no run, and naming the type and both
+    paths for two runs of one type; FileNotFoundError / ValueError as `load_run_config` for a run
+    without its best.pt or a run.json without config.actor_type / with an unknown one.
+    """
+    folder = Path(folder)
+    runs: dict[str, Path] = {}
+    for sub in sorted(p for p in folder.iterdir() if (p / "run.json").is_file()):
+        _, run = load_run_config(sub)
+        label = run["config"].get("actor_type")
+        if not isinstance(label, str):
+            raise ValueError(f"{sub / 'run.json'}: field 'config.actor_type' missing")
+        label = ActorType.from_label(label).label
+        if label in runs:
+            raise PredictorSpecError(f"{folder}: two runs for actor type {label!r}: {runs[label]} "
+                                     f"and {sub} (keep one per type)")
+        runs[label] = sub
+    if not runs:
+        raise PredictorSpecError(f"{folder}: neither a predictor.train run (no run.json) nor a "
+                                 f"folder of runs (no subfolder with a run.json)")
+    return runs
 
 
 def _raster_config(cfg: dict):
@@ -177,30 +211,58 @@ class FMNetPredictor:
         return out
 
 
+def _is_folder_of_runs(path: Path) -> bool:
+    return path.is_dir() and not (path / "run.json").is_file()
+
+
+def _load(name: str, arg: str | None, *, device: str, prepare):
+    """One FMNetPredictor for a run / checkpoint PATH, a ByTypePredictor for a folder of runs;
+    `prepare(predictor)` adapts each loaded model (channels-last, ONNX)."""
+    path = require_path(name, arg)
+    if not _is_folder_of_runs(path):
+        return prepare(FMNetPredictor(path, device=device))
+    runs = find_runs(path)
+    models = {label: prepare(FMNetPredictor(run, device=device)) for label, run in runs.items()}
+    for first, p in zip(models.values(), list(models.values())[1:]):
+        if p.raster_config == first.raster_config:
+            p._rasterizers = first._rasterizers  # one Rasterizer per map for models that share it
+    try:
+        return ByTypePredictor(models, sources=runs)
+    except ValueError as e:
+        raise PredictorSpecError(f"{name}={arg}: {e}") from None
+
+
 @register_predictor("fmnet")
-def _fmnet_factory(arg: str | None) -> FMNetPredictor:
+def _fmnet_factory(arg: str | None):
     """`fmnet=RUN_DIR` or `fmnet=CKPT.pt`: any raster model trained by predictor.train, run by
-    torch (CUDA when available). On the CPU the weights are kept channels-last, which measured
-    1.6-2.2x faster for the shipped model at batch 5-32 (benchmarks/runtimes.py)."""
+    torch (CUDA when available); `fmnet=FOLDER` of runs: one model per actor type. On the CPU the
+    weights are kept channels-last, which measured 1.6-2.2x faster for the shipped model at batch
+    5-32 (benchmarks/runtimes.py)."""
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    predictor = FMNetPredictor(require_path("fmnet", arg), device=device)
-    if device == "cpu":
-        predictor.model = predictor.model.to(memory_format=torch.channels_last)
-    return predictor
+
+    def prepare(predictor: FMNetPredictor) -> FMNetPredictor:
+        if device == "cpu":
+            predictor.model = predictor.model.to(memory_format=torch.channels_last)
+        return predictor
+
+    return _load("fmnet", arg, device=device, prepare=prepare)
 
 
 @register_predictor("fmnet_onnx")
-def _fmnet_onnx_factory(arg: str | None) -> FMNetPredictor:
-    """`fmnet_onnx=RUN_DIR` or `fmnet_onnx=CKPT.pt`: the same predictor with its network exported
-    to ONNX and run by onnxruntime on the CPU (`predictor.models.onnx_export.OnnxModel`, exported
-    at the first prediction; as many threads as torch has). Needs `pip install .[onnx]`."""
+def _fmnet_onnx_factory(arg: str | None):
+    """`fmnet_onnx=RUN_DIR`, `fmnet_onnx=CKPT.pt` or `fmnet_onnx=FOLDER` of runs: the same
+    predictor with its network(s) exported to ONNX and run by onnxruntime on the CPU
+    (`predictor.models.onnx_export.OnnxModel`, exported at the first prediction; as many threads
+    as torch has). Needs `pip install .[onnx]`."""
     from predictor.models.onnx_export import OnnxModel
-    from predictor.registry import PredictorSpecError
 
     try:
         import onnxruntime  # noqa: F401
     except ImportError:
         raise PredictorSpecError("predictor 'fmnet_onnx' needs onnxruntime: pip install .[onnx]") from None
-    predictor = FMNetPredictor(require_path("fmnet_onnx", arg), device="cpu")
-    predictor.model = OnnxModel(predictor.model)
-    return predictor
+
+    def prepare(predictor: FMNetPredictor) -> FMNetPredictor:
+        predictor.model = OnnxModel(predictor.model)
+        return predictor
+
+    return _load("fmnet_onnx", arg, device="cpu", prepare=prepare)
