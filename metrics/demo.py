@@ -2,9 +2,11 @@
 
 Stages (each skipped when its output already exists, so a re-run resumes):
   1. generate a small dataset of the default scenario on fresh seeds (sim.generate);
-  2. evaluate the predictors offline on it: the FMNet checkpoint shipped in models/ (trained by
-     this project's own command on the default scenario, see models/README.md), UKF rollout,
-     constant velocity, the shipped Social-LSTM, and the ground-truth oracle (metrics.evaluate);
+  2. evaluate the predictors offline on it: the FMNet checkpoints shipped in models/, one per
+     actor type (`fmnet=models`: each pedestrian goes to models/fmnet_pedestrian, each bicyclist
+     to models/fmnet_bicycle; trained by this project's own commands on the default scenario, see
+     models/README.md), UKF rollout, constant velocity, the shipped Social-LSTM, and the
+     ground-truth oracle (metrics.evaluate);
   3. run closed-loop scenario batches with an ego vehicle planning on cv and on FMNet
      (metrics.batch);
   4. write a Rerun recording of the first shard with every predictor (metrics.replay);
@@ -21,10 +23,11 @@ from pathlib import Path
 
 from sim.cli import SeedsAction
 
-__all__ = ["main", "SHIPPED_FMNET", "SHIPPED_SOCIAL_LSTM"]
+__all__ = ["main", "SHIPPED_FMNET", "SHIPPED_FMNET_RUNS", "SHIPPED_SOCIAL_LSTM"]
 
 ROOT = Path(__file__).resolve().parent.parent
-SHIPPED_FMNET = ROOT / "models" / "fmnet_pedestrian"
+SHIPPED_FMNET = ROOT / "models"  # a folder of runs: `fmnet=models` loads one model per type
+SHIPPED_FMNET_RUNS = {t: SHIPPED_FMNET / f"fmnet_{t}" for t in ("pedestrian", "bicycle")}
 SHIPPED_SOCIAL_LSTM = ROOT / "models" / "social_lstm"
 
 
@@ -56,7 +59,8 @@ def main(argv=None) -> int:
                    help="ego driving seconds per closed-loop run")
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args(argv)
-    for path in (SHIPPED_FMNET / "best.pt", SHIPPED_SOCIAL_LSTM / "model.pt"):
+    for path in (*(r / "best.pt" for r in SHIPPED_FMNET_RUNS.values()),
+                 SHIPPED_SOCIAL_LSTM / "model.pt"):
         if not path.is_file():
             print(f"metrics.demo: shipped checkpoint {path} is missing", file=sys.stderr)
             return 2
@@ -85,7 +89,9 @@ def main(argv=None) -> int:
     _stage(5, n, "report")
     report = out / "report.md"
     parts = ["# Demo report", "", f"Scenario `{args.scenario}`, seeds {list(args.seeds)}, "
-             f"{args.duration:.0f} s each; shipped FMNet: `{SHIPPED_FMNET.relative_to(ROOT)}`.", ""]
+             f"{args.duration:.0f} s each; shipped FMNets (one per actor type): "
+             + ", ".join(f"`{r.relative_to(ROOT)}`" for r in SHIPPED_FMNET_RUNS.values()) + ".",
+             ""]
     for title, f in (("Offline evaluation", out / "eval" / "results.md"),
                      ("Closed loop", out / "closed_loop" / "summary.md")):
         parts += [f"## {title}", "", f.read_text(), ""]

@@ -106,8 +106,9 @@ def test_actor_type_without_a_model_is_a_one_line_error(tmp_path):
     write_run(root / "fmnet_pedestrian", "pedestrian", seed=1)
     write_run(root / "fmnet_bicycle", "bicycle", seed=2)
     routed = make_predictor(f"fmnet={root}")
-    with pytest.raises(ValueError, match=r"^no model for actor type 'vehicle' \(actor 'car_c'\); "
-                                         r"models: bicycle=.*fmnet_bicycle, pedestrian=.*fmnet_pedestrian$") as e:
+    want = (r"^no model for actor type 'vehicle' \(actor 'car_c'\); "
+            r"models: bicycle=.*fmnet_bicycle, pedestrian=.*fmnet_pedestrian$")
+    with pytest.raises(ValueError, match=want) as e:
         routed.predict(context(), ["ped_a", "car_c"])
     assert "\n" not in str(e.value)
     with pytest.raises(ValueError, match="'vehicle'"):
