@@ -37,17 +37,24 @@ SHIP_DATA := out/ship_data
 SHIP_RUNS := out/ship_runs
 models: $(STAMP)
 	$(PY) -m sim.generate --scenario urban_grid --seeds 0 1 2 3 --duration 300 --out $(SHIP_DATA) --workers 2
-	rm -rf $(SHIP_RUNS)/fmnet_pedestrian $(SHIP_RUNS)/social_lstm
+	rm -rf $(SHIP_RUNS)/fmnet_pedestrian $(SHIP_RUNS)/fmnet_bicycle $(SHIP_RUNS)/social_lstm
 	OMP_NUM_THREADS=2 $(PY) -m predictor.train --data $(SHIP_DATA) --actor-type pedestrian --arch fmnet \
 	    --fusion spatial --raster paper --raster-size 64 --iterations 800 --batch 32 --lr 1e-3 \
 	    --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 --seed 0 \
 	    --out $(SHIP_RUNS)/fmnet_pedestrian
+	OMP_NUM_THREADS=1 $(PY) -m predictor.train --data $(SHIP_DATA) --actor-type bicycle --arch fmnet \
+	    --fusion spatial --raster paper --raster-size 64 --iterations 800 --batch 32 --lr 1e-3 \
+	    --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 --seed 0 \
+	    --out $(SHIP_RUNS)/fmnet_bicycle
 	OMP_NUM_THREADS=1 $(PY) -m predictor.baselines.social_lstm --data $(SHIP_DATA) --train-seeds 0 1 \
 	    --val-seeds 2 --epochs 3 --max-windows 10000 --seed 0 --out $(SHIP_RUNS)/social_lstm
-	mkdir -p models/fmnet_pedestrian models/social_lstm
-	$(PY) -c "from predictor.models.checkpoint import export_checkpoint as e; \
-	    e('$(SHIP_RUNS)/fmnet_pedestrian/best.pt', 'models/fmnet_pedestrian/best.pt')"
-	cp $(SHIP_RUNS)/fmnet_pedestrian/run.json $(SHIP_RUNS)/fmnet_pedestrian/metrics.jsonl \
-	    $(SHIP_RUNS)/fmnet_pedestrian/loss_curve.png models/fmnet_pedestrian/
+	for t in pedestrian bicycle; do \
+	    mkdir -p models/fmnet_$$t && \
+	    $(PY) -c "from predictor.models.checkpoint import export_checkpoint as e; \
+	        e('$(SHIP_RUNS)/fmnet_$$t/best.pt', 'models/fmnet_$$t/best.pt')" && \
+	    cp $(SHIP_RUNS)/fmnet_$$t/run.json $(SHIP_RUNS)/fmnet_$$t/metrics.jsonl \
+	        $(SHIP_RUNS)/fmnet_$$t/loss_curve.png models/fmnet_$$t/ || exit 1; \
+	done
+	mkdir -p models/social_lstm
 	cp $(SHIP_RUNS)/social_lstm/model.pt $(SHIP_RUNS)/social_lstm/config.json \
 	    $(SHIP_RUNS)/social_lstm/metrics.jsonl models/social_lstm/
