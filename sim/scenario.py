@@ -291,7 +291,7 @@ class SumoSpec(Checked):
     laterally); time_to_teleport_s = -1 never teleports jammed vehicles."""
 
     lateral_resolution_m: float = spec(0.8, gt=0, le=10)
-    pedestrian_model: str = spec("striping", choices=("striping", "nonInteracting"))
+    pedestrian_model: str = spec("striping", choices=("striping", "nonInteracting", "jupedsim"))
     collision_check_junctions: bool = True
     collision_action: str = spec("warn", choices=("none", "warn", "teleport", "remove"))
     time_to_teleport_s: float = spec(300.0, ge=-1, le=MAX_DURATION_S)
