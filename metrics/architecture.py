@@ -1,11 +1,17 @@
 """Architecture cost table (the columns of Chou et al. 2020, Table I): parameters, FLOPs, memory
 access cost, op count and batch latency of every predictor network, measured in one process.
 
-    python -m metrics.architecture [--batch 32] [--repeats 10] [--device cpu|cuda] [--out docs/results]
+    python -m metrics.architecture [--batch 32] [--repeats 10] [--device cpu|cuda] [--head-form paper]
+                                   [--out docs/results]
 
 Definitions (per sample, 300 x 300 x 3 raster unless --input-size says otherwise):
 - params: backbone (+ learned-colour adapter) parameters, excluding the fusion layers (trajectory
   head, spatial state branch), as the paper counts them.
+- head columns: the fusion head's own cost (`fusion_cost`): the whole model's params / FLOPs /
+  MAC / ops minus those of its backbone alone (input adapter + backbone, traced on the same
+  raster), i.e. the state join (concat, or spatial's FC -> reshape -> 1x1 conv -> add into block
+  3) and the trajectory head. `--head-form` picks the head (default "paper", predictor.models.heads);
+  the page also lists FMNet's static costs in both head forms, "paper" and "legacy".
 - FLOPs: `torch.utils.flop_counter.FlopCounterMode` over one full forward (raster + state, fusion
   included); it counts a multiply-add as 2 FLOPs, so MACs (multiply-adds) = FLOPs / 2.
 - MAC: memory access cost = sum of the sizes of all intermediate tensors (outputs of every op of
@@ -42,6 +48,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
 from predictor.models import MotionModel, build_model
+from predictor.models.heads import HEAD_FORMS
 
 __all__ = [
     "ArchCase",
@@ -50,12 +57,15 @@ __all__ = [
     "BenchConfig",
     "ArchRow",
     "params_excluding_fusion",
+    "fusion_cost",
+    "head_form_rows",
     "count_flops",
     "graph_stats",
     "time_models",
     "measure",
     "ratio",
     "render_markdown",
+    "fusion_comparison",
     "write_results",
     "main",
 ]
@@ -88,7 +98,8 @@ class BenchConfig:
     """batch: latency batch size; repeats / warmup: timed / untimed forwards per architecture;
     input_size: raster side (px); state_dim: state vector width; threads: CPU threads;
     devices: ("cpu",) and/or ("cuda",); channels_last: NHWC layout for every model alike (torch);
-    onnx: also time every model under onnxruntime on the CPU (latency key "onnx")."""
+    onnx: also time every model under onnxruntime on the CPU (latency key "onnx");
+    head_form: the fusion head of every model ("paper" | "legacy", predictor.models.heads)."""
 
     batch: int = 32
     repeats: int = 10
@@ -100,6 +111,7 @@ class BenchConfig:
     channels_last: bool = False
     cases: tuple[ArchCase, ...] = CASES
     onnx: bool = False
+    head_form: str = "paper"
 
     def __post_init__(self) -> None:
         if min(self.batch, self.repeats, self.input_size, self.threads) < 1 or self.warmup < 0:
@@ -109,12 +121,16 @@ class BenchConfig:
         bad = [d for d in self.devices if d not in ("cpu", "cuda")]
         if bad or not self.devices:
             raise ValueError(f"devices must be a non-empty subset of cpu, cuda (got {self.devices})")
+        if self.head_form not in HEAD_FORMS:
+            raise ValueError(f"head_form {self.head_form!r} (valid: {', '.join(HEAD_FORMS)})")
 
 
 @dataclasses.dataclass(frozen=True)
 class ArchRow:
-    """Measured costs of one case. runs_ms maps device -> ms per batch of each timed round (rounds
-    are aligned across rows: round i of every row ran back to back)."""
+    """Measured costs of one case. params excludes the fusion layers; flops / mac_mb / ops are the
+    whole model's; head_* are the fusion head's own share (`fusion_cost`). runs_ms maps device ->
+    ms per batch of each timed round (rounds are aligned across rows: round i of every row ran
+    back to back)."""
 
     label: str
     params: int
@@ -122,6 +138,16 @@ class ArchRow:
     mac_mb: float
     ops: int
     runs_ms: dict[str, tuple[float, ...]]
+    head_params: int = 0
+    head_flops: int = 0
+    head_mac_mb: float = 0.0
+    head_ops: int = 0
+    head_form: str = "paper"
+
+    @property
+    def params_total(self) -> int:
+        """All parameters: backbone (params) + fusion head (head_params)."""
+        return self.params + self.head_params
 
     @property
     def macs(self) -> int:
@@ -143,6 +169,30 @@ def params_excluding_fusion(model: nn.Module) -> int:
     """Parameter count of `model` minus those of `model.fusion_modules()` (head, spatial branch)."""
     fusion_ids = {id(p) for m in model.fusion_modules() for p in m.parameters()}
     return sum(p.numel() for p in model.parameters() if id(p) not in fusion_ids)
+
+
+class _BackboneOnly(nn.Module):
+    """The raster path of a MotionModel without any fusion: input adapter + backbone, (B, C, n, n)
+    -> (B, F) pooled features (what `fusion_cost` subtracts from the whole model)."""
+
+    def __init__(self, model: MotionModel) -> None:
+        super().__init__()
+        self.input_adapter, self.backbone = model.input_adapter, model.backbone
+
+    def forward(self, raster: torch.Tensor) -> torch.Tensor:
+        return self.backbone(self.input_adapter(raster))
+
+
+def fusion_cost(model: MotionModel, raster: torch.Tensor, state: torch.Tensor) -> tuple[int, int, int, int]:
+    """(params, flops, mac_bytes, ops) of the fusion head of `model`: the whole model minus its
+    backbone alone (`_BackboneOnly`) on the same raster, so the state join (concat, or the
+    spatial branch and its add into block 3) and the trajectory head, nothing else."""
+    whole_ops, whole_mac = graph_stats(model, raster, state)
+    base = _BackboneOnly(model).eval()
+    base_ops, base_mac = graph_stats(base, raster)
+    flops = count_flops(model, raster, state) - count_flops(base, raster)
+    params = sum(p.numel() for p in model.parameters()) - params_excluding_fusion(model)
+    return params, flops, whole_mac - base_mac, whole_ops - base_ops
 
 
 def count_flops(model: nn.Module, *inputs: torch.Tensor) -> int:
@@ -212,10 +262,27 @@ def time_models(
     return times
 
 
-def _build(case: ArchCase, cfg: BenchConfig) -> nn.Module:
+def _build(case: ArchCase, cfg: BenchConfig, head_form: str | None = None) -> nn.Module:
     return build_model(
-        case.arch, fusion=case.fusion, state_dim=cfg.state_dim, input_size=cfg.input_size
+        case.arch, fusion=case.fusion, state_dim=cfg.state_dim, input_size=cfg.input_size,
+        head_form=head_form or cfg.head_form,
     ).eval()
+
+
+def _static_row(label: str, model: MotionModel, one, head_form: str, runs_ms=None) -> ArchRow:
+    """An ArchRow of the batch-1 costs of `model` (latency: `runs_ms`, default none)."""
+    ops, mac = graph_stats(model, *one)
+    hp, hf, hmac, hops = fusion_cost(model, *one)
+    return ArchRow(label, params_excluding_fusion(model), count_flops(model, *one), mac / 1e6, ops,
+                   dict(runs_ms or {}), hp, hf, hmac / 1e6, hops, head_form)
+
+
+def head_form_rows(cfg: BenchConfig) -> list[ArchRow]:
+    """Static costs (no latency) of the FMNet cases of `cfg` in every head form, paper first."""
+    torch.set_num_threads(cfg.threads)
+    one = _inputs(1, dataclasses.replace(cfg, channels_last=False), "cpu")
+    return [_static_row(c.label, _build(c, cfg, form), one, form)
+            for form in HEAD_FORMS for c in cfg.cases if c.arch == "fmnet"]
 
 
 def _inputs(batch: int, cfg: BenchConfig, device: str) -> tuple[torch.Tensor, torch.Tensor]:
@@ -232,10 +299,8 @@ def measure(cfg: BenchConfig) -> list[ArchRow]:
     torch.set_num_threads(cfg.threads)
     models = {c.label: _build(c, cfg) for c in cfg.cases}
     one = _inputs(1, cfg, "cpu")
-    static = {}
-    for label, model in tqdm(models.items(), desc="flops/mac/ops", unit="arch", leave=False):
-        ops, mac = graph_stats(model, *one)
-        static[label] = (params_excluding_fusion(model), count_flops(model, *one), mac, ops)
+    static = {label: _static_row(label, model, one, cfg.head_form) for label, model in
+              tqdm(models.items(), desc="flops/mac/ops", unit="arch", leave=False)}
     latency: dict[str, dict[str, tuple[float, ...]]] = {k: {} for k in models}
     for device in cfg.devices:
         if device == "cuda":
@@ -259,9 +324,7 @@ def measure(cfg: BenchConfig) -> list[ArchRow]:
         timed = time_models(runners, inputs, device="cpu", repeats=cfg.repeats, warmup=cfg.warmup)
         for k, seconds in timed.items():
             latency[k]["onnx"] = tuple(1e3 * t for t in seconds)
-    return [
-        ArchRow(k, p, f, mac / 1e6, ops, latency[k]) for k, (p, f, mac, ops) in static.items()
-    ]
+    return [dataclasses.replace(row, runs_ms=latency[k]) for k, row in static.items()]
 
 
 def ratio(rows: list[ArchRow], device: str, num: str = RATIO_NUM, den: str = RATIO_DEN) -> float | None:
@@ -292,10 +355,39 @@ def _latency_keys(cfg: BenchConfig) -> list[str]:
     return list(cfg.devices) + (["onnx"] if cfg.onnx else [])
 
 
-def render_markdown(rows: list[ArchRow], cfg: BenchConfig, command: str) -> str:
-    """The results page: the table, the FMNet-vs-paper comparison and the latency ratio."""
+_STATIC_HEAD = ["arch", "params (excl. fusion)", "head params", "params total", "FLOPs (M)",
+                "head FLOPs (M)", "MACs (M)", "MAC (MB)", "head MAC (MB)", "ops", "head ops"]
+
+
+def _static_cells(r: ArchRow) -> list[str]:
+    return [r.label, f"{r.params:,}", f"{r.head_params:,}", f"{r.params_total:,}",
+            f"{r.flops / 1e6:.1f}", f"{r.head_flops / 1e6:.2f}", f"{r.macs / 1e6:.1f}",
+            f"{r.mac_mb:.1f}", f"{r.head_mac_mb:.2f}", str(r.ops), str(r.head_ops)]
+
+
+def fusion_comparison(rows: list[ArchRow]) -> str | None:
+    """One computed line: FMNet's spatial against its concat fusion head (params, FLOPs, MAC, ops)
+    and whether spatial is cheaper in params and FLOPs; None without both FMNet rows."""
+    by = {r.label: r for r in rows}
+    sp, cc = by.get("fmnet_spatial"), by.get("fmnet_concat")
+    if sp is None or cc is None:
+        return None
+    cheaper = sp.head_params < cc.head_params and sp.head_flops < cc.head_flops
+    return (f"{sp.head_form} heads, fmnet_spatial vs fmnet_concat fusion head: params "
+            f"{sp.head_params:,} vs {cc.head_params:,} ({sp.head_params / cc.head_params:.3f}x), "
+            f"FLOPs {sp.head_flops / 1e6:.2f}M vs {cc.head_flops / 1e6:.2f}M "
+            f"({sp.head_flops / cc.head_flops:.3f}x), MAC {sp.head_mac_mb:.2f} vs "
+            f"{cc.head_mac_mb:.2f} MB, ops {sp.head_ops} vs {cc.head_ops}; whole model FLOPs "
+            f"{sp.flops / 1e6:.1f}M vs {cc.flops / 1e6:.1f}M: spatial cheaper in params and FLOPs: "
+            f"{'yes' if cheaper else 'no'}")
+
+
+def render_markdown(rows: list[ArchRow], cfg: BenchConfig, command: str,
+                    forms: list[ArchRow] | None = None) -> str:
+    """The results page: the table, the fusion heads compared (`forms`: `head_form_rows`), the
+    FMNet-vs-paper comparison and the latency ratio."""
     devs = _latency_keys(cfg)
-    head = ["arch", "params (excl. fusion)", "FLOPs (M)", "MACs (M)", "MAC (MB)", "ops"]
+    head = list(_STATIC_HEAD)
     head += [f"{d} b{cfg.batch} {s} (ms)" for d in devs for s in ("median", "min")]
     lines = [
         "# Architecture cost (Chou et al. 2020, Table I columns)",
@@ -307,23 +399,39 @@ def render_markdown(rows: list[ArchRow], cfg: BenchConfig, command: str) -> str:
         f"latency = median (and min) of {cfg.repeats} round-robin rounds after {cfg.warmup} warm-up rounds.",
         "FLOPs from torch.utils.flop_counter (multiply-add = 2 FLOPs); MACs = FLOPs / 2; "
         "MAC = sum of intermediate float32 tensor sizes (batch 1); ops = fx graph nodes.",
+        f"Fusion heads in the {cfg.head_form!r} form (predictor.models.heads). head columns = "
+        "the fusion head's own cost: the whole model minus its backbone alone (state join + "
+        "trajectory head); FLOPs, MAC and ops are whole-model totals, params excludes the head "
+        "as the paper counts it, params total includes it.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
     ]
     for r in rows:
-        cells = [r.label, f"{r.params:,}", f"{r.flops / 1e6:.1f}", f"{r.macs / 1e6:.1f}", f"{r.mac_mb:.1f}", str(r.ops)]
-        cells += [_fmt_ms(f(d)) for d in devs for f in (r.median_ms, r.min_ms)]
+        cells = _static_cells(r) + [_fmt_ms(f(d)) for d in devs for f in (r.median_ms, r.min_ms)]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "## Fusion heads", ""]
+    line = fusion_comparison(rows)
+    if line is not None:
+        lines += [f"- {line}"]
+    if forms:
+        lines += ["", "FMNet in each head form (batch 1, same counters; no latency):", "",
+                  "| head form | " + " | ".join(_STATIC_HEAD) + " |",
+                  "|" + "---|" * (len(_STATIC_HEAD) + 1)]
+        lines += ["| " + " | ".join([r.head_form] + _static_cells(r)) + " |" for r in forms]
+        lines += [""] + [f"- {line}" for form in HEAD_FORMS
+                         if (line := fusion_comparison([r for r in forms if r.head_form == form]))]
     lines += ["", "## FMNet against the paper", ""]
     fm = {r.label: r for r in rows}.get("fmnet_spatial") or {r.label: r for r in rows}.get("fmnet_concat")
     if fm is not None and cfg.input_size == 300:
         p = PAPER_FMNET
         lines += [
             f"- params {fm.params:,} vs paper 558K ({100 * (fm.params / p['params'] - 1):+.1f}%)",
-            f"- FLOPs {fm.flops / 1e6:.1f}M vs paper 285M ({100 * (fm.flops / p['flops'] - 1):+.1f}%); "
-            f"as multiply-adds {fm.macs / 1e6:.1f}M ({100 * (fm.macs / p['flops'] - 1):+.1f}%), so the paper's "
-            "figure reads as 2 x multiply-adds",
+            f"- FLOPs ({fm.label}, whole model) {fm.flops / 1e6:.1f}M vs paper 285M "
+            f"({100 * (fm.flops / p['flops'] - 1):+.1f}%); as multiply-adds {fm.macs / 1e6:.1f}M "
+            f"({100 * (fm.macs / p['flops'] - 1):+.1f}%), so the paper's figure reads as 2 x "
+            f"multiply-adds; without the fusion head {(fm.flops - fm.head_flops) / 1e6:.1f}M "
+            f"({100 * ((fm.flops - fm.head_flops) / p['flops'] - 1):+.1f}%)",
             f"- MAC {fm.mac_mb:.1f} MB vs paper 47 MB (the paper does not define its MAC count exactly)",
         ]
     lines += ["", f"## Latency ratio {RATIO_NUM} / {RATIO_DEN}", ""]
@@ -340,19 +448,24 @@ def render_markdown(rows: list[ArchRow], cfg: BenchConfig, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_results(rows: list[ArchRow], cfg: BenchConfig, out_dir: Path, command: str) -> tuple[Path, Path]:
+def write_results(rows: list[ArchRow], cfg: BenchConfig, out_dir: Path, command: str,
+                  forms: list[ArchRow] | None = None) -> tuple[Path, Path]:
     """Write architecture.md and architecture.csv under `out_dir`; returns both paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     md, csv_path = out_dir / "architecture.md", out_dir / "architecture.csv"
-    md.write_text(render_markdown(rows, cfg, command))
+    md.write_text(render_markdown(rows, cfg, command, forms))
     with csv_path.open("w", newline="") as f:
         w = csv.writer(f)
         lat_cols = [f"latency_{d}_{s}_ms" for d in _latency_keys(cfg) for s in ("median", "min")]
-        w.writerow(["arch", "params", "flops", "macs", "mac_mb", "ops", "batch"] + lat_cols)
+        w.writerow(["arch", "head_form", "params", "head_params", "params_total", "flops",
+                    "head_flops", "macs", "mac_mb", "head_mac_mb", "ops", "head_ops", "batch"]
+                   + lat_cols)
         for r in rows:
             lat = [f"{f(d):.3f}" if f(d) is not None else "" for d in _latency_keys(cfg)
                    for f in (r.median_ms, r.min_ms)]
-            w.writerow([r.label, r.params, r.flops, r.macs, f"{r.mac_mb:.3f}", r.ops, cfg.batch] + lat)
+            w.writerow([r.label, r.head_form, r.params, r.head_params, r.params_total, r.flops,
+                        r.head_flops, r.macs, f"{r.mac_mb:.3f}", f"{r.head_mac_mb:.3f}", r.ops,
+                        r.head_ops, cfg.batch] + lat)
     return md, csv_path
 
 
@@ -376,6 +489,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="NHWC layout for every torch model alike (faster on CPU here)")
     p.add_argument("--no-onnx", action="store_true",
                    help="skip the onnxruntime column (default: timed when onnxruntime is installed)")
+    p.add_argument("--head-form", choices=list(HEAD_FORMS), default="paper",
+                   help="fusion head of every timed model: paper (the paper's: concat = one "
+                        "4096-wide FC hidden layer, spatial = no hidden layer) or legacy (FC 512 -> "
+                        "ReLU -> FC for both, the shipped models). The page lists FMNet's static "
+                        "costs in both forms either way (default paper)")
     p.add_argument("--archs", default=",".join(c.label for c in CASES),
                    help="comma-separated subset of: " + ", ".join(c.label for c in CASES))
     p.add_argument("--out", type=Path, default=Path("docs/results"), help="output folder (default docs/results)")
@@ -395,7 +513,7 @@ def _config_from_args(args: argparse.Namespace) -> BenchConfig:
         batch=args.batch, repeats=args.repeats, warmup=args.warmup, input_size=args.input_size,
         state_dim=args.state_dim, threads=args.threads, devices=devices,
         channels_last=args.channels_last, cases=tuple(by_label[s] for s in labels),
-        onnx=not args.no_onnx and _have_onnxruntime(),
+        onnx=not args.no_onnx and _have_onnxruntime(), head_form=args.head_form,
     )
 
 
@@ -422,9 +540,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"metrics.architecture: {e}", file=sys.stderr)
         return 2
     rows = measure(cfg)
+    forms = head_form_rows(cfg)
     command = "python -m metrics.architecture " + " ".join(argv)
     try:
-        md, csv_path = write_results(rows, cfg, args.out, command.strip())
+        md, csv_path = write_results(rows, cfg, args.out, command.strip(), forms)
     except OSError as e:
         print(f"metrics.architecture: --out {args.out}: cannot write ({e.strerror or e})",
               file=sys.stderr)

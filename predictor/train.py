@@ -5,7 +5,8 @@
 
 Defaults follow the paper: Adam, lr 1e-4 decayed by 0.9 every 20,000 iterations (StepLR stepped per
 iteration), batch 64. The loss is the masked average displacement error (metres) over the 60-step
-horizon. A run directory holds run.json (config, splits, git revision), metrics.jsonl, loss_curve.png,
+horizon. The fusion head is the paper's (`--head-form paper`; `legacy` = the 512-wide head of the
+shipped models/fmnet_pedestrian), recorded in the checkpoint config. A run directory holds run.json (config, splits, git revision), metrics.jsonl, loss_curve.png,
 last.pt and best.pt (lowest val ADE). `--resume` continues from last.pt exactly: model, optimizer,
 scheduler, grad scaler, iteration, torch RNG and the position in the seeded sample order. DDP runs
 under torchrun (env RANK / WORLD_SIZE; nccl on cuda, gloo on cpu); only rank 0 writes.
@@ -52,7 +53,7 @@ __all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_arg
 _RESUME_KEYS = ("actor_type", "arch", "fusion", "raster", "raster_size", "batch", "lr", "lr_decay",
                 "lr_decay_every", "val_seeds", "test_seeds", "test_scenarios", "seed", "max_samples",
                 "val_max_samples", "val_every", "stride", "init", "modes", "spread",
-                "mode_loss_weight", "mode_relax")
+                "mode_loss_weight", "mode_relax", "head_form")
 
 
 def raster_config_for(cfg: TrainConfig):
@@ -89,10 +90,10 @@ def build_run_model(cfg: TrainConfig, raster_cfg, size_px: int) -> torch.nn.Modu
     try:
         return build_model(cfg.arch, fusion=cfg.fusion, in_channels=num_channels(raster_cfg),
                            state_dim=STATE_DIM, horizon=HORIZON, input_size=size_px,
-                           modes=cfg.modes, spread=cfg.spread)
+                           modes=cfg.modes, spread=cfg.spread, head_form=cfg.head_form)
     except (KeyError, ValueError) as e:
         raise TrainError(f"--arch {cfg.arch} --fusion {cfg.fusion} --modes {cfg.modes} "
-                         f"--spread {cfg.spread}: {e}") from None
+                         f"--spread {cfg.spread} --head-form {cfg.head_form}: {e}") from None
 
 
 def _is_modal(model) -> bool:
@@ -196,6 +197,9 @@ def _init_weights(model, cfg: TrainConfig) -> None:
     arch = ckpt.config.get("arch")
     if arch != cfg.arch:
         raise TrainError(f"--init {path}: checkpoint arch {arch!r} differs from --arch {cfg.arch!r}")
+    if ckpt.config.get("head_form") != cfg.head_form:
+        raise TrainError(f"--init {path}: checkpoint head_form {ckpt.config.get('head_form')!r} "
+                         f"differs from --head-form {cfg.head_form!r}")
     try:
         model.load_state_dict(ckpt.model.state_dict())
     except RuntimeError as e:
@@ -211,9 +215,11 @@ def _check_resume(run_json: Path, cfg: TrainConfig) -> None:
         raise TrainError(f"--resume: {run_json} is not a readable run.json "
                          f"({type(e).__name__}: {e})") from None
     new = cfg.as_json()
-    # the head options are missing from a run.json written before them: they had the defaults
+    # the head options are missing from a run.json written before them: they had the defaults,
+    # and the head form was the legacy one (the paper form came later and is the new default)
     head_defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)
                      if f.name in ("modes", "spread", "mode_loss_weight", "mode_relax")}
+    head_defaults["head_form"] = "legacy"
     if isinstance(old, dict):
         old = head_defaults | old
     diff = [k for k in _RESUME_KEYS if old.get(k) != new.get(k)]

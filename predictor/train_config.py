@@ -73,6 +73,11 @@ class TrainConfig:
     spread: str = _field(default="none", metadata=_cli(
         "per-point spread head trained by its NLL: none, laplace (radial) or gaussian "
         "(isotropic)", choices=["none", "laplace", "gaussian"]))
+    head_form: str = _field(default="paper", metadata=_cli(
+        "fusion head: paper = the paper's (concat: pooled CNN output ++ state -> FC 4096 -> ReLU "
+        "-> FC; spatial: state into block 3, then one FC to the outputs); legacy = FC 512 -> ReLU "
+        "-> FC for both fusions (how models/fmnet_pedestrian was trained)",
+        choices=["paper", "legacy"]))
     mode_loss_weight: float = _field(default=1.0, metadata=_cli(
         "weight of the mode classification term of the MTP loss (modes > 1)"))
     mode_relax: float = _field(default=0.05, metadata=_cli(
@@ -97,6 +102,8 @@ class TrainConfig:
         if self.modes < 1 or self.spread not in ("none", "laplace", "gaussian"):
             raise TrainError(f"modes {self.modes} must be >= 1 and spread {self.spread!r} one of "
                              f"none, laplace, gaussian")
+        if self.head_form not in ("paper", "legacy"):
+            raise TrainError(f"head_form: {self.head_form!r} (valid: paper, legacy)")
         if not self.mode_loss_weight >= 0:
             raise TrainError(f"mode_loss_weight: must be >= 0, got {self.mode_loss_weight}")
         if not 0 <= self.mode_relax < 1:

@@ -5,7 +5,10 @@ File layout (a dict saved with torch.save):
     format: "vru-harness-checkpoint/1"
     config: model.config() (arch, fusion, in_channels, state_dim, horizon, input_size, and the
             head: modes, spread; a checkpoint written before heads existed has neither key and
-            loads as the unimodal head, modes 1, spread "none"); `head_of(config)` reads it
+            loads as the unimodal head, modes 1, spread "none"); `head_of(config)` reads it;
+            head_form ("paper" | "legacy"; a checkpoint written before head forms existed has no
+            key and was trained with the legacy head: `head_form_of(config)`, and
+            `load_checkpoint` rebuilds it so)
     state_dict: model.state_dict()
     optimizer: optimizer.state_dict() or None
     git_rev: `git_revision()` of the source tree at save time ('' if unavailable)
@@ -28,9 +31,10 @@ from torch import nn
 from predictor.models.registry import build_model
 
 __all__ = ["FORMAT", "CheckpointError", "LoadedCheckpoint", "git_revision", "save_checkpoint",
-           "load_checkpoint", "head_of"]
+           "load_checkpoint", "head_of", "head_form_of", "LEGACY_HEAD_FORM"]
 
 FORMAT = "vru-harness-checkpoint/1"
+LEGACY_HEAD_FORM = "legacy"  # the head form of a checkpoint config without a "head_form" key
 
 
 class CheckpointError(ValueError):
@@ -53,6 +57,12 @@ def head_of(config: dict) -> tuple[int, str]:
     """(modes, spread) of a checkpoint's model config: (1, "none") for the paper's head and for
     checkpoints written before multimodal heads existed."""
     return int(config.get("modes", 1)), str(config.get("spread", "none"))
+
+
+def head_form_of(config: dict) -> str:
+    """The head form of a checkpoint's model config: its "head_form", or "legacy" for a
+    checkpoint written before head forms existed (those were all trained with the legacy head)."""
+    return str(config.get("head_form", LEGACY_HEAD_FORM))
 
 
 def git_revision(cwd: str | os.PathLike | None = None) -> str:
@@ -144,14 +154,15 @@ def _read_payload(path: Path, map_location) -> dict:
 def load_checkpoint(
     path: str | os.PathLike, *, expect_arch: str | None = None, map_location: str | torch.device = "cpu"
 ) -> LoadedCheckpoint:
-    """Read a checkpoint and rebuild its model with `build_model(**config)`.
+    """Read a checkpoint and rebuild its model with `build_model(**config)`; a config without
+    "head_form" (older checkpoints) is rebuilt as the legacy head and returned with the key set.
 
     Raises CheckpointError (one line naming the file) if the file is missing, corrupt, not a
     checkpoint, of another arch than `expect_arch`, or its weights don't fit the rebuilt model.
     """
     path = Path(path)
     payload = _read_payload(path, map_location)
-    config = payload["config"]
+    config = {**payload["config"], "head_form": head_form_of(payload["config"])}
     arch = config.get("arch")
     if expect_arch is not None and arch != expect_arch:
         raise CheckpointError(f"{path}: checkpoint is arch {arch!r}, expected {expect_arch!r}")

@@ -2,12 +2,25 @@
 and `MotionModel`, the (raster, state) -> trajectory network that every architecture shares.
 
 concat fusion:  raster -> backbone -> pooled features (B, F) ++ state (B, D)
-                -> FC(F + D, 512) -> ReLU -> FC(512, 2 * horizon) -> (B, horizon, 2)
+                -> FC(F + D, W) -> ReLU -> FC(W, 2 * horizon) -> (B, horizon, 2)
+                (W = 4096 in the paper form, 512 in the legacy form)
 spatial fusion: state -> FC(D, C*H*W) -> reshape (B, C, H, W) -> ReLU -> Conv 1x1 (C -> C)
                 -> ADDED to the output of FMNet block stage 3 (C, H, W = 32, 19, 19 at a 300 px input;
                 derived from input_size) -> the rest of FMNet -> pooled (B, 640)
-                -> FC(640, 512) -> ReLU -> FC(512, 2 * horizon) -> (B, horizon, 2)
+                -> paper form: FC(640, 2 * horizon); legacy form: FC(640, 512) -> ReLU ->
+                FC(512, 2 * horizon) -> (B, horizon, 2)
 Only FMNet exposes its stage-3 output, so spatial fusion is defined for it alone.
+
+Head forms (`head_form`, predictor.models.heads): "paper" (the default) follows the paper's
+description of the two fusions: concat fusion adds one large FC hidden layer, W = 4096, after
+joining the flattened CNN output with the state; spatial fusion has no hidden FC layer at all
+(`python -m metrics.architecture` measures what each head costs). "Flattened CNN output" is
+read as the backbone's feature vector (FMNet: its 1 x 1 x 640 global average pool, flattened;
+the torchvision backbones: what their classifier took): the paper's own example layer,
+1024 x 4096 = 4M parameters, takes a 1024-wide vector, a pooled output (MobileNet's 1024
+channels); flattening FMNet's 10 x 10 x 640 map instead would make that layer
+64,009 x 4096 = 262M parameters, ~470x the backbone. "legacy" (W = 512 for both fusions) is what models/fmnet_pedestrian and every
+checkpoint without a "head_form" key were trained with.
 
 Learned colours: with in_channels != 3 a linear 1x1 conv (in_channels -> 3, no bias) maps the raster
 to three channels in front of any backbone.
@@ -22,10 +35,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from predictor.models.heads import HEAD_HIDDEN, SPREADS, ModalOutput, TrajectoryHead, make_head
+from predictor.models.heads import (HEAD_FORMS, HEAD_HIDDEN, SPREADS, ModalOutput, TrajectoryHead,
+                                    head_hidden, make_head)
 
 __all__ = [
     "HEAD_HIDDEN",
+    "HEAD_FORMS",
     "ModalOutput",
     "FUSIONS",
     "TrajectoryHead",
@@ -56,10 +71,11 @@ class MotionModel(nn.Module):
     """Raster CNN + state fusion -> (B, horizon, 2) actor-frame metres.
 
     forward(raster: (B, in_channels, n, n) float32 in [0, 1], state: (B, state_dim) float32).
-    Attributes: arch, fusion (`concat` | `spatial`), modes (M), spread (`none` | `laplace` |
-    `gaussian`), input_adapter (1x1 conv or Identity), backbone, spatial (SpatialStateFusion or
+    Attributes: arch, fusion (`concat` | `spatial`), head_form (`paper` | `legacy`), modes (M),
+    spread (`none` | `laplace` | `gaussian`), input_adapter (1x1 conv or Identity), backbone, spatial (SpatialStateFusion or
     None), head. `config()` is the build_model kwargs (the head included: checkpoints record it).
-    Raises ValueError for an unknown fusion, or spatial fusion on a backbone without `stage_shape`.
+    Raises ValueError for an unknown fusion or head form, or spatial fusion on a backbone without
+    `stage_shape`.
     """
 
     def __init__(
@@ -74,6 +90,7 @@ class MotionModel(nn.Module):
         input_size: int,
         modes: int = 1,
         spread: str = "none",
+        head_form: str = "paper",
     ) -> None:
         super().__init__()
         if modes < 1 or spread not in SPREADS:
@@ -83,6 +100,8 @@ class MotionModel(nn.Module):
         if fusion not in FUSIONS:
             raise ValueError(f"unknown fusion {fusion!r} (valid: {', '.join(FUSIONS)})")
         self.arch, self.fusion = arch, fusion
+        hidden = head_hidden(fusion, head_form)  # raises for an unknown head form
+        self.head_form = head_form
         self.in_channels, self.state_dim = in_channels, state_dim
         self.horizon, self.input_size = horizon, input_size
         self.input_adapter = (
@@ -94,11 +113,12 @@ class MotionModel(nn.Module):
             if not hasattr(backbone, "stage_shape"):
                 raise ValueError(f"spatial fusion is only defined for fmnet, not {arch!r}")
             self.spatial = SpatialStateFusion(state_dim, backbone.stage_shape(3, input_size))
-            self.head = make_head(num_features, horizon, modes=modes, spread_kind=spread)
+            self.head = make_head(num_features, horizon, modes=modes, spread_kind=spread,
+                                  hidden=hidden)
         else:
             self.spatial = None
             self.head = make_head(num_features + state_dim, horizon, modes=modes,
-                                  spread_kind=spread)
+                                  spread_kind=spread, hidden=hidden)
 
     @property
     def is_modal(self) -> bool:
@@ -116,6 +136,7 @@ class MotionModel(nn.Module):
             "input_size": self.input_size,
             "modes": self.modes,
             "spread": self.spread,
+            "head_form": self.head_form,
         }
 
     def fusion_modules(self) -> list[nn.Module]:

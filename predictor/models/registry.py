@@ -66,15 +66,19 @@ def build_model(
     input_size: int = 300,
     modes: int = 1,
     spread: str = "none",
+    head_form: str = "paper",
 ) -> MotionModel:
     """Build `arch` with the given state fusion.
 
     The model maps raster (B, in_channels, input_size, input_size) float32 in [0, 1] and state
     (B, state_dim) float32 to (B, horizon, 2) actor-frame metres. modes > 1 gives an MTP head and
     spread ("laplace" | "gaussian") a per-point spread head (`MotionModel.forward_modes`); a
-    checkpoint without these keys (older ones) is the unimodal head. Raises ValueError for an
-    unknown arch or fusion, spatial fusion on anything but fmnet, non-positive sizes, modes < 1
-    or an unknown spread.
+    checkpoint without these keys (older ones) is the unimodal head. head_form "paper" (default)
+    is the paper's fusion head (concat: one 4096-wide hidden FC layer; spatial: no hidden layer),
+    "legacy" the 512-wide two-layer head of the shipped models (predictor.models.heads); a
+    checkpoint without the key is legacy (`load_checkpoint` fills it in). Raises ValueError for an
+    unknown arch, fusion or head form, spatial fusion on anything but fmnet, non-positive sizes,
+    modes < 1 or an unknown spread.
     """
     spec = get_spec(arch)
     if fusion not in FUSIONS:
@@ -96,6 +100,7 @@ def build_model(
         input_size=input_size,
         modes=modes,
         spread=spread,
+        head_form=head_form,
     )
 
 
