@@ -15,6 +15,8 @@ from metrics.architecture import (
     ArchRow,
     BenchConfig,
     count_flops,
+    fusion_comparison,
+    fusion_cost,
     graph_stats,
     main,
     params_excluding_fusion,
@@ -73,7 +75,7 @@ def test_markdown_compares_fmnet_with_the_paper():
         ArchRow("fmnet_spatial", 562_200, 312_600_000, 30.4, 104, {"cpu": (35.0, 30.0)}),
     ]
     text = render_markdown(rows, cfg, "python -m metrics.architecture")
-    assert "| fmnet_spatial | 562,200 | 312.6 | 156.3 | 30.4 | 104 | 32.5 | 30.0 |" in text
+    assert "| fmnet_spatial | 562,200 | 0 | 562,200 | 312.6 | 0.00 | 156.3 | 30.4 | 0.00 | 104 | 0 | 32.5 | 30.0 |" in text
     assert "vs paper 558K (+0.8%)" in text and "cpu: 0.342 paired median over rounds, 0.333 of the fastest" in text
 
 
@@ -132,3 +134,52 @@ def test_cli_onnx_column_beside_torch(tmp_path):
     assert main(argv + ["--no-onnx"]) == 0
     md = (tmp_path / "architecture.md").read_text()
     assert "onnx b2 median" not in md and "- onnx: " not in md
+
+
+@pytest.mark.parametrize("head_form", ["paper", "legacy"])
+@pytest.mark.parametrize("fusion", ["concat", "spatial"])
+def test_fusion_cost_is_the_head_and_the_state_join(fusion, head_form):
+    """Hand counts at 64 px, state 6 (FlopCounterMode: 2 per multiply-add, biases not counted)."""
+    model = build_model("fmnet", fusion=fusion, state_dim=6, input_size=64, head_form=head_form).eval()
+    one = (torch.rand(1, 3, 64, 64), torch.randn(1, 6))
+    params, flops, mac, ops = fusion_cost(model, *one)
+    assert params == sum(p.numel() for m in model.fusion_modules() for p in m.parameters())
+    hw = 4 * 4  # block 3 output at 64 px: 32 x 4 x 4
+    spatial_flops = 2 * (6 * 32 * hw + 32 * 32 * hw)  # state FC, 1x1 conv
+    want = {("concat", "paper"): (2 * (646 * 4096 + 4096 * 120), 5),  # cat, fc1, relu, fc2, view
+            ("concat", "legacy"): (2 * (646 * 512 + 512 * 120), 5),
+            ("spatial", "paper"): (spatial_flops + 2 * 640 * 120, 7),  # fc, view, relu, conv, add, fc, view
+            ("spatial", "legacy"): (spatial_flops + 2 * (640 * 512 + 512 * 120), 9)}
+    assert (flops, ops) == want[(fusion, head_form)]
+    assert mac > 0
+
+
+def test_fusion_comparison_is_computed_from_the_rows():
+    rows = [ArchRow("fmnet_concat", 1, 10, 0.1, 3, {}, 100, 8, 0.1, 5),
+            ArchRow("fmnet_spatial", 1, 5, 0.1, 3, {}, 10, 2, 0.2, 7)]
+    assert fusion_comparison(rows).endswith("spatial cheaper in params and FLOPs: yes")
+    rows[1] = ArchRow("fmnet_spatial", 1, 5, 0.1, 3, {}, 10, 9, 0.2, 7)
+    assert fusion_comparison(rows).endswith(": no") and fusion_comparison(rows[:1]) is None
+
+
+@pytest.mark.parametrize("head_form", ["paper", "legacy"])
+def test_cli_head_columns_and_head_forms(tmp_path, head_form):
+    argv = ["--archs", "fmnet_concat,fmnet_spatial", "--input-size", "64", "--batch", "2",
+            "--repeats", "1", "--warmup", "0", "--device", "cpu", "--threads", "1", "--no-onnx",
+            "--head-form", head_form, "--out", str(tmp_path)]
+    assert main(argv) == 0
+    with (tmp_path / "architecture.csv").open() as f:
+        rows = {r["arch"]: r for r in csv.DictReader(f)}
+    for r in rows.values():
+        assert r["head_form"] == head_form
+        assert int(r["params_total"]) == int(r["params"]) + int(r["head_params"]) > int(r["params"])
+        assert 0 < int(r["head_flops"]) < int(r["flops"]) and 0 < int(r["head_ops"]) < int(r["ops"])
+    sp, cc = rows["fmnet_spatial"], rows["fmnet_concat"]
+    cheaper = int(sp["head_params"]) < int(cc["head_params"]) and int(sp["head_flops"]) < int(cc["head_flops"])
+    assert cheaper == (head_form == "paper")  # the paper's claim holds for its form only
+    md = (tmp_path / "architecture.md").read_text()
+    assert "| head form | arch |" in md and "| legacy | fmnet_spatial |" in md
+    assert f"{head_form} heads, fmnet_spatial vs fmnet_concat" in md
+    with pytest.raises(SystemExit) as bad:
+        main(["--head-form", "wide", "--out", str(tmp_path)])
+    assert bad.value.code == 2

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
@@ -285,3 +287,86 @@ def test_fmnet_class_is_reusable_as_backbone():
     net = FMNet(((2, 8, 1, 2),), in_channels=1, stem_channels=4, last_channels=16)
     fmap = net.forward_features(torch.rand(2, 1, 32, 32))
     assert fmap.shape == (2, 16, 4, 4) and net.forward_head(fmap).shape == (2, 16)
+
+
+# ---------------------------------------------------------------- head forms (paper / legacy)
+
+SHIPPED = Path(__file__).resolve().parent.parent / "models" / "fmnet_pedestrian"
+EXPECT = Path(__file__).resolve().parent / "expect"
+
+
+def _head_params(model) -> int:
+    return sum(p.numel() for m in model.fusion_modules() for p in m.parameters())
+
+
+@pytest.mark.parametrize("head_form", ["paper", "legacy"])
+@pytest.mark.parametrize("fusion", ["concat", "spatial"])
+@pytest.mark.parametrize("modes,spread", [(1, "none"), (3, "none"), (2, "laplace"), (1, "gaussian")])
+def test_head_forms_build_run_and_round_trip(tmp_path, head_form, fusion, modes, spread):
+    model = build_model("fmnet", fusion=fusion, state_dim=STATE_DIM, input_size=64, modes=modes,
+                        spread=spread, head_form=head_form).eval()
+    for p in model.head.parameters():  # away from zero so a wrong rebuild shows
+        p.data.add_(0.01 * torch.randn_like(p))
+    raster, state = _inputs(2, 64)
+    with torch.no_grad():
+        out, allm = model(raster, state), model.forward_modes(raster, state)
+    assert out.shape == (2, 60, 2) and allm.xy.shape == (2, modes, 60, 2)
+    assert allm.logits.shape == (2, modes) and (allm.spread is None) == (spread == "none")
+    assert model.config()["head_form"] == head_form and model.head_form == head_form
+    keys = {k for k in model.state_dict() if k.startswith("head.")}
+    if head_form == "paper" and fusion == "spatial":  # no hidden FC layer: one FC to the outputs
+        assert keys == {"head.fc.weight", "head.fc.bias"}
+        assert model.head.fc.in_features == 640
+    else:
+        hidden = 4096 if head_form == "paper" else 512
+        assert model.head.fc1.out_features == hidden
+        assert model.head.fc1.in_features == 640 + (STATE_DIM if fusion == "concat" else 0)
+    loaded = load_checkpoint(save_checkpoint(tmp_path / "m.pt", model))
+    assert loaded.config == model.config()
+    with torch.no_grad():
+        assert torch.equal(loaded.model(raster, state), out)
+
+
+def test_paper_spatial_head_is_smaller_than_paper_concat_and_legacy_is_not():
+    """The paper: spatial fusion "removes the need for the additional fully-connected layer"."""
+    def n(fusion, form):
+        return _head_params(build_model("fmnet", fusion=fusion, state_dim=9, head_form=form))
+    assert n("spatial", "paper") < n("concat", "paper")
+    # concat paper: (640 + 9) x 4096 + 4096 + 4096 x 120 + 120; spatial paper at 300 px:
+    # state FC 9 -> 32*19*19, 1x1 conv 32 -> 32, FC 640 -> 120
+    assert n("concat", "paper") == 649 * 4096 + 4096 + 4096 * 120 + 120
+    assert n("spatial", "paper") == 9 * 11552 + 11552 + 32 * 32 + 32 + 640 * 120 + 120
+    assert n("spatial", "legacy") > n("concat", "legacy")  # the form issue 11 reported
+
+
+def test_bad_head_form_is_refused():
+    with pytest.raises(ValueError, match="unknown head_form 'wide'"):
+        build_model("fmnet", state_dim=STATE_DIM, head_form="wide")
+
+
+def test_checkpoint_without_head_form_loads_as_legacy(tmp_path):
+    legacy = build_model("fmnet", fusion="concat", state_dim=STATE_DIM, input_size=64,
+                         head_form="legacy")
+    path = save_checkpoint(tmp_path / "old.pt", legacy)
+    payload = torch.load(path, weights_only=True)
+    del payload["config"]["head_form"]  # as written before head forms existed
+    torch.save(payload, path)
+    loaded = load_checkpoint(path)
+    assert loaded.config["head_form"] == "legacy" and loaded.model.head.fc1.out_features == 512
+
+
+def test_shipped_legacy_model_predicts_as_before():
+    """models/fmnet_pedestrian (config without head_form) is rebuilt as the legacy head and gives
+    the positions the code before head forms gave (tests/expect/shipped_fmnet_legacy_head.npy,
+    written by commit ccc6003 on the same seeded inputs)."""
+    payload = torch.load(SHIPPED / "best.pt", weights_only=True)
+    assert "head_form" not in payload["config"]
+    loaded = load_checkpoint(SHIPPED / "best.pt")
+    assert loaded.config["head_form"] == "legacy" and loaded.model.head.fc1.out_features == 512
+    g = torch.Generator().manual_seed(0)
+    raster, state = torch.rand(4, 3, 64, 64, generator=g), torch.randn(4, 9, generator=g)
+    with torch.inference_mode():
+        got = loaded.model.eval()(raster, state).numpy()
+    want = np.load(EXPECT / "shipped_fmnet_legacy_head.npy")
+    assert got.shape == want.shape == (4, 60, 2)
+    assert np.abs(got - want).max() <= 1e-5 and np.abs(want).max() > 0.1

@@ -26,10 +26,11 @@ def _inputs(batch, size=64, state_dim=9, seed=0):
     return torch.rand(batch, 3, size, size, generator=g), torch.randn(batch, state_dim, generator=g)
 
 
-@pytest.mark.parametrize("arch,fusion", CASES)
-def test_every_network_exports_and_matches_torch_at_any_batch(arch, fusion):
+@pytest.mark.parametrize("arch,fusion,head_form", [(a, f, "paper") for a, f in CASES]
+                         + [("fmnet", "spatial", "legacy"), ("fmnet", "concat", "legacy")])
+def test_every_network_exports_and_matches_torch_at_any_batch(arch, fusion, head_form):
     torch.manual_seed(0)
-    model = build_model(arch, fusion=fusion, state_dim=9, input_size=64).eval()
+    model = build_model(arch, fusion=fusion, state_dim=9, input_size=64, head_form=head_form).eval()
     runner = OnnxModel(model, threads=1)
     for batch in (2, 5):  # exported at batch 2; the batch dimension is free
         raster, state = _inputs(batch, seed=batch)

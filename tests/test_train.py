@@ -237,3 +237,30 @@ def test_cli_on_generated_sumo_data(tmp_path):
     ctx = shard.context(frame)
     pred = FMNetPredictor(out).predict(ctx, list(ctx.tracks.actor_ids[:5]))
     assert pred.shape == (min(5, ctx.tracks.num_actors), HORIZON, 2) and np.isfinite(pred).all()
+
+
+def test_head_form_defaults_to_paper_is_recorded_and_guards_resume_and_init(data_dir, tmp_path,
+                                                                            capsys):
+    """New runs get the paper's fusion head; --head-form legacy the shipped models' head; the
+    checkpoint config records it; a run.json from before head forms resumes only as legacy."""
+    assert TrainConfig("d", "o").head_form == "paper"
+    paper, legacy = tmp_path / "paper", tmp_path / "legacy"
+    assert main(_args(_cfg(data_dir, paper, iterations=2, val_every=2))) == 0
+    assert main(_args(_cfg(data_dir, legacy, iterations=2, val_every=2))
+                + ["--head-form", "legacy"]) == 0
+    a, b = load_checkpoint(paper / "best.pt"), load_checkpoint(legacy / "best.pt")
+    assert a.config["head_form"] == "paper" and b.config["head_form"] == "legacy"
+    assert set(a.model.state_dict()) - set(b.model.state_dict()) == {"head.fc.weight", "head.fc.bias"}
+    assert json.loads((legacy / "run.json").read_text())["config"]["head_form"] == "legacy"
+    with pytest.raises(SystemExit) as e:  # fine-tuning a legacy checkpoint into a paper head
+        main(_args(_cfg(data_dir, tmp_path / "ft", iterations=2)) + ["--init", str(legacy / "best.pt")])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and "head_form 'legacy' differs from --head-form 'paper'" in err
+    run = json.loads((legacy / "run.json").read_text())
+    del run["config"]["head_form"]  # as written before head forms existed
+    (legacy / "run.json").write_text(json.dumps(run))
+    with pytest.raises(TrainError, match="--resume: head_form was 'legacy'"):
+        train(_cfg(data_dir, legacy, iterations=3, val_every=2), resume=True, progress=False)
+    train(_cfg(data_dir, legacy, iterations=3, val_every=2, head_form="legacy"), resume=True,
+          progress=False)
+    assert load_checkpoint(legacy / "last.pt").config["head_form"] == "legacy"
