@@ -66,6 +66,7 @@ __all__ = [
     "ratio",
     "render_markdown",
     "fusion_comparison",
+    "RunLoad",
     "write_results",
     "main",
 ]
@@ -382,10 +383,26 @@ def fusion_comparison(rows: list[ArchRow]) -> str | None:
             f"{'yes' if cheaper else 'no'}")
 
 
+@dataclasses.dataclass(frozen=True)
+class RunLoad:
+    """How loaded the machine was while measuring: 1-minute load averages (os.getloadavg) at the
+    start and the end, the process niceness, and the wall time of the measurements (s)."""
+
+    load_start: float
+    load_end: float
+    niceness: int
+    wall_s: float
+
+    def line(self) -> str:
+        return (f"Machine load while measuring: 1-min load average {self.load_start:.2f} at the "
+                f"start, {self.load_end:.2f} at the end ({os.cpu_count()} cores); process "
+                f"niceness {self.niceness}; measurements took {self.wall_s:.0f} s.")
+
+
 def render_markdown(rows: list[ArchRow], cfg: BenchConfig, command: str,
-                    forms: list[ArchRow] | None = None) -> str:
+                    forms: list[ArchRow] | None = None, load: RunLoad | None = None) -> str:
     """The results page: the table, the fusion heads compared (`forms`: `head_form_rows`), the
-    FMNet-vs-paper comparison and the latency ratio."""
+    FMNet-vs-paper comparison and the latency ratio; `load` adds the machine load line."""
     devs = _latency_keys(cfg)
     head = list(_STATIC_HEAD)
     head += [f"{d} b{cfg.batch} {s} (ms)" for d in devs for s in ("median", "min")]
@@ -399,6 +416,7 @@ def render_markdown(rows: list[ArchRow], cfg: BenchConfig, command: str,
         f"latency = median (and min) of {cfg.repeats} round-robin rounds after {cfg.warmup} warm-up rounds.",
         "FLOPs from torch.utils.flop_counter (multiply-add = 2 FLOPs); MACs = FLOPs / 2; "
         "MAC = sum of intermediate float32 tensor sizes (batch 1); ops = fx graph nodes.",
+        *([load.line()] if load is not None else []),
         f"Fusion heads in the {cfg.head_form!r} form (predictor.models.heads). head columns = "
         "the fusion head's own cost: the whole model minus its backbone alone (state join + "
         "trajectory head); FLOPs, MAC and ops are whole-model totals, params excludes the head "
@@ -449,11 +467,11 @@ def render_markdown(rows: list[ArchRow], cfg: BenchConfig, command: str,
 
 
 def write_results(rows: list[ArchRow], cfg: BenchConfig, out_dir: Path, command: str,
-                  forms: list[ArchRow] | None = None) -> tuple[Path, Path]:
+                  forms: list[ArchRow] | None = None, load: RunLoad | None = None) -> tuple[Path, Path]:
     """Write architecture.md and architecture.csv under `out_dir`; returns both paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     md, csv_path = out_dir / "architecture.md", out_dir / "architecture.csv"
-    md.write_text(render_markdown(rows, cfg, command, forms))
+    md.write_text(render_markdown(rows, cfg, command, forms, load))
     with csv_path.open("w", newline="") as f:
         w = csv.writer(f)
         lat_cols = [f"latency_{d}_{s}_ms" for d in _latency_keys(cfg) for s in ("median", "min")]
@@ -473,8 +491,13 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m metrics.architecture",
         description="Measure params / FLOPs / MAC / ops / batch latency of every predictor network "
-        "(alexnet, resnet18, mobilenet_v2_0.5, mnasnet_0.5 with concat fusion; fmnet concat and spatial) "
-        "and write architecture.md + architecture.csv.",
+        "(alexnet, resnet18, mobilenet_v2_0.5, mnasnet_0.5 with concat fusion; fmnet concat and spatial), "
+        "with the fusion head's own params / FLOPs / MAC / ops in separate columns, and write "
+        "architecture.md + architecture.csv (the page records the machine load while measuring). "
+        "Time: the static counts take seconds; latency dominates, about (warmup + repeats) x "
+        "the sum of one batch of every model, torch and onnxruntime: ~10 s per round at batch 32, "
+        "300 px on 2 loaded cores, so a few minutes at --repeats 5. Under other load run it with "
+        "`nice -n 10` (docs/results/architecture.md).",
     )
     p.add_argument("--batch", type=int, default=32, help="latency batch size (default 32)")
     p.add_argument("--repeats", type=int, default=10, help="timed rounds per device (default 10)")
@@ -539,11 +562,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OutputError) as e:
         print(f"metrics.architecture: {e}", file=sys.stderr)
         return 2
+    load_start, t0 = os.getloadavg()[0], time.perf_counter()
     rows = measure(cfg)
     forms = head_form_rows(cfg)
+    load = RunLoad(load_start, os.getloadavg()[0], os.nice(0), time.perf_counter() - t0)
     command = "python -m metrics.architecture " + " ".join(argv)
     try:
-        md, csv_path = write_results(rows, cfg, args.out, command.strip(), forms)
+        md, csv_path = write_results(rows, cfg, args.out, command.strip(), forms, load)
     except OSError as e:
         print(f"metrics.architecture: --out {args.out}: cannot write ({e.strerror or e})",
               file=sys.stderr)

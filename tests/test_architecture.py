@@ -180,6 +180,7 @@ def test_cli_head_columns_and_head_forms(tmp_path, head_form):
     md = (tmp_path / "architecture.md").read_text()
     assert "| head form | arch |" in md and "| legacy | fmnet_spatial |" in md
     assert f"{head_form} heads, fmnet_spatial vs fmnet_concat" in md
+    assert "Machine load while measuring: 1-min load average" in md and "process niceness" in md
     with pytest.raises(SystemExit) as bad:
         main(["--head-form", "wide", "--out", str(tmp_path)])
     assert bad.value.code == 2
