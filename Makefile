@@ -39,9 +39,9 @@ models: $(STAMP)
 	$(PY) -m sim.generate --scenario urban_grid --seeds 0 1 2 3 --duration 300 --out $(SHIP_DATA) --workers 2
 	rm -rf $(SHIP_RUNS)/fmnet_pedestrian $(SHIP_RUNS)/social_lstm
 	OMP_NUM_THREADS=2 $(PY) -m predictor.train --data $(SHIP_DATA) --actor-type pedestrian --arch fmnet \
-	    --fusion spatial --raster paper --raster-size 64 --iterations 800 --batch 32 --lr 1e-3 \
-	    --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 --seed 0 \
-	    --out $(SHIP_RUNS)/fmnet_pedestrian
+	    --fusion spatial --head-form legacy --raster paper --raster-size 64 --iterations 800 --batch 32 \
+	    --lr 1e-3 --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 \
+	    --seed 0 --out $(SHIP_RUNS)/fmnet_pedestrian
 	OMP_NUM_THREADS=1 $(PY) -m predictor.baselines.social_lstm --data $(SHIP_DATA) --train-seeds 0 1 \
 	    --val-seeds 2 --epochs 3 --max-windows 10000 --seed 0 --out $(SHIP_RUNS)/social_lstm
 	mkdir -p models/fmnet_pedestrian models/social_lstm

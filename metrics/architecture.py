@@ -24,8 +24,9 @@ Definitions (per sample, 300 x 300 x 3 raster unless --input-size says otherwise
   onnxruntime's CPU provider with --threads intra-op threads, timed round-robin the same way (its
   column is "onnx"; skipped with --no-onnx or when onnxruntime is not installed).
 
-Length: over 400 lines because the counters, the round-robin timing, the table rendering and the
-CLI of one results page stay together; each part is a few small functions.
+Length: over 400 lines because the counters (whole model and fusion head), the round-robin timing,
+the table rendering and the CLI of one results page stay together; each part is a few small
+functions.
 """
 
 from __future__ import annotations
