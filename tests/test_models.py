@@ -183,7 +183,11 @@ def one_thread():
 @pytest.mark.parametrize("arch,fusion", CASES)
 def test_each_model_overfits_a_tiny_batch(arch, fusion, one_thread):
     torch.manual_seed(0)
-    model = build_model(arch, fusion=fusion, state_dim=STATE_DIM, horizon=10, input_size=64)
+    # AlexNet's paper-form head is a 9225 x 4096 layer (38M parameters): 150 Adam steps on it take
+    # over a minute on one core, so its backbone is checked with the small legacy head
+    form = "legacy" if arch == "alexnet" else "paper"
+    model = build_model(arch, fusion=fusion, state_dim=STATE_DIM, horizon=10, input_size=64,
+                        head_form=form)
     raster, state = _inputs(4, 64, seed=1)
     target = torch.cumsum(torch.randn(4, 10, 2, generator=torch.Generator().manual_seed(2)), dim=1)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3, fused=True)

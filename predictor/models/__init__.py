@@ -5,6 +5,7 @@ fusion (concat / spatial), the ADE loss and checkpoints.
     model(raster, state) -> (B, 60, 2) actor-frame metres (x forward, y left)
 
     mtp = build_model("fmnet", ..., modes=3, spread="laplace")   # MTP + spread heads (heads.py)
+    old = build_model("fmnet", ..., head_form="legacy")          # the shipped models' 512-wide head
     mtp.forward_modes(raster, state) -> ModalOutput(xy (B, 3, 60, 2), logits (B, 3), spread (B, 3, 60))
 """
 
@@ -16,7 +17,7 @@ from predictor.models.checkpoint import (
 )
 from predictor.models.fmnet import FMNET_SETTING, FMNet, FMNetBlock
 from predictor.models.fusion import FUSIONS, MotionModel
-from predictor.models.heads import SPREADS, ModalOutput, MultiModalHead
+from predictor.models.heads import HEAD_FORMS, SPREADS, ModalOutput, MultiModalHead
 from predictor.models.losses import ade_loss, mtp_loss, point_nll
 from predictor.models.registry import build_model, get_spec, list_models, register_model
 
@@ -37,6 +38,7 @@ __all__ = [
     "mtp_loss",
     "point_nll",
     "SPREADS",
+    "HEAD_FORMS",
     "ModalOutput",
     "MultiModalHead",
     "CheckpointError",
