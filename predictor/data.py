@@ -4,7 +4,8 @@ splits of shards: sim.dataset.split_shards).
 Actor frame (docs/architecture.md; transforms in sim.geometry): origin at the target's tracked
 centroid at the current tick, x forward along the tracked heading at that tick, y to the left;
 metres. Rasters are made on the fly per item
-by `predictor.raster.Rasterizer` (no raster cache on disk); shards are opened lazily once per
+by `predictor.raster.Rasterizer` (`predictor.raster_cache` serves the same samples from a raster
+cache on disk); shards are opened lazily once per
 process, so the dataset works with `DataLoader(num_workers > 0)`.
 """
 
@@ -28,6 +29,8 @@ __all__ = [
     "constant_velocity_actor",
     "Sample",
     "batch_to_device",
+    "index_samples",
+    "sample_subset",
     "RasterSampleDataset",
     "ResumableBatchSampler",
 ]
@@ -109,6 +112,28 @@ def batch_to_device(batch: Sample, device: torch.device | str) -> Sample:
     return Sample(raster, *(t.to(device, non_blocking=nb) for t in batch[1:]))
 
 
+def index_samples(shards: Sequence[Any], actor_type: ActorType, stride: int = 1):
+    """Every sample of `actor_type` in the open `shards`, in dataset order (shard, then frame,
+    then actor id): (shard_index (S,) int64, frame (S,) int64, actor_id (S,) object)."""
+    shard_idx, frames, ids = [], [], []
+    for i, shard in enumerate(shards):
+        s = shard.samples(actor_types=(ActorType(actor_type),), stride=stride)
+        shard_idx.append(np.full(len(s), i, np.int64))
+        frames.append(np.asarray(s["frame"], np.int64))
+        ids.append(np.asarray(s["actor_id"], dtype=object))
+    if not shard_idx:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, object)
+    return np.concatenate(shard_idx), np.concatenate(frames), np.concatenate(ids)
+
+
+def sample_subset(num: int, max_samples: int | None, *, seed: int) -> np.ndarray | None:
+    """Sorted indices of the seeded random subset of `max_samples` of `num` samples that
+    `RasterSampleDataset` keeps, or None when every sample is kept."""
+    if max_samples is None or max_samples >= num:
+        return None
+    return np.sort(np.random.default_rng(seed).choice(num, max_samples, replace=False))
+
+
 def _default_opener(path):
     from sim.dataset import Shard
 
@@ -132,17 +157,10 @@ class RasterSampleDataset(torch.utils.data.Dataset):
         self.actor_type = ActorType(actor_type)
         self.raster_config = raster_config
         self.context_cache = int(context_cache)
-        shard_idx, frames, ids = [], [], []
-        for i, src in enumerate(self.sources):
-            s = self._open_source(src).samples(actor_types=(self.actor_type,), stride=stride)
-            shard_idx.append(np.full(len(s), i, np.int64))
-            frames.append(np.asarray(s["frame"], np.int64))
-            ids.append(np.asarray(s["actor_id"], dtype=object))
-        self.shard_index = np.concatenate(shard_idx) if shard_idx else np.zeros(0, np.int64)
-        self.frame = np.concatenate(frames) if frames else np.zeros(0, np.int64)
-        self.actor_id = np.concatenate(ids) if ids else np.zeros(0, object)
-        if max_samples is not None and max_samples < len(self.frame):
-            keep = np.sort(np.random.default_rng(seed).choice(len(self.frame), max_samples, replace=False))
+        self.shard_index, self.frame, self.actor_id = index_samples(
+            (self._open_source(src) for src in self.sources), self.actor_type, stride)
+        keep = sample_subset(len(self.frame), max_samples, seed=seed)
+        if keep is not None:
             self.shard_index, self.frame, self.actor_id = (
                 self.shard_index[keep], self.frame[keep], self.actor_id[keep])
         if len(self.frame) == 0:
@@ -194,17 +212,22 @@ class RasterSampleDataset(torch.utils.data.Dataset):
             self._contexts.popitem(last=False)
         return ctx
 
-    def _frame_samples(self, i: int, frame: int, ids: list) -> list[Sample]:
-        """All requested actors of one frame: one context, one render call, one future lookup."""
+    def frame_arrays(self, i: int, frame: int, ids: list):
+        """All requested actors of one frame of shard i: one context, one render call, one
+        future lookup. Returns images (K, C, n, n) uint8, state (K, STATE_DIM) float32,
+        target_xy_m (K, HORIZON, 2) float32, target_valid (K, HORIZON) bool."""
         ctx = self._context(i, frame)
         cols = ctx.tracks.index_of(ids)
         images = self._rasterizer(i).render(ctx.tracks, ctx.signals, ids).images  # (K, C, n, n)
         state = state_features(ctx.tracks, cols)  # (K, D)
         fut_xy, fut_valid = self._shard(i).future(frame, ids)  # (K, 60, 2), (K, 60)
         target = to_actor_frame(fut_xy, ctx.tracks.xy_now_m[cols], ctx.tracks.heading_now_rad[cols])
+        return images, state, target.astype(np.float32), np.asarray(fut_valid, bool)
+
+    def _frame_samples(self, i: int, frame: int, ids: list) -> list[Sample]:
+        images, state, target, valid = self.frame_arrays(i, frame, ids)
         return [Sample(torch.from_numpy(np.ascontiguousarray(images[k])), torch.from_numpy(state[k]),
-                       torch.from_numpy(target[k].astype(np.float32)),
-                       torch.from_numpy(np.asarray(fut_valid[k], bool)))
+                       torch.from_numpy(target[k]), torch.from_numpy(valid[k]))
                 for k in range(len(ids))]
 
     def __getitem__(self, idx: int) -> Sample:

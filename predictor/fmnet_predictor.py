@@ -86,10 +86,11 @@ def find_runs(folder) -> dict[str, Path]:
 
 
 def _raster_config(cfg: dict):
-    from predictor.raster import get_preset, scaled
+    from predictor.raster import training_config
 
-    rc = get_preset(cfg["raster"])
-    return scaled(rc, int(cfg["raster_size"])) if cfg.get("raster_size") else rc
+    return training_config(cfg["raster"], cfg.get("raster_size"),
+                           min_box_px=cfg.get("raster_min_box_px", 0.0),
+                           min_tl_px=cfg.get("raster_min_tl_px", 0.0))
 
 
 class FMNetPredictor:

@@ -49,7 +49,8 @@ __all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_arg
 
 
 # Fields that must agree between a run and its --resume (iterations may grow, workers may change).
-_RESUME_KEYS = ("actor_type", "arch", "fusion", "raster", "raster_size", "batch", "lr", "lr_decay",
+_RESUME_KEYS = ("actor_type", "arch", "fusion", "raster", "raster_size", "raster_min_box_px",
+                "raster_min_tl_px", "batch", "lr", "lr_decay",
                 "lr_decay_every", "val_seeds", "test_seeds", "test_scenarios", "seed", "max_samples",
                 "val_max_samples", "val_every", "stride", "init", "modes", "spread",
                 "mode_loss_weight", "mode_relax")
@@ -57,13 +58,13 @@ _RESUME_KEYS = ("actor_type", "arch", "fusion", "raster", "raster_size", "batch"
 
 def raster_config_for(cfg: TrainConfig):
     """The run's predictor.raster config: the preset, rescaled to raster_size keeping 60 m of view."""
-    from predictor.raster import get_preset, scaled
+    from predictor.raster import training_config
 
     try:
-        rc = get_preset(cfg.raster)
+        return training_config(cfg.raster, cfg.raster_size, min_box_px=cfg.raster_min_box_px,
+                               min_tl_px=cfg.raster_min_tl_px)
     except (KeyError, ValueError) as e:
         raise TrainError(f"--raster: {e}") from None
-    return scaled(rc, cfg.raster_size) if cfg.raster_size else rc
 
 
 def make_splits(cfg: TrainConfig) -> Splits:
@@ -213,7 +214,8 @@ def _check_resume(run_json: Path, cfg: TrainConfig) -> None:
     new = cfg.as_json()
     # the head options are missing from a run.json written before them: they had the defaults
     head_defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)
-                     if f.name in ("modes", "spread", "mode_loss_weight", "mode_relax")}
+                     if f.name in ("modes", "spread", "mode_loss_weight", "mode_relax",
+                                   "raster_min_box_px", "raster_min_tl_px")}
     if isinstance(old, dict):
         old = head_defaults | old
     diff = [k for k in _RESUME_KEYS if old.get(k) != new.get(k)]
@@ -255,20 +257,29 @@ class _Run:
             torch.cuda.set_rng_state_all(st["rng"]["cuda"])
 
 
-def _datasets(cfg: TrainConfig, splits: Splits, raster_cfg):
+def _datasets(cfg: TrainConfig, splits: Splits, raster_cfg, progress: bool = True):
+    """Train / val datasets: rasterized on the fly, or read from --raster-cache (built first
+    where rows are missing; the same samples and bytes either way)."""
     atype = ActorType.from_label(cfg.actor_type)
-    try:
-        train_ds = RasterSampleDataset(splits.train, atype, raster_cfg, stride=cfg.stride,
-                                       max_samples=cfg.max_samples, seed=cfg.seed)
-    except ValueError as e:
-        raise TrainError(f"--data {cfg.data_dir} (train split): {e}") from None
-    val_ds = None
-    if splits.val:
+
+    def make(shards, max_samples, split):
         try:
-            val_ds = RasterSampleDataset(splits.val, atype, raster_cfg, stride=cfg.stride,
-                                         max_samples=cfg.val_max_samples, seed=cfg.seed)
+            if cfg.raster_cache:
+                from predictor.raster_cache import CacheError, cached_dataset
+
+                try:
+                    return cached_dataset(cfg.raster_cache, shards, atype, raster_cfg,
+                                          stride=cfg.stride, max_samples=max_samples,
+                                          seed=cfg.seed, progress=progress)
+                except (CacheError, OSError) as e:
+                    raise TrainError(f"--raster-cache {cfg.raster_cache}: {e}") from None
+            return RasterSampleDataset(shards, atype, raster_cfg, stride=cfg.stride,
+                                       max_samples=max_samples, seed=cfg.seed)
         except ValueError as e:
-            raise TrainError(f"--data {cfg.data_dir} (val split): {e}") from None
+            raise TrainError(f"--data {cfg.data_dir} ({split} split): {e}") from None
+
+    train_ds = make(splits.train, cfg.max_samples, "train")
+    val_ds = make(splits.val, cfg.val_max_samples, "val") if splits.val else None
     return train_ds, val_ds
 
 
@@ -306,7 +317,7 @@ def _json_row(line: str) -> dict | None:
     return row if isinstance(row, dict) else None
 
 
-def _setup(cfg: TrainConfig, dist: Dist, resume: bool):
+def _setup(cfg: TrainConfig, dist: Dist, resume: bool, progress: bool = True):
     out = Path(cfg.out_dir)
     if resume and not (out / "last.pt").is_file():
         raise TrainError(f"--resume: {out / 'last.pt'} not found")
@@ -316,7 +327,7 @@ def _setup(cfg: TrainConfig, dist: Dist, resume: bool):
         _check_resume(out / "run.json", cfg)
     splits = make_splits(cfg)
     raster_cfg = raster_config_for(cfg)
-    train_ds, val_ds = _datasets(cfg, splits, raster_cfg)
+    train_ds, val_ds = _datasets(cfg, splits, raster_cfg, progress and dist.is_main)
     size_px = int(raster_cfg.size_px)
     torch.manual_seed(cfg.seed)
     model = build_run_model(cfg, raster_cfg, size_px).to(dist.device)
@@ -400,7 +411,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str | None = None,
     from tqdm import tqdm
 
     dist = setup_distributed(device)
-    out, run, train_ds, val_ds, use_amp = _setup(cfg, dist, resume)
+    out, run, train_ds, val_ds, use_amp = _setup(cfg, dist, resume, progress)
     train_dl, val_dl = _loaders(cfg, dist, run, train_ds, val_ds)
     bar = tqdm(total=cfg.iterations, initial=run.iteration, disable=not (progress and dist.is_main),
                desc=f"train {cfg.arch}", dynamic_ncols=True)

@@ -48,6 +48,14 @@ class TrainConfig:
     raster: str = _field(default="paper", metadata=_cli("raster preset (predictor.raster)"))
     raster_size: int | None = _field(default=None, metadata=_cli(
         "raster side in px (60 m view kept); None: the preset's size (300 px)"))
+    raster_min_box_px: float = _field(default=0.0, metadata=_cli(
+        "actor boxes drawn at least this many px long and wide (0: true size)"))
+    raster_min_tl_px: float = _field(default=0.0, metadata=_cli(
+        "traffic-light markers drawn at least this many px across (0: true size)"))
+    raster_cache: str | None = _field(default=None, metadata=_cli(
+        "raster cache root (predictor.raster_cache): train and val samples are read from the "
+        "cache of this run's shards / actor type / raster config under it, built first where "
+        "missing; None: rasterize on the fly"))
     init: str | None = _field(default=None, metadata=_cli(
         "checkpoint to fine-tune from (same --arch)"))
     iterations: int = _field(default=100_000, metadata=_cli("training iterations (batches)"))
@@ -94,6 +102,8 @@ class TrainConfig:
             raise TrainError(f"lr {self.lr} must be > 0 and lr_decay {self.lr_decay} in (0, 1]")
         if self.workers < 0 or (self.max_samples is not None and self.max_samples < 1):
             raise TrainError("workers must be >= 0 and max_samples >= 1")
+        if self.raster_min_box_px < 0 or self.raster_min_tl_px < 0:
+            raise TrainError("raster_min_box_px and raster_min_tl_px must be >= 0")
         if self.modes < 1 or self.spread not in ("none", "laplace", "gaussian"):
             raise TrainError(f"modes {self.modes} must be >= 1 and spread {self.spread!r} one of "
                              f"none, laplace, gaussian")

@@ -52,6 +52,7 @@ from predictor.raster.config import (
     get_preset,
     num_channels,
     scaled,
+    training_config,
 )
 from predictor.raster.display import colorize
 from predictor.raster.palette import (
@@ -85,6 +86,7 @@ __all__ = [
     "RASTER_PRESETS",
     "get_preset",
     "scaled",
+    "training_config",
     "num_channels",
     "channel_names",
     "RasterBatch",

@@ -23,6 +23,7 @@ __all__ = [
     "RASTER_PRESETS",
     "get_preset",
     "scaled",
+    "training_config",
     "channel_names",
     "num_channels",
 ]
@@ -39,7 +40,11 @@ class RasterConfig:
     one binary channel per layer instead of RGB. history_s: seconds of past boxes drawn;
     history_min_brightness: brightness of the oldest past box (the current one is 1).
     lane_thickness_px: centreline width. lane_hue_bins: hue quantisation. tl_radius_m: marker
-    radius. Raises ValueError on inconsistent fields.
+    radius. min_box_px: every actor box is drawn at least this many pixels long and wide (its
+    metric size is enlarged to min_box_px * resolution_m; 0 = true size). min_tl_px: a
+    traffic-light marker is drawn at least this many pixels across (radius >= min_tl_px / 2;
+    0 = true size). Both exist for small CPU rasters (docs/raster.md, "Small rasters").
+    Raises ValueError on inconsistent fields.
     """
 
     size_px: int = 300
@@ -54,6 +59,8 @@ class RasterConfig:
     lane_thickness_px: int = 1
     lane_hue_bins: int = 60
     tl_radius_m: float = 1.0
+    min_box_px: float = 0.0
+    min_tl_px: float = 0.0
 
     def __post_init__(self):
         if self.size_px < 8:
@@ -72,6 +79,8 @@ class RasterConfig:
             raise ValueError("RasterConfig.lane_hue_bins: must lie in [1, 360]")
         if self.lane_thickness_px < 1 or self.tl_radius_m <= 0:
             raise ValueError("RasterConfig: lane_thickness_px >= 1 and tl_radius_m > 0 needed")
+        if not (self.min_box_px >= 0 and self.min_tl_px >= 0):
+            raise ValueError("RasterConfig: min_box_px and min_tl_px must be >= 0")
 
     @property
     def field_of_view_m(self) -> float:
@@ -121,6 +130,17 @@ def scaled(config: RasterConfig, size_px: int) -> RasterConfig:
     target = (min(int(round(w * f)), size_px - 1), min(int(round(h * f)), size_px - 1))
     return dataclasses.replace(config, size_px=size_px, resolution_m=config.resolution_m / f,
                                target_px=target)
+
+
+def training_config(preset: str, size_px: int | None = None, *, min_box_px: float = 0.0,
+                    min_tl_px: float = 0.0) -> RasterConfig:
+    """The raster config of a training run: preset `preset` (`get_preset`), `scaled` to `size_px`
+    (None: the preset's size) with the minimum drawn sizes. Raises KeyError / ValueError."""
+    rc = get_preset(preset)
+    rc = scaled(rc, int(size_px)) if size_px else rc
+    if min_box_px or min_tl_px:
+        rc = dataclasses.replace(rc, min_box_px=float(min_box_px), min_tl_px=float(min_tl_px))
+    return rc
 
 
 def channel_names(config: RasterConfig) -> tuple[str, ...]:

@@ -90,8 +90,8 @@ class Rasterizer:
                                  ("walk", ("walkingarea", "sidewalk"), WALK_RGB))
         groups = [(g, layers) for g, layers, _ in self._area_groups] + [("bike_lane",
                                                                          ("bike_lane",))]
-        self.static = StaticMap.build(hdmap, max(10.0, config.field_of_view_m / 4), groups,
-                                      config.tl_radius_m)
+        stop_r = max(config.tl_radius_m, config.min_tl_px / 2.0 * config.resolution_m)
+        self.static = StaticMap.build(hdmap, max(10.0, config.field_of_view_m / 4), groups, stop_r)
         self._channels = {name: i for i, name in enumerate(channel_names(config))}
         if not config.lane_heading:
             bins = 1
@@ -213,7 +213,9 @@ class Rasterizer:
         vis = np.flatnonzero(_overlaps(self.static.stop_box_m, aabb) & (scene.stop_class >= 0))
         if not len(vis):
             return
-        radius = int(round(self.config.tl_radius_m / self.config.resolution_m * FIXED_ONE))
+        cfg = self.config
+        radius_px = max(cfg.tl_radius_m / cfg.resolution_m, cfg.min_tl_px / 2.0)
+        radius = int(round(radius_px * FIXED_ONE))
         centres = apply_fixed(self.static.stop_center_m[vis], fixed).tolist()
         for cls, (cx, cy) in zip(scene.stop_class[vis].tolist(), centres):
             idx, colour = self._paints[f"tl_{TL_CLASSES[cls]}"]

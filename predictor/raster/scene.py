@@ -39,8 +39,12 @@ class TickScene:
         th = min(tracks.num_ticks, config.history_ticks + 1)
         xy, valid = tracks.xy_m[-th:], tracks.valid[-th:]
         head = tracks.heading_rad[-th:]
-        half = np.stack([tracks.length_m, tracks.width_m], axis=-1) / 2.0  # (N, 2)
-        corners = box_corners(xy, head, tracks.length_m, tracks.width_m)  # (Th, N, 4, 2)
+        length, width = tracks.length_m, tracks.width_m
+        if config.min_box_px > 0:  # drawn at least min_box_px x min_box_px
+            least = config.min_box_px * config.resolution_m
+            length, width = np.maximum(length, least), np.maximum(width, least)
+        half = np.stack([length, width], axis=-1) / 2.0  # (N, 2)
+        corners = box_corners(xy, head, length, width)  # (Th, N, 4, 2)
         radius = np.hypot(half[:, 0], half[:, 1])
         crowded = _crowded(xy, valid, radius)
         b = config.history_min_brightness
