@@ -15,10 +15,15 @@ gets its own section (`metrics.study_modal`): the multimodal table (minADE_M, mi
 at 2 m, most likely mode's ADE) beside the unimodal RasterNet, and MTP - RasterNet paired on the
 same samples with 95 % intervals.
 
-`--preset cpu` (default, about an hour per training seed on 2 cores): 64 px rasters (each
-preset's field of view kept: 0.1 / 0.2 / 0.3 m become 30 / 60 / 90 m views), 200 iterations
-(vehicles 250) of batch 32 at lr 1e-3 (ten times the paper's: the runs are ~400x shorter),
-strided samples, training seeds 0-2 for every VRU RasterNet row. `--preset paper` runs the
+`--preset cpu` (default; estimated ~2.6 h on 2 cores, docs/results/study.md "cpu preset
+budget"): 64 px rasters (each preset's field of view kept: 0.1 / 0.2 / 0.3 m become 30 / 60 /
+90 m views at 0.47 / 0.94 / 1.41 m/px) with actor boxes drawn >= 2 px and traffic-light
+markers >= 4 px across (`RasterConfig.min_box_px` / `min_tl_px`), 1000 iterations (vehicles 250)
+of batch 32 at lr 1e-3, strided samples, training seeds 0-2 for every VRU RasterNet row, every
+run reading its rasters from one shared raster cache (OUT/raster_cache, `predictor.raster_cache`;
+each row's preset and the train / val split has its own cache folder inside, shared by its
+seeds). The work folder defaults to ~/.cache/vru-harness/study-PRESET (outside the checkout), so
+a later run on the same machine resumes it. `--preset paper` runs the
 paper's settings (300 px, 0.2 m, batch 64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
 
 Length: a little over 400 lines, because the run plan, the training driver and `run_study`'s one
@@ -56,6 +61,8 @@ class StudyConfig:
     test_seeds: tuple[int, ...] = (3,)
     duration_s: float = 300.0
     raster_size: int | None = 64
+    raster_min_box_px: float = 0.0  # actor boxes drawn at least this many px (RasterConfig)
+    raster_min_tl_px: float = 0.0  # traffic-light markers drawn at least this many px across
     iterations: int = 200
     vehicle_iterations: int = 250
     batch: int = 32
@@ -86,7 +93,8 @@ class StudyConfig:
 
 
 PRESETS = {
-    "cpu": StudyConfig(model_seeds=(0, 1, 2)),
+    "cpu": StudyConfig(model_seeds=(0, 1, 2), iterations=1000, raster_min_box_px=2.0,
+                       raster_min_tl_px=4.0),
     "tiny": StudyConfig(scenarios=("urban_grid",), heldout_scenarios=("midblock",), duration_s=60,
                         highway_env=None,
                         raster_size=64, iterations=20, vehicle_iterations=20, batch=8,
@@ -184,8 +192,10 @@ def ensure_data(cfg: StudyConfig, data: Path, log: Path) -> None:
               "--no-progress"], log)
 
 
-def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path):
-    """The `predictor.train.TrainConfig` of one study run (the study's scale, the run's model)."""
+def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path,
+                 raster_cache: Path | None = None):
+    """The `predictor.train.TrainConfig` of one study run (the study's scale, the run's model);
+    `raster_cache`: the raster cache root every run shares (None: rasterize on the fly)."""
     from predictor.train import TrainConfig
 
     return TrainConfig(
@@ -197,7 +207,9 @@ def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path):
         batch=cfg.batch, lr=cfg.lr, lr_decay_every=cfg.lr_decay_every, val_seeds=cfg.val_seeds,
         test_seeds=cfg.test_seeds, test_scenarios=cfg.heldout_scenarios, stride=cfg.stride,
         val_every=cfg.val_every, val_max_samples=cfg.val_max_samples, workers=cfg.workers,
-        seed=spec.seed, max_samples=cfg.max_samples or None, modes=spec.modes)
+        seed=spec.seed, max_samples=cfg.max_samples or None, modes=spec.modes,
+        raster_min_box_px=cfg.raster_min_box_px, raster_min_tl_px=cfg.raster_min_tl_px,
+        raster_cache=str(raster_cache) if raster_cache else None)
 
 
 def _started(run: Path) -> bool:
@@ -205,13 +217,14 @@ def _started(run: Path) -> bool:
     return any((run / f).exists() for f in ("metrics.jsonl", "run.json", "config.json"))
 
 
-def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path) -> Path:
+def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path,
+              raster_cache: Path | None = None) -> Path:
     """Train one run unless done; resume an interrupted one. Returns the run folder.
 
     The run's TrainConfig goes whole to a `predictor.train --config` child process (its JSON
     beside the run, train_config.json): a fresh process per run, one OpenMP thread (`_run`), its
     output in the study log."""
-    tcfg = train_config(cfg, spec, data, runs)
+    tcfg = train_config(cfg, spec, data, runs, raster_cache)
     out = Path(tcfg.out_dir)
     if (out / "done.json").is_file():
         return out
@@ -270,7 +283,7 @@ def _table(rows: list[dict], order: list[str], types: list[str], group: str | No
 
 
 def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], preset: str,
-              prefix: str = "study") -> str:
+              prefix: str = "study", raster_cache: Path | None = None) -> str:
     """Train what is missing, evaluate everything, write PREFIX.md / .json / _table*.png and
     PREFIX_verdicts.md into `results`; returns the markdown."""
     from predictor.registry import make_predictor
@@ -288,7 +301,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     from tqdm import tqdm
 
     for spec in tqdm(specs, desc="study runs", unit="run"):
-        train_run(cfg, spec, data, runs, log)
+        train_run(cfg, spec, data, runs, log, raster_cache)
     slstm = train_social_lstm(cfg, data, runs, log)
     import torch
 
@@ -380,8 +393,14 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m metrics.study", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
-    p.add_argument("--out", type=Path, default=Path("out/study"),
-                   help="work folder: data/, runs/, study.log")
+    p.add_argument("--out", type=Path, default=None,
+                   help="work folder: data/, runs/, raster_cache/, study.log; default "
+                        "$XDG_CACHE_HOME (or ~/.cache)/vru-harness/study-PRESET, outside the "
+                        "checkout, so a later run on the same machine resumes it")
+    p.add_argument("--raster-cache", type=Path, default=None,
+                   help="raster cache root shared by every run (default OUT/raster_cache)")
+    p.add_argument("--no-raster-cache", action="store_true",
+                   help="rasterize on the fly in every run (slower; same results)")
     p.add_argument("--results", type=Path, default=Path("docs/results"),
                    help="where the tables and plots go")
     p.add_argument("--iterations", type=int, default=None, help="override the preset's")
@@ -391,6 +410,12 @@ def main(argv=None) -> int:
                    help="output file names in --results: PREFIX.md, PREFIX_verdicts.md, ...")
     args = p.parse_args(argv)
     cfg = PRESETS[args.preset]
+    if args.out is None:
+        import os
+
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        args.out = base / "vru-harness" / f"study-{args.preset}"
+    cache = None if args.no_raster_cache else (args.raster_cache or args.out / "raster_cache")
     from sim.outputs import OutputError, check_out_dir
 
     try:
@@ -407,7 +432,7 @@ def main(argv=None) -> int:
             cfg = dataclasses.replace(cfg, model_seeds=tuple(args.model_seeds))
         if not args.prefix or not args.prefix.replace("_", "").replace("-", "").isalnum():
             raise ValueError(f"--prefix {args.prefix!r}: letters, digits, _ and - only")
-        text = run_study(cfg, args.out, args.results, argv, args.preset, args.prefix)
+        text = run_study(cfg, args.out, args.results, argv, args.preset, args.prefix, cache)
     except (RuntimeError, ValueError, OSError) as e:
         print(f"metrics.study: {e}", file=sys.stderr)
         return 1

@@ -55,7 +55,10 @@ def test_train_config_is_the_run_and_goes_whole_to_the_child(tmp_path, monkeypat
     by = {r.name: study.train_config(cfg, r, data, runs) for r in study_runs(cfg)}
     ft = by["pedestrian_finetuned"]
     assert ft.init == str(runs / "vehicle_fmnet_spatial" / "best.pt") and ft.raster_size == 64
-    assert (ft.iterations, by["vehicle_alexnet_concat"].iterations) == (200, 250)
+    assert (ft.iterations, by["vehicle_alexnet_concat"].iterations) == (1000, 250)
+    assert (ft.raster_min_box_px, ft.raster_min_tl_px, ft.raster_cache) == (2.0, 4.0, None)
+    cached = study.train_config(cfg, study_runs(cfg)[0], data, runs, tmp_path / "rc")
+    assert cached.raster_cache == str(tmp_path / "rc")
     assert by["vehicle_highway_fmnet_spatial"].data_dir == str(tmp_path / "data_highway")
     assert ft.test_scenarios == cfg.heldout_scenarios and ft.val_seeds == cfg.val_seeds
     paper = study.train_config(PRESETS["paper"], study_runs(PRESETS["paper"])[0], data, runs)
@@ -323,10 +326,10 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
     real_train, real_make = study.train_run, registry.make_predictor
     trained = []
 
-    def train_run(cfg_, spec, data, runs, log):
+    def train_run(cfg_, spec, data, runs, log, raster_cache=None):
         if spec.name in ("pedestrian_paper", "pedestrian_mtp3"):
             trained.append(spec.name)
-            return real_train(cfg_, spec, data, runs, log)
+            return real_train(cfg_, spec, data, runs, log, raster_cache)
         return runs / spec.name
 
     def make_predictor(spec):
