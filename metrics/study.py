@@ -15,8 +15,8 @@ gets its own section (`metrics.study_modal`): the multimodal table (minADE_M, mi
 at 2 m, most likely mode's ADE) beside the unimodal RasterNet, and MTP - RasterNet paired on the
 same samples with 95 % intervals.
 
-`--preset cpu` (default; estimated ~2.6 h on 2 cores, docs/results/study.md "cpu preset
-budget"): 64 px rasters (each preset's field of view kept: 0.1 / 0.2 / 0.3 m become 30 / 60 /
+`--preset cpu` (default; estimated 2-3 h on 2 cores, docs/results/benchmarks.md "The cpu
+study's budget"): 64 px rasters (each preset's field of view kept: 0.1 / 0.2 / 0.3 m become 30 / 60 /
 90 m views at 0.47 / 0.94 / 1.41 m/px) with actor boxes drawn >= 2 px and traffic-light
 markers >= 4 px across (`RasterConfig.min_box_px` / `min_tl_px`), 1000 iterations (vehicles 250)
 of batch 32 at lr 1e-3, strided samples, training seeds 0-2 for every VRU RasterNet row, every
