@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test test-fast bench clean models
+.PHONY: venv demo test test-fast bench clean models figure6
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -37,7 +37,8 @@ SHIP_DATA := out/ship_data
 SHIP_RUNS := out/ship_runs
 models: $(STAMP)
 	$(PY) -m sim.generate --scenario urban_grid --seeds 0 1 2 3 --duration 300 --out $(SHIP_DATA) --workers 2
-	rm -rf $(SHIP_RUNS)/fmnet_pedestrian $(SHIP_RUNS)/fmnet_bicycle $(SHIP_RUNS)/social_lstm
+	rm -rf $(SHIP_RUNS)/fmnet_pedestrian $(SHIP_RUNS)/fmnet_bicycle $(SHIP_RUNS)/social_lstm \
+	    $(SHIP_RUNS)/fmnet_bicycle_no_tl
 	OMP_NUM_THREADS=2 $(PY) -m predictor.train --data $(SHIP_DATA) --actor-type pedestrian --arch fmnet \
 	    --fusion spatial --raster paper --raster-size 64 --iterations 800 --batch 32 --lr 1e-3 \
 	    --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 --seed 0 \
@@ -46,6 +47,10 @@ models: $(STAMP)
 	    --fusion spatial --raster paper --raster-size 64 --iterations 800 --batch 32 --lr 1e-3 \
 	    --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 --seed 0 \
 	    --out $(SHIP_RUNS)/fmnet_bicycle
+	OMP_NUM_THREADS=1 $(PY) -m predictor.train --data $(SHIP_DATA) --actor-type bicycle --arch fmnet \
+	    --fusion spatial --raster no_traffic_lights --raster-size 64 --iterations 800 --batch 32 \
+	    --lr 1e-3 --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 \
+	    --seed 0 --out $(SHIP_RUNS)/fmnet_bicycle_no_tl
 	OMP_NUM_THREADS=1 $(PY) -m predictor.baselines.social_lstm --data $(SHIP_DATA) --train-seeds 0 1 \
 	    --val-seeds 2 --epochs 3 --max-windows 10000 --seed 0 --out $(SHIP_RUNS)/social_lstm
 	for t in pedestrian bicycle; do \
@@ -55,6 +60,20 @@ models: $(STAMP)
 	    cp $(SHIP_RUNS)/fmnet_$$t/run.json $(SHIP_RUNS)/fmnet_$$t/metrics.jsonl \
 	        $(SHIP_RUNS)/fmnet_$$t/loss_curve.png models/fmnet_$$t/ || exit 1; \
 	done
+	mkdir -p models/ablations/fmnet_bicycle_no_tl
+	$(PY) -c "from predictor.models.checkpoint import export_checkpoint as e; \
+	    e('$(SHIP_RUNS)/fmnet_bicycle_no_tl/best.pt', 'models/ablations/fmnet_bicycle_no_tl/best.pt')"
+	cp $(SHIP_RUNS)/fmnet_bicycle_no_tl/run.json $(SHIP_RUNS)/fmnet_bicycle_no_tl/metrics.jsonl \
+	    $(SHIP_RUNS)/fmnet_bicycle_no_tl/loss_curve.png models/ablations/fmnet_bicycle_no_tl/
 	mkdir -p models/social_lstm
 	cp $(SHIP_RUNS)/social_lstm/model.pt $(SHIP_RUNS)/social_lstm/config.json \
 	    $(SHIP_RUNS)/social_lstm/metrics.jsonl models/social_lstm/
+
+# The paper's Figure 6 (docs/results/figure6.md): full vs no-traffic-light bicycle model at red
+# onsets on eight held-out 300 s urban_grid shards. ~5 min on 2 cores.
+FIG6_DATA := out/fig6_data
+figure6: $(STAMP)
+	$(PY) -m sim.generate --scenario urban_grid --seeds 50 51 52 53 54 55 56 57 --duration 300 \
+	    --out $(FIG6_DATA) --workers 2
+	OMP_NUM_THREADS=1 $(PY) -m metrics.figure6 --data $(FIG6_DATA) --png docs/figures/figure6.png \
+	    --rrd docs/figures/figure6.rrd --md docs/results/figure6.md

@@ -12,7 +12,7 @@ before and after the change.
 3. Over ALL cases: mean displacements (with n), and the paired difference full - no-TL of ADE
    and FDE with a 95 % interval bootstrapped over actors (`metrics.displacement.
    cluster_bootstrap_ci`); the sentence about it is computed from the interval. Also split by
-   whether the true bicyclist stops within the 6 s (its speed drops below STOP_SPEED_MPS).
+   whether the true bicyclist stops within the 6 s (its speed drops below 0.5 m/s).
 4. One case is drawn (`metrics.figure6_draw`): by default the one where the two models'
    predictions at the red onset differ most (mean distance between the two 6-s trajectories),
    among the cases tracked `--before-s` earlier too; `--pick random` draws one with `--seed`.
@@ -85,6 +85,8 @@ class CaseScores:
     str (object); link_index: (C,) int32 the case's signal; frame: (C,) int64; distance_m: (C,) true distance to the stop line (m); now_xy_m: (C, 2)
     tracked position at the frame; gt_now_xy_m: (C, 2) true position; gt_xy_m, full_xy_m,
     no_tl_xy_m: (C, 60, 2) world metres (truth complete: every case is a full sample);
+    full_green_xy_m: (C, 60, 2) the full model on the same input with the links of the case's
+    traffic light that turned red shown green ('G'): does the model read the light at all;
     travel_*_m: (C,) 6-s displacement (m) of the truth / each prediction; ade_*_m, fde_*_m: (C,)
     per-case errors (m); gap_m: (C,) mean distance between the two predictions (m)."""
 
@@ -100,6 +102,7 @@ class CaseScores:
     gt_xy_m: np.ndarray
     full_xy_m: np.ndarray
     no_tl_xy_m: np.ndarray
+    full_green_xy_m: np.ndarray
 
     @property
     def num(self) -> int:
@@ -112,6 +115,10 @@ class CaseScores:
     @property
     def travel_full_m(self) -> np.ndarray:
         return np.linalg.norm(self.full_xy_m[:, -1] - self.now_xy_m, axis=1)
+
+    @property
+    def travel_full_green_m(self) -> np.ndarray:
+        return np.linalg.norm(self.full_green_xy_m[:, -1] - self.now_xy_m, axis=1)
 
     @property
     def travel_no_tl_m(self) -> np.ndarray:
@@ -190,6 +197,21 @@ def _open_shards(cfg: Figure6Config) -> list:
         raise Figure6Error(f"--data: {e}") from None
 
 
+def _shown_green(ctx, prev, tls_id: str):
+    """`ctx` with every link of signal `tls_id` that turned red at this tick (red now, not red
+    in `prev`, the SignalStates of the tick before) set to 'G': the counterfactual input in
+    which the light stayed green."""
+    from predictor.raster.palette import signal_class
+
+    sig = ctx.signals
+    was = prev.as_dict()
+    before = signal_class(np.array([was.get((t, int(i)), "") for t, i in
+                                    zip(sig.tls_id, sig.link_index)], dtype="<U1"))
+    turned = (sig.tls_id == tls_id) & (signal_class(sig.state) == 0) & (before != 0) & (before >= 0)
+    state = np.where(turned, "G", sig.state).astype("<U1")
+    return dataclasses.replace(ctx, signals=dataclasses.replace(sig, state=state))
+
+
 def score_cases(shard, cases, full, no_tl) -> CaseScores:
     """Both predictors on every case (at least one) of one shard (`RedOnsetCases`) at its
     frame; raises ValueError for a case without its full future (cases are samples: never)."""
@@ -203,11 +225,14 @@ def score_cases(shard, cases, full, no_tl) -> CaseScores:
             raise ValueError(f"{shard.name} frame {frame}: a case without a full 6 s future")
         truth = shard.ground_truth(int(frame))
         pos = {a: k for k, a in enumerate(truth.actor_ids)}
+        prev = shard.signals_at(int(frame) - 1)
+        green = np.concatenate([full.predict(_shown_green(ctx, prev, cases.tls_id[k]), [a])
+                                for k, a in zip(sel, ids)])
         parts.append((sel, ctx.tracks.xy_m[-1, ctx.tracks.index_of(ids)],
                       truth.xy_m[[pos[a] for a in ids]], gt, full.predict(ctx, ids),
-                      no_tl.predict(ctx, ids)))
+                      no_tl.predict(ctx, ids), green))
     order = np.concatenate([p[0] for p in parts])
-    cat = [np.concatenate([p[i] for p in parts]) for i in range(1, 6)]
+    cat = [np.concatenate([p[i] for p in parts]) for i in range(1, 7)]
     inv = np.argsort(order, kind="stable")
     return CaseScores(np.full(cases.num, shard.name, dtype=object), cases.actor_id,
                       cases.tls_id, cases.link_index, cases.lane_id, cases.frame, cases.distance_m, *(c[inv] for c in cat))
@@ -218,16 +243,18 @@ def _concat(scores: list[CaseScores]) -> CaseScores:
                         for f in dataclasses.fields(CaseScores)))
 
 
-def interval_sentence(what: str, mean: float, lo: float, hi: float) -> str:
-    """A sentence about a paired difference full - no-TL from its 95 % interval [lo, hi]."""
+def interval_sentence(what: str, mean: float, lo: float, hi: float, *, a: str = "the full model",
+                      b: str = "the no-traffic-light model") -> str:
+    """A sentence about the paired difference `what`(a) - `what`(b) (m) from its 95 % interval
+    [lo, hi]: lower / higher when the interval lies below / above 0, else unresolved."""
     if hi < 0:
-        return (f"The full model's {what} is lower than the no-traffic-light model's by "
-                f"{-mean:.2f} m: the 95 % interval [{lo:+.2f}, {hi:+.2f}] m lies below 0.")
+        return (f"{what} is lower for {a} than for {b} by {-mean:.2f} m: the 95 % interval "
+                f"[{lo:+.2f}, {hi:+.2f}] m lies below 0.")
     if lo > 0:
-        return (f"The full model's {what} is higher than the no-traffic-light model's by "
-                f"{mean:.2f} m: the 95 % interval [{lo:+.2f}, {hi:+.2f}] m lies above 0.")
-    return (f"No difference in {what} is resolved at this n: the 95 % interval "
-            f"[{lo:+.2f}, {hi:+.2f}] m contains 0 (mean {mean:+.2f} m).")
+        return (f"{what} is higher for {a} than for {b} by {mean:.2f} m: the 95 % interval "
+                f"[{lo:+.2f}, {hi:+.2f}] m lies above 0.")
+    return (f"No difference in {what} between {a} and {b} is resolved at this n: the 95 % "
+            f"interval [{lo:+.2f}, {hi:+.2f}] m contains 0 (mean {mean:+.2f} m).")
 
 
 def summarize(s: CaseScores, *, seed: int) -> dict:
@@ -239,13 +266,17 @@ def summarize(s: CaseScores, *, seed: int) -> dict:
     for name, m in (("all", np.ones(s.num, bool)), ("truth stops within 6 s", stopped),
                     ("truth keeps moving", ~stopped)):
         row = {"n": int(m.sum()), "actors": int(len(set(s.cluster[m])))}
-        for key in ("travel_gt_m", "travel_full_m", "travel_no_tl_m", "ade_full_m",
+        for key in ("travel_gt_m", "travel_full_m", "travel_no_tl_m", "travel_full_green_m",
+                    "ade_full_m",
                     "ade_no_tl_m", "fde_full_m", "fde_no_tl_m", "distance_m"):
             row[key] = float(getattr(s, key)[m].mean()) if m.any() else float("nan")
         for metric in ("ade", "fde"):
             d = getattr(s, f"{metric}_full_m")[m] - getattr(s, f"{metric}_no_tl_m")[m]
             lo, hi = cluster_bootstrap_ci(d, s.cluster[m], seed=seed)
             row[f"d_{metric}_m"] = (float(d.mean()) if m.any() else float("nan"), lo, hi)
+        d = s.travel_full_m[m] - s.travel_full_green_m[m]
+        lo, hi = cluster_bootstrap_ci(d, s.cluster[m], seed=seed)
+        row["d_red_green_m"] = (float(d.mean()) if m.any() else float("nan"), lo, hi)
         out[name] = row
     return out
 
@@ -316,21 +347,28 @@ def run(cfg: Figure6Config, *, command: str = "", progress: bool = True) -> dict
     if cfg.md is not None:
         allr = summary["all"]
         sentences = {m.upper(): interval_sentence(m.upper(), *allr[f"d_{m}_m"]) for m in ("ade", "fde")}
+        sentences["the light"] = interval_sentence(
+            "The full model's predicted 6-s displacement", *allr["d_red_green_m"],
+            a="the true input (light red)",
+            b="the same input with the light shown green")
         write_markdown(cfg.md, cfg, summary, s, k, shards, full, no_tl, command=command,
                        sentences=sentences, stop_speed_mps=STOP_SPEED_MPS)
     return {"summary": summary, "scores": s, "drawn": k, "before_frames": before}
 
 
 def build_parser() -> argparse.ArgumentParser:
+    class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+        pass
+
     p = argparse.ArgumentParser(
-        prog="python -m metrics.figure6", description=__doc__.split("\n\n")[0].split(": ", 1)[1],
+        prog="python -m metrics.figure6", description="T" + __doc__.split(": t", 1)[1],
         epilog="Example (docs/results/figure6.md): python -m metrics.figure6 --data "
                "out/fig6_data --png docs/figures/figure6.png --rrd docs/figures/figure6.rrd "
                "--md docs/results/figure6.md",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_Formatter)
     p.add_argument("--data", type=Path, required=True, help="dataset folder (sim.generate --out) "
                    "of shards never used in training")
-    p.add_argument("--shards", nargs="*", default=[], help="shard names (default: all)")
+    p.add_argument("--shards", nargs="*", default=[], help="shard names (none given: every shard of --data)")
     p.add_argument("--full", type=Path, default=Figure6Config.full,
                    help="bicycle FMNet run trained with traffic lights (raster paper)")
     p.add_argument("--no-tl", type=Path, default=Figure6Config.no_tl,
@@ -357,7 +395,8 @@ def _print_summary(summary: dict) -> None:
         d = r["d_ade_m"]
         print(f"{name}: n={r['n']} cases of {r['actors']} bicyclists; 6-s displacement truth "
               f"{r['travel_gt_m']:.2f} m, full {r['travel_full_m']:.2f} m, no-TL "
-              f"{r['travel_no_tl_m']:.2f} m; ADE full - no-TL {d[0]:+.2f} m "
+              f"{r['travel_no_tl_m']:.2f} m (full, light shown green "
+              f"{r['travel_full_green_m']:.2f} m); ADE full - no-TL {d[0]:+.2f} m "
               f"[{d[1]:+.2f}, {d[2]:+.2f}]")
 
 

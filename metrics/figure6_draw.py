@@ -230,13 +230,13 @@ def _run_line(model) -> str:
             f"(git {str(run.get('git_revision', '?'))[:7]})")
 
 
-def _generate_line(shards) -> str:
+def _generate_line(shards, data_dir) -> str:
     by_scen: dict = {}
     for sh in shards:
         by_scen.setdefault((sh.meta.get("scenario"), sh.meta.get("duration_s")), []).append(
             str(sh.meta.get("seed")))
     return "\n".join(f"python -m sim.generate --scenario {scen} --seeds {' '.join(seeds)} "
-                     f"--duration {dur:g} --out DATA" for (scen, dur), seeds in by_scen.items())
+                     f"--duration {dur:g} --out {data_dir}" for (scen, dur), seeds in by_scen.items())
 
 
 def write_markdown(path: Path, cfg, summary: dict, s, k: int, shards, full, no_tl, *,
@@ -247,12 +247,14 @@ def write_markdown(path: Path, cfg, summary: dict, s, k: int, shards, full, no_t
 
     allr = summary["all"]
     rows = ["| cases | n (bicyclists) | distance to the line (m) | truth 6-s displacement (m) | "
-            "full model (m) | no-TL model (m) | ADE full / no-TL (m) | ADE full - no-TL (m) "
-            "[95 %] | FDE full - no-TL (m) [95 %] |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "full model (m) | no-TL model (m) | full model, light shown green (m) | "
+            "full: red - green (m) [95 %] | ADE full / no-TL (m) | ADE full - no-TL (m) [95 %] | "
+            "FDE full - no-TL (m) [95 %] |", "|" + " --- |" * 11]
     for name, r in summary.items():
         rows.append(f"| {name} | {r['n']} ({r['actors']}) | {_fmt(r['distance_m'])} | "
                     f"{_fmt(r['travel_gt_m'])} | {_fmt(r['travel_full_m'])} | "
-                    f"{_fmt(r['travel_no_tl_m'])} | {_fmt(r['ade_full_m'])} / "
+                    f"{_fmt(r['travel_no_tl_m'])} | {_fmt(r['travel_full_green_m'])} | "
+                    f"{_ci(r['d_red_green_m'])} | {_fmt(r['ade_full_m'])} / "
                     f"{_fmt(r['ade_no_tl_m'])} | {_ci(r['d_ade_m'])} | {_ci(r['d_fde_m'])} |")
     crit = ("the largest mean distance between the two models' 6-s predictions at the red onset "
             f"({s.gap_m[k]:.2f} m)" if cfg.pick == "largest-difference"
@@ -261,10 +263,11 @@ def write_markdown(path: Path, cfg, summary: dict, s, k: int, shards, full, no_t
     text = f"""# Figure 6: a bicyclist approaching a signal that turns red
 
 Written by `metrics.figure6` (the paper's Figure 6: the full model against the model trained
-without traffic lights). Regenerate with:
+without traffic lights). Regenerate with (`make figure6` runs the same for the committed files;
+the models are re-made by `make models`, models/README.md):
 
 ```bash
-{_generate_line(shards)}
+{_generate_line(shards, cfg.data_dir)}
 {command}
 ```
 
@@ -273,21 +276,23 @@ without traffic lights). Regenerate with:
 Recording: [`{Path(cfg.rrd).name}`](../figures/{Path(cfg.rrd).name}) (`rerun {Path(cfg.rrd).name}`):
 the frames from {cfg.before_s + 1:g} s before to 3 s after the red onset.
 
-**Scale**: {len(shards)} held-out shard(s) ({', '.join(sh.name for sh in shards)}; {', '.join(f'{d:g}' for d in durations)} s each,
-never used in training), {allr['n']} cases of {allr['actors']} bicyclists. A case is a bicyclist
+**Scale**: {len(shards)} held-out shard(s) of {', '.join(f'{d:g}' for d in durations)} s each, never used in
+training ({', '.join(sh.name for sh in shards)}); {allr['n']} cases of {allr['actors']} bicyclists. A case is a bicyclist
 (true position within 2 m of a signal-controlled bicycle lane's centreline, heading within 45 deg
 of it, speed >= 1 m/s, at most {cfg.max_distance_m:g} m before the stop line along the lane) at the first tick its
 lane's signal (the stop line's TLS link, the one the raster draws) is red after green or yellow,
 tracked for the 1 s history and with 6 s of ground truth (`metrics.red_onset`). Both models
 predict every case at that tick. "6-s displacement" is the distance from the position now to
 the position 6 s later (the truth from the true position, each model from the tracked one).
+"Light shown green" is the full model on the same input with every link of the case's traffic
+light that turned red at that tick set to green in its raster (the light as if it had not
+changed): the difference red - green says whether, and how much, the model reads the light.
 
 Models:
 - full: {_run_line(full)}
 - no traffic lights: {_run_line(no_tl)}
 
-| {rows[0][2:]}
-{chr(10).join(rows[1:])}
+{chr(10).join(rows)}
 
 Paired differences are per case on the same cases, with 95 % intervals bootstrapped over
 bicyclists (`metrics.displacement.cluster_bootstrap_ci`, seed {cfg.seed}). "Truth stops within
