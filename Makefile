@@ -32,7 +32,7 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) out .cache
 
-# Re-train the checkpoints shipped in models/ (provenance: models/README.md). ~30 min on 2 cores.
+# Re-train the checkpoints shipped in models/ (provenance: models/README.md). ~50 min on 2 cores.
 SHIP_DATA := out/ship_data
 SHIP_RUNS := out/ship_runs
 models: $(STAMP)

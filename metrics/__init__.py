@@ -9,6 +9,7 @@ __all__ = [
     "demo",
     "displacement",
     "evaluate",
+    "figure6",
     "replay",
     "study",
 ]

@@ -1,9 +1,9 @@
 """Outputs of `metrics.figure6`: the PNG, the Rerun recording and the markdown report.
 
 PNG (2 x 2): top, the raster of the drawn case `before` frames before the red onset and at the
-onset (cropped to the paths), drawn with the full model's raster config at DISPLAY_PX px (the same 60 m view the models
-see at 64 px; traffic lights as the full model sees them), with the full model's and the no-TL
-model's 6-s predictions and the true future (a dot every second); bottom, the distance from the
+onset (cropped to the paths), drawn with the full model's raster config at DISPLAY_PX px (the
+same 60 m view the models see at 64 px; traffic lights as the full model sees them), with the
+full model's and the no-TL model's 6-s predictions and the true future (a dot every second); bottom, the distance from the
 current position (m) against the prediction time (s) for the three, with the bicyclist's distance
 to the stop line dashed. Titles give the simulation time, the time from the red onset and the
 state of the case's signal.
@@ -11,8 +11,9 @@ state of the case's signal.
 .rrd (`sim.rerun_log`): the map, and every frame from 1 s before the "before" panel to 3 s after
 the onset the true and tracked actors within RRD_RADIUS_M of the bicyclist; every `every` frames
 the two predictions of the bicyclist (world/predictions/fmnet_full, world/predictions/
-fmnet_no_tl), its true future, both models' input rasters (rasters/"ID full", rasters/"ID no-TL") and time series of the signal class
-(metrics/signal/class: 0 red, 1 yellow, 2 green) and of the 6-s displacements.
+fmnet_no_tl), its true future, both models' input rasters (rasters/"ID full", rasters/"ID
+no-TL") and time series of the signal class (metrics/signal/class: 0 red, 1 yellow, 2 green)
+and of the 6-s displacements.
 
 Every file is written through `sim.outputs.atomic_path`: never half-written.
 """
@@ -242,7 +243,7 @@ def _generate_line(shards, data_dir) -> str:
 def write_markdown(path: Path, cfg, summary: dict, s, k: int, shards, full, no_tl, *,
                    command: str, sentences: dict, stop_speed_mps: float) -> None:
     """Write the report: commands, scale, the table over all cases and the `sentences`
-    {"ADE": .., "FDE": ..} computed from the intervals (`metrics.figure6.interval_sentence`)."""
+    {"ADE": .., "FDE": ..} computed from the intervals (`metrics.figure6_scores.interval_sentence`)."""
     from sim.outputs import write_text_atomic
 
     allr = summary["all"]
@@ -300,7 +301,7 @@ bicyclists (`metrics.displacement.cluster_bootstrap_ci`, seed {cfg.seed}). "Trut
 
 {chr(10).join(f"- {name}: {text}" for name, text in sentences.items())}
 
-(The sentences are computed from the intervals by `metrics.figure6.interval_sentence`.)
+(The sentences are computed from the intervals by `metrics.figure6_scores.interval_sentence`.)
 
 Drawn case ({crit}): {s.actor_id[k]} in {s.shard[k]}, red onset at frame {int(s.frame[k])}
 (t = {(int(s.frame[k]) + 1) * DT_S:.1f} s), signal {s.tls_id[k]}:{int(s.link_index[k])}, lane

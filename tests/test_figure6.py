@@ -93,14 +93,14 @@ def test_cases_are_bicyclists_approaching_a_line_at_its_red_onset(short_shard):
 
 @pytest.mark.sumo
 def test_the_counterfactual_input_shows_only_the_changed_links_green(short_shard):
-    from metrics.figure6 import _shown_green
+    from metrics.figure6_scores import shown_green
     from predictor.raster import Rasterizer, get_preset, scaled
 
     _, shard = short_shard
     cases = find_red_onset_cases(shard)
     f, a, tls = int(cases.frame[0]), cases.actor_id[0], cases.tls_id[0]
     ctx, prev = shard.context(f), shard.signals_at(f - 1)
-    green = _shown_green(ctx, prev, tls)
+    green = shown_green(ctx, prev, tls)
     now, was, cf = ctx.signals.as_dict(), prev.as_dict(), green.signals.as_dict()
     changed = {k for k in now if cf[k] != now[k]}
     assert (tls, int(cases.link_index[0])) in changed
@@ -167,3 +167,21 @@ def test_swapped_models_are_refused_before_writing(short_shard, tmp_path):
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "--full" in r.stderr and "without traffic lights" in r.stderr
     assert not (tmp_path / "f.png").exists() and not (tmp_path / "f.rrd").exists()
+
+
+def test_shipped_no_tl_model_is_the_bicycle_recipe_without_traffic_lights():
+    """models/ablations/fmnet_bicycle_no_tl: loads, and its run.json differs from the shipped
+    bicycle model's only in the raster preset and the output folder."""
+    from pathlib import Path
+
+    from predictor.fmnet_predictor import FMNetPredictor
+
+    models = Path(__file__).resolve().parent.parent / "models"
+    p = FMNetPredictor(models / "ablations" / "fmnet_bicycle_no_tl")
+    assert p.actor_type == "bicycle" and p.raster_config.size_px == 64
+    assert not p.raster_config.traffic_lights
+    cfg = {k: json.loads((models / d / "run.json").read_text())["config"]
+           for k, d in (("full", "fmnet_bicycle"), ("no_tl", "ablations/fmnet_bicycle_no_tl"))}
+    differ = {k for k in cfg["full"] if cfg["full"][k] != cfg["no_tl"].get(k)}
+    assert differ == {"raster", "out_dir"}, differ
+    assert cfg["no_tl"]["raster"] == "no_traffic_lights"
