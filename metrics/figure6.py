@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.figure6_scores import (STOP_SPEED_MPS, CaseScores, concat_scores, interval_sentence,
-                                    score_cases, summarize)
+from metrics.figure6_scores import (MIN_ACTORS_FOR_INTERVAL, STOP_SPEED_MPS, CaseScores,
+                                    concat_scores, interval_sentence, score_cases, summarize)
 from sim.types import DT_S
 
 __all__ = ["Figure6Config", "Figure6Error", "pick_case", "run", "build_parser", "main"]
@@ -186,7 +186,8 @@ def run(cfg: Figure6Config, *, command: str = "", progress: bool = True) -> dict
             a="the true input (light red)",
             b="the same input with the light shown green")
         write_markdown(cfg.md, cfg, summary, s, k, shards, full, no_tl, command=command,
-                       sentences=sentences, stop_speed_mps=STOP_SPEED_MPS)
+                       sentences=sentences, stop_speed_mps=STOP_SPEED_MPS,
+                       min_actors=MIN_ACTORS_FOR_INTERVAL)
     return {"summary": summary, "scores": s, "drawn": k, "before_frames": before}
 
 
@@ -227,11 +228,14 @@ def build_parser() -> argparse.ArgumentParser:
 def _print_summary(summary: dict) -> None:
     for name, r in summary.items():
         d = r["d_ade_m"]
+        if not np.isfinite(d[0]):
+            print(f"{name}: n=0")
+            continue
         print(f"{name}: n={r['n']} cases of {r['actors']} bicyclists; 6-s displacement truth "
               f"{r['travel_gt_m']:.2f} m, full {r['travel_full_m']:.2f} m, no-TL "
               f"{r['travel_no_tl_m']:.2f} m (full, light shown green "
               f"{r['travel_full_green_m']:.2f} m); ADE full - no-TL {d[0]:+.2f} m "
-              f"[{d[1]:+.2f}, {d[2]:+.2f}]")
+              + (f"[{d[1]:+.2f}, {d[2]:+.2f}]" if np.isfinite(d[1]) else "(too few for an interval)"))
 
 
 def main(argv=None) -> int:

@@ -218,7 +218,9 @@ def _fmt(v: float) -> str:
 
 def _ci(t) -> str:
     m, lo, hi = t
-    return "–" if not math.isfinite(m) else f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+    if not math.isfinite(m):
+        return "–"
+    return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]" if math.isfinite(lo) else f"{m:+.2f} (too few)"
 
 
 def _run_line(model) -> str:
@@ -241,7 +243,8 @@ def _generate_line(shards, data_dir) -> str:
 
 
 def write_markdown(path: Path, cfg, summary: dict, s, k: int, shards, full, no_tl, *,
-                   command: str, sentences: dict, stop_speed_mps: float) -> None:
+                   command: str, sentences: dict, stop_speed_mps: float,
+                   min_actors: int) -> None:
     """Write the report: commands, scale, the table over all cases and the `sentences`
     {"ADE": .., "FDE": ..} computed from the intervals (`metrics.figure6_scores.interval_sentence`)."""
     from sim.outputs import write_text_atomic
@@ -296,7 +299,8 @@ Models:
 {chr(10).join(rows)}
 
 Paired differences are per case on the same cases, with 95 % intervals bootstrapped over
-bicyclists (`metrics.displacement.cluster_bootstrap_ci`, seed {cfg.seed}). "Truth stops within
+bicyclists (`metrics.displacement.cluster_bootstrap_ci`, seed {cfg.seed}; none for fewer than
+{min_actors} bicyclists: "too few"). "Truth stops within
 6 s": its true speed (from consecutive true positions) drops below {stop_speed_mps:g} m/s.
 
 {chr(10).join(f"- {name}: {text}" for name, text in sentences.items())}

@@ -17,10 +17,11 @@ import numpy as np
 
 from sim.types import DT_S
 
-__all__ = ["STOP_SPEED_MPS", "CaseScores", "score_cases", "concat_scores", "shown_green",
+__all__ = ["STOP_SPEED_MPS", "MIN_ACTORS_FOR_INTERVAL", "CaseScores", "score_cases", "concat_scores", "shown_green",
            "interval_sentence", "summarize"]
 
 STOP_SPEED_MPS = 0.5  # a true future whose speed drops below this "stops"
+MIN_ACTORS_FOR_INTERVAL = 5  # fewer bicyclists: no bootstrap interval (it would be degenerate)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +155,11 @@ def concat_scores(scores: list[CaseScores]) -> CaseScores:
 def interval_sentence(what: str, mean: float, lo: float, hi: float, *, a: str = "the full model",
                       b: str = "the no-traffic-light model") -> str:
     """A sentence about the paired difference `what`(a) - `what`(b) (m) from its 95 % interval
-    [lo, hi]: lower / higher when the interval lies below / above 0, else unresolved."""
+    [lo, hi]: lower / higher when the interval lies below / above 0, else unresolved; no claim
+    when there is no interval (nan: too few bicyclists)."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return (f"No interval for {what} ({a} - {b}): fewer than {MIN_ACTORS_FOR_INTERVAL} "
+                f"bicyclists (mean {mean:+.2f} m).")
     if hi < 0:
         return (f"{what} is lower for {a} than for {b} by {-mean:.2f} m: the 95 % interval "
                 f"[{lo:+.2f}, {hi:+.2f}] m lies below 0.")
@@ -169,6 +174,11 @@ def summarize(s: CaseScores, *, seed: int) -> dict:
     """Means and paired intervals over all cases and the stop / pass subsets (see module doc)."""
     from metrics.displacement import cluster_bootstrap_ci
 
+    def ci(values, clusters):
+        if len(set(clusters)) < MIN_ACTORS_FOR_INTERVAL:
+            return float("nan"), float("nan")
+        return cluster_bootstrap_ci(values, clusters, seed=seed)
+
     stopped = s.min_speed_gt_mps < STOP_SPEED_MPS
     out = {}
     for name, m in (("all", np.ones(s.num, bool)), ("truth stops within 6 s", stopped),
@@ -180,10 +190,10 @@ def summarize(s: CaseScores, *, seed: int) -> dict:
             row[key] = float(getattr(s, key)[m].mean()) if m.any() else float("nan")
         for metric in ("ade", "fde"):
             d = getattr(s, f"{metric}_full_m")[m] - getattr(s, f"{metric}_no_tl_m")[m]
-            lo, hi = cluster_bootstrap_ci(d, s.cluster[m], seed=seed)
+            lo, hi = ci(d, s.cluster[m])
             row[f"d_{metric}_m"] = (float(d.mean()) if m.any() else float("nan"), lo, hi)
         d = s.travel_full_m[m] - s.travel_full_green_m[m]
-        lo, hi = cluster_bootstrap_ci(d, s.cluster[m], seed=seed)
+        lo, hi = ci(d, s.cluster[m])
         row["d_red_green_m"] = (float(d.mean()) if m.any() else float("nan"), lo, hi)
         out[name] = row
     return out

@@ -44,6 +44,15 @@ def test_approach_line_chains_the_lanes_before_a_short_controlled_lane():
     np.testing.assert_allclose(heading, 0.0)
 
 
+def test_the_sentence_follows_the_interval():
+    from metrics.figure6_scores import interval_sentence
+
+    assert "lower for the full model" in interval_sentence("ADE", -0.3, -0.5, -0.1)
+    assert "higher for the full model" in interval_sentence("ADE", 0.3, 0.1, 0.5)
+    assert "No difference in ADE" in interval_sentence("ADE", 0.1, -0.1, 0.3)
+    assert "No interval" in interval_sentence("ADE", -0.3, float("nan"), float("nan"))
+
+
 @pytest.fixture(scope="module")
 def short_shard(tmp_path_factory):
     from sim.dataset import Shard
