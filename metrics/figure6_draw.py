@@ -103,7 +103,8 @@ def draw_png(path: Path, shard, s, k: int, before: int, full, no_tl) -> None:
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 9.5), gridspec_kw={"height_ratios": [3, 1.4]},
                              layout="constrained")
-    outline = [patheffects.withStroke(linewidth=3.6, foreground="black")]
+    def outline(width: float) -> list:
+        return [patheffects.withStroke(linewidth=width + 1.4, foreground="black")]
     t_h = np.arange(1, 61) * DT_S
     lines = (("truth", TRUTH_RGB, "truth"), ("full", FULL_RGB, "full model (traffic lights)"),
              ("no_tl", NO_TL_RGB, "no-traffic-light model"))
@@ -114,8 +115,8 @@ def draw_png(path: Path, shard, s, k: int, before: int, full, no_tl) -> None:
             origin = p["gt_now"] if key == "truth" else p["now"]
             px = world_to_raster(np.vstack([origin, p[key]]), p["mat"])
             c = np.array(rgb) / 255.0
-            ax.plot(px[:, 0], px[:, 1], "-", color=c, lw=3.4 if key == "truth" else 1.8,
-                    label=label, path_effects=outline)
+            lw = 5.0 if key == "truth" else 1.6  # the truth wide, under both predictions
+            ax.plot(px[:, 0], px[:, 1], "-", color=c, lw=lw, label=label, path_effects=outline(lw))
             ax.plot(px[10::10, 0], px[10::10, 1], "o", color=c, ms=4, mec="black", mew=0.8)
         rel = (p["frame"] - onset) * DT_S
         ax.set_title(f"{'before' if col == 0 else 'after'} the change: t = "
