@@ -1,6 +1,8 @@
 """`python -m metrics.demo`: the whole pipeline on the built-in default scenario, in a few minutes.
 
-Stages (each skipped when its output already exists, so a re-run resumes):
+Stages (each skipped when its output already exists from the same command, so a re-run resumes;
+an output made by another command, e.g. before the shipped models changed, stops the demo with
+one line naming it, instead of being reused or overwritten):
   1. generate a small dataset of the default scenario on fresh seeds (sim.generate);
   2. evaluate the predictors offline on it: the FMNet checkpoints shipped in models/, one per
      actor type (`fmnet=models`: each pedestrian goes to models/fmnet_pedestrian, each bicyclist
@@ -45,6 +47,34 @@ def _run(module: str, *args) -> None:
         raise SystemExit(rc)
 
 
+class StageMismatch(RuntimeError):
+    """A stage's output exists but was made by another command."""
+
+
+def _done(marker: Path, key: str, *, output: Path) -> bool:
+    """True when `output` exists and `marker` says it was made by `key` (the stage's command);
+    False when it is absent (run the stage). Raises StageMismatch when it exists from another
+    command or without a marker."""
+    if not output.exists():
+        return False
+    made_by = marker.read_text() if marker.is_file() else "an unrecorded command"
+    if made_by != key:
+        raise StageMismatch(f"{output} exists but was made by {made_by!r}, not by {key!r}; "
+                            f"remove it or choose another --out")
+    return True
+
+
+def _stage_run(marker: Path, output: Path, module: str, *args) -> None:
+    """Run the stage unless `_done`; record its command in `marker` after it succeeded."""
+    key = " ".join(map(str, [module, *args]))
+    if _done(marker, key, output=output):
+        print(f"(done before: {output})", flush=True)
+        return
+    _run(module, *args)
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    marker.write_text(key)
+
+
 def main(argv=None) -> int:
     from sim.scenario import DEFAULT_SCENARIO
 
@@ -71,21 +101,24 @@ def main(argv=None) -> int:
     _stage(1, n, f"generate {args.scenario} seeds {args.seeds} ({args.duration:.0f} s each)")
     _run("sim.generate", "--scenario", args.scenario, "--seeds", *args.seeds, "--duration",
          args.duration, "--out", data, "--workers", args.workers)
-    _stage(2, n, "offline evaluation of every predictor on the fresh seeds")
-    if not (out / "eval" / "results.md").is_file():
-        _run("metrics.evaluate", "--data", data, "--split", "all", "--predictors", fmnet, "ukf",
-             "cv", slstm, "oracle", "--stride", 10, "--out", out / "eval")
-    _stage(3, n, "closed-loop batch: an ego vehicle planning on cv and on FMNet")
-    if not (out / "closed_loop" / "summary.md").is_file():
-        _run("metrics.batch", "--scenarios", args.scenario, "--seeds", args.seeds[0],
-             "--predictors", "cv", fmnet, "--duration", args.closed_loop_duration,
-             "--workers", 1, "--out", out / "closed_loop")
-    _stage(4, n, "Rerun recording of the first shard")
     rrd = out / "demo.rrd"
-    if not rrd.is_file():
-        _run("metrics.replay", "--data", data, "--shard", f"{args.scenario}_s{args.seeds[0]:03d}",
-             "--predictors", "cv", "ukf", fmnet, "oracle", "--frames", 300, "--every", 10,
-             "--rrd", rrd)
+    try:
+        _stage(2, n, "offline evaluation of every predictor on the fresh seeds")
+        _stage_run(out / "eval" / ".demo-command", out / "eval" / "results.md",
+                   "metrics.evaluate", "--data", data, "--split", "all", "--predictors", fmnet,
+                   "ukf", "cv", slstm, "oracle", "--stride", 10, "--out", out / "eval")
+        _stage(3, n, "closed-loop batch: an ego vehicle planning on cv and on FMNet")
+        _stage_run(out / "closed_loop" / ".demo-command", out / "closed_loop" / "summary.md",
+                   "metrics.batch", "--scenarios", args.scenario, "--seeds", args.seeds[0],
+                   "--predictors", "cv", fmnet, "--duration", args.closed_loop_duration,
+                   "--workers", 1, "--out", out / "closed_loop")
+        _stage(4, n, "Rerun recording of the first shard")
+        _stage_run(out / ".demo.rrd-command", rrd, "metrics.replay", "--data", data, "--shard",
+                   f"{args.scenario}_s{args.seeds[0]:03d}", "--predictors", "cv", "ukf", fmnet,
+                   "oracle", "--frames", 300, "--every", 10, "--rrd", rrd)
+    except StageMismatch as e:
+        print(f"metrics.demo: {e}", file=sys.stderr)
+        return 2
     _stage(5, n, "report")
     report = out / "report.md"
     parts = ["# Demo report", "", f"Scenario `{args.scenario}`, seeds {list(args.seeds)}, "

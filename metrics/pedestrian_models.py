@@ -161,7 +161,8 @@ def _plot(samples: dict, png: Path) -> None:
             ax.hist(np.clip(v, 0, hi), bins=bins, density=True, histtype="step", lw=1.8,
                     color=colour, label=f"{model} (n={len(v)})")
         ax.set_xlabel(stat + (" (last bin: >= %g)" % hi))
-        ax.set_ylabel("density")
+        ax.set_ylabel("density (log)")
+        ax.set_yscale("log")
         ax.legend(fontsize=8)
     fig.suptitle("pedestrians, one sample per moving actor-second")
     fig.tight_layout()
