@@ -52,8 +52,8 @@ class StageMismatch(RuntimeError):
 
 
 def _done(marker: Path, key: str, *, output: Path) -> bool:
-    """True when `output` exists and `marker` says it was made by `key` (the stage's command);
-    False when it is absent (run the stage). Raises StageMismatch when it exists from another
+    """True when `output` exists and `marker` says it was made by `key` (the stage's command and
+    models); False when it is absent (run the stage: a marker left by a failed try is rewritten). Raises StageMismatch when it exists from another
     command or without a marker."""
     if not output.exists():
         return False
@@ -64,15 +64,29 @@ def _done(marker: Path, key: str, *, output: Path) -> bool:
     return True
 
 
+def _models_digest() -> str:
+    """sha256 (first 16 hex) of the shipped checkpoints: a stage made with other weights (after
+    `make models`) is another stage."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for path in (*(r / "best.pt" for r in SHIPPED_FMNET_RUNS.values()),
+                 SHIPPED_SOCIAL_LSTM / "model.pt"):
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _stage_run(marker: Path, output: Path, module: str, *args) -> None:
-    """Run the stage unless `_done`; record its command in `marker` after it succeeded."""
-    key = " ".join(map(str, [module, *args]))
+    """Run the stage unless `_done`. The marker (its command + the shipped models' digest) is
+    written before the stage runs, so a stage that wrote its output and then failed (a batch
+    with a failed run exits 1 after its summary) is resumed by the next demo, not refused."""
+    key = " ".join(map(str, [module, *args])) + f" [models {_models_digest()}]"
     if _done(marker, key, output=output):
         print(f"(done before: {output})", flush=True)
         return
-    _run(module, *args)
     marker.parent.mkdir(parents=True, exist_ok=True)
     marker.write_text(key)
+    _run(module, *args)
 
 
 def main(argv=None) -> int:

@@ -38,7 +38,7 @@ from sim.types import DT_S, ActorType
 
 __all__ = ["displacement", "ade", "fde", "de_at", "step_index", "complete", "ade_from_errors",
            "fde_from_errors", "de_at_from_errors", "TABLE_METRICS", "table_metrics",
-           "cluster_bootstrap_ci", "summary_rows", "MISS_THRESHOLD_M", "MODAL_METRICS",
+           "cluster_bootstrap_ci", "two_sample_cluster_ci", "summary_rows", "MISS_THRESHOLD_M", "MODAL_METRICS",
            "mode_displacement", "modal_metrics", "mode_calibration", "modal_summary_rows"]
 
 # Columns of the evaluation tables: key -> what it is (see `table_metrics`).
@@ -162,6 +162,27 @@ def cluster_bootstrap_ci(values, clusters, *, seed: int = 0, n: int = 1000,
     means = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
     a = (1.0 - level) / 2.0
     return float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
+
+
+def two_sample_cluster_ci(a, clusters_a, b, clusters_b, *, seed: int = 0, n: int = 1000,
+                          level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of mean(b) - mean(a) for two samples that share no clusters (two
+    runs with different actors: nothing to pair), resampling the clusters of each side
+    independently, as `cluster_bootstrap_ci` does for one. (nan, nan) when a side is empty."""
+    rng = np.random.default_rng(seed)
+
+    def draws(values, clusters):
+        values = np.asarray(values, dtype=np.float64)
+        _, inv = np.unique(np.asarray(clusters).astype(str), return_inverse=True)
+        sums, counts = np.bincount(inv, weights=values), np.bincount(inv).astype(np.float64)
+        pick = rng.integers(0, len(sums), size=(n, len(sums)))
+        return sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
+
+    if len(a) == 0 or len(b) == 0:
+        return float("nan"), float("nan")
+    d = draws(b, clusters_b) - draws(a, clusters_a)
+    q = (1.0 - level) / 2.0
+    return float(np.quantile(d, q)), float(np.quantile(d, 1.0 - q))
 
 
 def summary_rows(err_m, valid, *, actor_type: Sequence[str], predictor: Sequence[str],

@@ -142,6 +142,11 @@ def _before_ok(shards: dict, s: CaseScores, before: int) -> np.ndarray:
 def _check_outputs(cfg: Figure6Config) -> None:
     from sim.outputs import OutputError, check_out_file
 
+    if cfg.rrd is not None:  # before anything is drawn: the .rrd is written last
+        try:
+            import rerun  # noqa: F401
+        except ImportError:
+            raise Figure6Error("--rrd needs rerun-sdk (pip install rerun-sdk)") from None
     for path, flag in ((cfg.png, "--png"), (cfg.rrd, "--rrd"), (cfg.md, "--md")):
         if path is not None:
             try:

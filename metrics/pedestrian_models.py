@@ -14,7 +14,7 @@ sampled once per second while it moves (true speed >= MOVING_MPS):
 
 For each statistic and type: the mean under each model with a 95 % interval resampling actors
 (metrics.displacement.cluster_bootstrap_ci), and the difference JuPedSim - striping with a 95 %
-interval from resampling actors of both runs independently (the two runs share no actors, so
+interval from resampling actors of both runs independently (two_sample_cluster_ci) (the two runs share no actors, so
 no pairing); the reading "higher" / "lower" / "no difference at 95 %" is computed from it.
 
     python -m metrics.pedestrian_models --seeds 0 1 --duration 300 --work out/pedmodels \\
@@ -30,9 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.displacement import cluster_bootstrap_ci
+from metrics.displacement import cluster_bootstrap_ci, two_sample_cluster_ci
 from sim.cli import SeedsAction
 from sim.outputs import OutputError, check_out_file, write_text_atomic
+from sim.types import wrap_angle
 
 __all__ = ["MOVING_MPS", "STATS", "motion_samples", "compare", "main"]
 
@@ -63,7 +64,7 @@ def motion_samples(tracks) -> dict[str, dict[str, np.ndarray]]:
         for i in range(_CHORD, len(frame) - _CHORD, _EVERY):
             if speed[i] < MOVING_MPS:
                 continue
-            d = np.angle(np.exp(1j * np.diff(head[i:i + _EVERY + 1])))
+            d = wrap_angle(np.diff(head[i:i + _EVERY + 1]))
             a, b, p = xy[i - _CHORD], xy[i + _CHORD], xy[i]
             chord = np.linalg.norm(b - a)
             u, w = b - a, p - a
@@ -85,20 +86,6 @@ def motion_samples(tracks) -> dict[str, dict[str, np.ndarray]]:
                 for k, v in cols.items()} for t, cols in out.items()}
 
 
-def _two_sample_ci(a, ca, b, cb, *, seed: int, n: int = 1000) -> tuple[float, float]:
-    """95 % interval of mean(b) - mean(a), resampling the actors of each side independently."""
-    rng = np.random.default_rng(seed)
-
-    def draws(v, c):
-        _, inv = np.unique(c.astype(str), return_inverse=True)
-        sums, cnt = np.bincount(inv, weights=v), np.bincount(inv).astype(np.float64)
-        pick = rng.integers(0, len(sums), size=(n, len(sums)))
-        return sums[pick].sum(1) / cnt[pick].sum(1)
-
-    d = draws(b, cb) - draws(a, ca)
-    return float(np.quantile(d, 0.025)), float(np.quantile(d, 0.975))
-
-
 def compare(samples: dict[str, dict], *, seed: int = 0) -> list[dict]:
     """Rows (type, stat, n and mean [ci] per model, difference [ci], reading) for the two
     models of `samples` = {"striping": motion_samples(...), "jupedsim": ...}."""
@@ -118,7 +105,7 @@ def compare(samples: dict[str, dict], *, seed: int = 0) -> list[dict]:
                               cluster_bootstrap_ci(v, c, seed=seed))
             (va, ca), (vb, cb) = side["striping"], side["jupedsim"]
             if len(va) and len(vb):
-                lo, hi = _two_sample_ci(va, ca, vb, cb, seed=seed)
+                lo, hi = two_sample_cluster_ci(va, ca, vb, cb, seed=seed)
                 row["diff"] = (float(vb.mean() - va.mean()), (lo, hi))
                 row["reading"] = ("JuPedSim higher" if lo > 0 else "JuPedSim lower" if hi < 0
                                   else "no difference at 95 %")

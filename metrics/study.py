@@ -217,6 +217,25 @@ def _started(run: Path) -> bool:
     return any((run / f).exists() for f in ("metrics.jsonl", "run.json", "config.json"))
 
 
+# TrainConfig fields that do not change what a finished run learned
+_NOT_IN_RESULT = frozenset({"raster_cache", "workers", "log_every"})
+
+
+def _check_done(done_json: Path, config: dict) -> None:
+    """A finished run is reused only when it was trained with `config` (ignoring
+    _NOT_IN_RESULT); otherwise ValueError naming the first field that differs: a study rerun
+    with another preset, --iterations or code default must not mix old runs into its tables."""
+    try:
+        old = json.loads(done_json.read_text())["config"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{done_json} is not readable ({type(e).__name__}: {e}); remove the run "
+                         f"folder to retrain it") from None
+    for k in sorted((set(old) | set(config)) - _NOT_IN_RESULT):
+        if old.get(k) != config.get(k):
+            raise ValueError(f"{done_json.parent} was trained with {k}={old.get(k)!r}, this study "
+                             f"wants {config.get(k)!r}; use another --out (or remove the folder)")
+
+
 def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path,
               raster_cache: Path | None = None) -> Path:
     """Train one run unless done; resume an interrupted one. Returns the run folder.
@@ -227,6 +246,7 @@ def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Pat
     tcfg = train_config(cfg, spec, data, runs, raster_cache)
     out = Path(tcfg.out_dir)
     if (out / "done.json").is_file():
+        _check_done(out / "done.json", tcfg.as_json())
         return out
     out.mkdir(parents=True, exist_ok=True)
     config_json = out / "train_config.json"
@@ -246,16 +266,23 @@ def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Pat
 
 def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Path:
     out = runs / "social_lstm"
-    if (out / "model.pt").is_file():
-        return out
-    _run([sys.executable, "-m", "predictor.baselines.social_lstm", "--data", str(data),
+    cmd = [sys.executable, "-m", "predictor.baselines.social_lstm", "--data", str(data),
           "--train-seeds", *map(str, cfg.train_seeds), "--val-seeds", *map(str, cfg.val_seeds),
           "--keep-best", "--patience", str(cfg.social_lstm_patience), "--bucket",
           "--lr-schedule", "plateau",
           *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
           "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
           "--max-windows", str(cfg.social_lstm_windows or 10 ** 9),
-          "--seed", str(cfg.seed), *(["--overwrite"] if _started(out) else [])], log)
+          "--seed", str(cfg.seed)]
+    made_by = out / "study_command.json"  # what trained model.pt, to refuse it under other settings
+    if (out / "model.pt").is_file():
+        old = json.loads(made_by.read_text()) if made_by.is_file() else None
+        if old != cmd[1:]:
+            raise ValueError(f"{out} holds a Social-LSTM trained by {old or 'an unrecorded command'}"
+                             f", not by {cmd[1:]}; use another --out (or remove the folder)")
+        return out
+    _run(cmd + (["--overwrite"] if _started(out) else []), log)
+    write_text_atomic(made_by, json.dumps(cmd[1:]) + "\n")
     return out
 
 

@@ -64,17 +64,20 @@ def find_runs(folder) -> dict[str, Path]:
     subfolders holding a run.json), in name order; other subfolders are skipped.
 
     Raises PredictorSpecError naming the folder when it holds no run, and naming the type and both
-    paths for two runs of one type; FileNotFoundError / ValueError as `load_run_config` for a run
-    without its best.pt or a run.json without config.actor_type / with an unknown one.
+    paths for two runs of one type; PredictorSpecError too for a run without its best.pt or a
+    run.json without config.actor_type / with an unknown one (the load error as its message).
     """
     folder = Path(folder)
     runs: dict[str, Path] = {}
     for sub in sorted(p for p in folder.iterdir() if (p / "run.json").is_file()):
-        _, run = load_run_config(sub)
-        label = run["config"].get("actor_type")
-        if not isinstance(label, str):
-            raise ValueError(f"{sub / 'run.json'}: field 'config.actor_type' missing")
-        label = ActorType.from_label(label).label
+        try:
+            _, run = load_run_config(sub)
+            label = run["config"].get("actor_type")
+            if not isinstance(label, str):
+                raise ValueError("field 'config.actor_type' missing")
+            label = ActorType.from_label(label).label
+        except (OSError, ValueError, KeyError) as e:
+            raise PredictorSpecError(f"{sub / 'run.json'}: {e}") from None
         if label in runs:
             raise PredictorSpecError(f"{folder}: two runs for actor type {label!r}: {runs[label]} "
                                      f"and {sub} (keep one per type)")

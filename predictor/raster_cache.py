@@ -14,7 +14,7 @@ Arrow is columnar and record oriented, not a fixed-shape tensor store with cheap
 
 Key. A cache folder ROOT/<actor>-<n>px-<key16> is named by the sha256 `key` of its identity
 (`cache_identity`): the format version, the code version (sha256 of the rasterizer, dataset and
-reader sources, `CODE_FILES`), the actor type, sample stride, history / horizon, every
+reader sources, `CODE_FILES`), the versions of numpy / OpenCV / shapely, the actor type, sample stride, history / horizon, every
 RasterConfig field, and for each shard its folder name, identity key and file checksums from
 meta.json. Other settings give another folder, and a folder whose manifest.json holds another key
 is refused (`CacheError` naming the fields that differ), so a cache is never silently reused.
@@ -62,7 +62,9 @@ CODE_FILES = ("predictor/raster/config.py", "predictor/raster/palette.py",
               "predictor/raster/transforms.py", "predictor/raster/static_map.py",
               "predictor/raster/scene.py", "predictor/raster/rasterizer.py", "predictor/data.py",
               "sim/geometry.py", "sim/types.py", "sim/dataset/reader.py",
-              "sim/dataset/map_table.py")
+              "sim/dataset/map_table.py", "sim/dataset/schema.py", "sim/hdmap.py",
+              "sim/track_window.py")
+_LIBRARIES = ("numpy", "opencv-python-headless", "opencv-python", "shapely")  # drawing numerics
 
 
 class CacheError(RuntimeError):
@@ -87,10 +89,23 @@ def _shard_identity(path: Path) -> dict:
     return {"name": Path(path).name, "key": meta.get("key", ""), "files": files}
 
 
+def _library_versions() -> dict:
+    """Installed versions of the libraries whose numerics make the pixels ('' if absent)."""
+    import importlib.metadata as md
+
+    out = {}
+    for name in _LIBRARIES:
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = ""
+    return out
+
+
 def cache_identity(shards: Sequence[str | Path], actor_type: ActorType, raster_config, *,
                    stride: int) -> dict:
     """Everything a cache's bytes depend on (see the module docstring)."""
-    return {"version": CACHE_VERSION, "code": code_version(),
+    return {"version": CACHE_VERSION, "code": code_version(), "libraries": _library_versions(),
             "actor_type": ActorType(actor_type).label, "stride": int(stride),
             "history": HISTORY, "horizon": HORIZON,
             "raster_config": json.loads(json.dumps(dataclasses.asdict(raster_config))),

@@ -4,7 +4,7 @@ A task runs `sim.generate.run_job` (passed in) unchanged (the shard lock, stagin
 atomic publish all happen in the task), in a fresh worker process (`max_calls=1`: libsumo is one
 simulation per process) with one BLAS thread (as the process pool: the same seed gives the same
 bytes). So a shard made by Ray is byte-identical to one made by `--workers N`
-(tests/test_generate_ray.py). On a cluster (`--ray-address HOST:PORT`) `--out` must be a folder
+(tests/test_generate.py::test_ray_makes_the_same_shard_bytes_as_the_process_pool). On a cluster (`--ray-address HOST:PORT`) `--out` must be a folder
 every node sees at the same path (a shared file system); the tasks write there directly.
 
 Errors: a job's JobError comes back as that JobError (first failed job, in job order, after every
@@ -23,6 +23,7 @@ __all__ = ["RAY_MISSING", "check_ray_address", "run_jobs_ray"]
 
 RAY_MISSING = "--ray needs Ray: pip install '.[ray]'"
 _ONE_THREAD = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+# (the variables sim.generate.run_jobs sets for its process pool, for the same reason)
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
@@ -61,9 +62,12 @@ def run_jobs_ray(run_job: Callable, jobs: list, workers: int = 1, address: str |
     if address:
         check_ray_address(address)
     started_here = not ray.is_initialized()
+    if address and not started_here:  # ray.init would keep the session this process has
+        raise JobError(f"Ray is already initialised in this process; it cannot join {address} "
+                       f"as well", 2)
     try:
         if address:
-            ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+            ray.init(address=address, log_to_driver=False)
         elif started_here:
             ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
     except Exception as e:  # noqa: BLE001 - any start failure is one line for the user

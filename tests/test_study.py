@@ -367,3 +367,24 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
     assert f"## {MTP_ROW} beside the unimodal RasterNet" in md and "### Multimodal scores" in md
     assert f"| {MTP_ROW} |" in md and "minADE_M (m)" in md and "miss rate @2 m" in md
     assert (results / "t.md").read_text() == md
+
+
+def test_a_finished_run_is_reused_only_with_the_same_training_config(tmp_path):
+    import json as _json
+
+    from metrics.study import _check_done
+
+    done = tmp_path / "run" / "done.json"
+    done.parent.mkdir()
+    cfg = {"iterations": 1000, "head_form": "paper", "raster_cache": "/a", "workers": 1}
+    done.write_text(_json.dumps({"config": cfg}))
+    _check_done(done, dict(cfg, raster_cache="/elsewhere", workers=4))  # not in the result
+    with pytest.raises(ValueError, match="iterations=1000.*wants 200"):
+        _check_done(done, dict(cfg, iterations=200))
+    old = {k: v for k, v in cfg.items() if k != "head_form"}  # a run.json from before head_form
+    done.write_text(_json.dumps({"config": old}))
+    with pytest.raises(ValueError, match="head_form=None"):
+        _check_done(done, cfg)
+    done.write_text("{")
+    with pytest.raises(ValueError, match="not readable"):
+        _check_done(done, cfg)
