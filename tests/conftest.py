@@ -15,3 +15,14 @@ def tiny_dataset(tmp_path_factory):
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     return out
+
+
+@pytest.fixture
+def one_torch_thread():
+    """torch on one intra-op thread for the test (pytest-xdist runs two workers on 2 cores)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

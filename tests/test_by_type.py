@@ -38,11 +38,8 @@ def write_run(run_dir, actor_type: str, *, seed: int, modes: int = 1, spread: st
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_torch_thread):
     yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture
