@@ -49,7 +49,7 @@ def _load(folder: Path, predictor: str) -> dict:
 
 def compare(a: dict, b: dict, *, seed: int = 0) -> list[dict]:
     """Rows {actor_type, metric, n, a, b, diff, lo, hi, verdict} over the common samples."""
-    from metrics.displacement import cluster_bootstrap_ci
+    from metrics.displacement import cluster_bootstrap_ci, interval_reading
 
     common = sorted(set(a) & set(b))
     if not common:
@@ -67,8 +67,7 @@ def compare(a: dict, b: dict, *, seed: int = 0) -> list[dict]:
             d = vb[ok] - va[ok]
             lo, hi = cluster_bootstrap_ci(d, [f"{k[0]}/{k[2]}" for k, o in zip(keys, ok) if o],
                                           seed=seed)
-            verdict = ("B lower" if hi < 0 else "B higher" if lo > 0 else
-                       "no difference at 95 %")
+            verdict = interval_reading(lo, hi, "B")
             out.append({"actor_type": typ, "metric": label, "n": int(ok.sum()),
                         "a": float(va[ok].mean()), "b": float(vb[ok].mean()),
                         "diff": float(d.mean()), "lo": lo, "hi": hi, "verdict": verdict})

@@ -38,7 +38,8 @@ from sim.types import DT_S, ActorType
 
 __all__ = ["displacement", "ade", "fde", "de_at", "step_index", "complete", "ade_from_errors",
            "fde_from_errors", "de_at_from_errors", "TABLE_METRICS", "table_metrics",
-           "cluster_bootstrap_ci", "two_sample_cluster_ci", "summary_rows", "MISS_THRESHOLD_M", "MODAL_METRICS",
+           "cluster_bootstrap_ci", "two_sample_cluster_ci", "interval_side", "interval_reading",
+           "summary_rows", "MISS_THRESHOLD_M", "MODAL_METRICS",
            "mode_displacement", "modal_metrics", "mode_calibration", "modal_summary_rows"]
 
 # Columns of the evaluation tables: key -> what it is (see `table_metrics`).
@@ -183,6 +184,23 @@ def two_sample_cluster_ci(a, clusters_a, b, clusters_b, *, seed: int = 0, n: int
     d = draws(b, clusters_b) - draws(a, clusters_a)
     q = (1.0 - level) / 2.0
     return float(np.quantile(d, q)), float(np.quantile(d, 1.0 - q))
+
+
+def interval_side(lo: float, hi: float) -> int | None:
+    """Where an interval of a difference lies: +1 above 0, -1 below 0, 0 containing 0, None when
+    there is no interval (nan). The one reading of "is there a difference" every table uses."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return None
+    return 1 if lo > 0 else -1 if hi < 0 else 0
+
+
+def interval_reading(lo: float, hi: float, subject: str, *, level: str = "95 %") -> str:
+    """'SUBJECT higher' / 'SUBJECT lower' / 'no difference at 95 %' / 'no interval' from the
+    interval of (SUBJECT - reference)."""
+    side = interval_side(lo, hi)
+    if side is None:
+        return "no interval"
+    return {1: f"{subject} higher", -1: f"{subject} lower", 0: f"no difference at {level}"}[side]
 
 
 def summary_rows(err_m, valid, *, actor_type: Sequence[str], predictor: Sequence[str],

@@ -15,6 +15,7 @@ import dataclasses
 
 import numpy as np
 
+from metrics.displacement import interval_side
 from sim.types import DT_S
 
 __all__ = ["STOP_SPEED_MPS", "MIN_ACTORS_FOR_INTERVAL", "CaseScores", "score_cases", "concat_scores", "shown_green",
@@ -157,13 +158,14 @@ def interval_sentence(what: str, mean: float, lo: float, hi: float, *, a: str = 
     """A sentence about the paired difference `what`(a) - `what`(b) (m) from its 95 % interval
     [lo, hi]: lower / higher when the interval lies below / above 0, else unresolved; no claim
     when there is no interval (nan: too few bicyclists)."""
-    if not (np.isfinite(lo) and np.isfinite(hi)):
+    side = interval_side(lo, hi)
+    if side is None:
         return (f"No interval for {what} ({a} - {b}): fewer than {MIN_ACTORS_FOR_INTERVAL} "
                 f"bicyclists (mean {mean:+.2f} m).")
-    if hi < 0:
+    if side < 0:
         return (f"{what} is lower for {a} than for {b} by {-mean:.2f} m: the 95 % interval "
                 f"[{lo:+.2f}, {hi:+.2f}] m lies below 0.")
-    if lo > 0:
+    if side > 0:
         return (f"{what} is higher for {a} than for {b} by {mean:.2f} m: the 95 % interval "
                 f"[{lo:+.2f}, {hi:+.2f}] m lies above 0.")
     return (f"No difference in {what} between {a} and {b} is resolved at this n: the 95 % "

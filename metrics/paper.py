@@ -24,7 +24,7 @@ import dataclasses
 
 import numpy as np
 
-from metrics.displacement import cluster_bootstrap_ci
+from metrics.displacement import cluster_bootstrap_ci, interval_side
 
 __all__ = ["PaperEffect", "PAPER_TABLE1", "PAPER_TABLE2", "FULL_ROW", "paired_delta", "verdict",
            "equivalence_margin_m", "verdict_rows", "verdict_table", "VERDICT_NOTE"]
@@ -142,11 +142,10 @@ def verdict(lo: float, hi: float, sign: int | None, margin_m: float) -> str:
         if -margin_m <= lo and hi <= margin_m:
             return "agrees"
         return "disagrees" if (lo > margin_m or hi < -margin_m) else "inconclusive"
-    if lo > 0:
-        return "agrees" if sign > 0 else "disagrees"
-    if hi < 0:
-        return "agrees" if sign < 0 else "disagrees"
-    return "inconclusive"
+    side = interval_side(lo, hi)
+    if side == 0:
+        return "inconclusive"
+    return "agrees" if side == (1 if sign > 0 else -1) else "disagrees"
 
 
 def verdict_rows(res: dict, actor_type: str, seeds_of_row: dict, *, scale: str = "",

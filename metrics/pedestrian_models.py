@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.displacement import cluster_bootstrap_ci, two_sample_cluster_ci
+from metrics.displacement import cluster_bootstrap_ci, interval_reading, two_sample_cluster_ci
 from sim.cli import SeedsAction
 from sim.outputs import OutputError, check_out_file, write_text_atomic
 from sim.types import wrap_angle
@@ -107,8 +107,7 @@ def compare(samples: dict[str, dict], *, seed: int = 0) -> list[dict]:
             if len(va) and len(vb):
                 lo, hi = two_sample_cluster_ci(va, ca, vb, cb, seed=seed)
                 row["diff"] = (float(vb.mean() - va.mean()), (lo, hi))
-                row["reading"] = ("JuPedSim higher" if lo > 0 else "JuPedSim lower" if hi < 0
-                                  else "no difference at 95 %")
+                row["reading"] = interval_reading(lo, hi, "JuPedSim")
             else:
                 row["diff"], row["reading"] = (np.nan, (np.nan, np.nan)), "no samples"
             rows.append(row)

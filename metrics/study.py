@@ -282,6 +282,7 @@ def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Pa
                              f", not by {cmd[1:]}; use another --out (or remove the folder)")
         return out
     _run(cmd + (["--overwrite"] if _started(out) else []), log)
+    out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(made_by, json.dumps(cmd[1:]) + "\n")
     return out
 

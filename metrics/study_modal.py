@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from metrics.displacement import interval_reading
+
 __all__ = ["MTP_ROW", "MTP_MODES", "PAIRED_METRICS", "table_rows", "paired_rows",
            "paired_markdown", "modal_markdown", "section"]
 
@@ -89,8 +91,7 @@ def paired_rows(res: dict, actor_type: str, mtp_labels, full_labels, *, seed: in
     for name, label in PAIRED_METRICS:
         a, b = stack(mtp_labels, name), stack(full_labels, name)
         mean, lo, hi = paired_delta(a, b, clusters, seed=seed)
-        reading = ("MTP lower" if hi < 0 else "MTP higher" if lo > 0 else
-                   "no difference at 95 %")
+        reading = interval_reading(lo, hi, "MTP")
         rows.append({"actor_type": actor_type, "row": row, "full_row": full_row, "metric": name,
                      "label": label, "n": int(ref_ok.sum()),
                      "actors": int(np.unique(clusters).size), "seeds_row": len(mtp_labels),
