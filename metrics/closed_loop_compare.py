@@ -120,7 +120,8 @@ def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:+.2f}"
 
 
-def _markdown(tables: dict, goal: dict, counts: dict, goal_predictor: str = "fmnet") -> str:
+def _markdown(tables: dict, goals: dict, counts: dict) -> str:
+    """paired.md: the tables, then one goal section per goal predictor ({label: goal_check})."""
     lines = ["# Closed loop: paired differences", "",
              f"Runs: {counts['ok']} finished, {counts['failed']} failed (left out); "
              f"scenarios {', '.join(counts['scenarios'])}; seeds per scenario and predictor: "
@@ -141,17 +142,18 @@ def _markdown(tables: dict, goal: dict, counts: dict, goal_predictor: str = "fmn
                     cells.append(f"{_fmt(r['mean'])} [{_fmt(r['lo'])}, {_fmt(r['hi'])}] n={r['n']}")
                 lines.append(f"| {p} | " + " | ".join(cells) + " |")
             lines.append("")
-    g = goal_predictor
-    title = "FMNet" if g == "fmnet" else f"{g}"
-    lines += [f"## Goal: {title} <= 0.5 x UKF's VRU conflicts or hard brakes at <= 1.05 x travel "
-              "time", ""]
-    if goal.get("n"):
-        for m in ("conflicts", "hard_brakes", "travel_time_s"):
-            p, lo, hi = goal[m]
-            lines.append(f"- {m} ratio {g} / ukf (pooled totals): {p:.3f} [{lo:.3f}, {hi:.3f}]")
-        lines.append(f"- pairs: {goal['n']}; verdict (computed): **{goal['verdict']}**")
-    else:
-        lines.append(f"- no ({g}, ukf) pairs in this batch")
+    for g, goal in goals.items():
+        title = "FMNet" if g == "fmnet" else f"{g}"
+        lines += [f"## Goal: {title} <= 0.5 x UKF's VRU conflicts or hard brakes at <= 1.05 x "
+                  "travel time", ""]
+        if goal.get("n"):
+            for m in ("conflicts", "hard_brakes", "travel_time_s"):
+                p, lo, hi = goal[m]
+                lines.append(f"- {m} ratio {g} / ukf (pooled totals): {p:.3f} [{lo:.3f}, {hi:.3f}]")
+            lines.append(f"- pairs: {goal['n']}; verdict (computed): **{goal['verdict']}**")
+        else:
+            lines.append(f"- no ({g}, ukf) pairs in this batch")
+        lines.append("")
     return "\n".join(lines) + "\n"
 
 
@@ -195,8 +197,9 @@ def main(argv=None) -> int:
                    help="labels of the predictors every other one is paired against (default: "
                         "ukf cv); any label of the batch, e.g. fmnet_uni for a run given as "
                         "fmnet_uni@fmnet=RUN_DIR. --refs is the old name")
-    p.add_argument("--goal-predictor", default="fmnet", metavar="LABEL",
-                   help="the label the issue-12 goal checks against ukf (default: fmnet)")
+    p.add_argument("--goal-predictor", nargs="+", default=["fmnet"], metavar="LABEL",
+                   help="the label(s) the issue-12 goal checks against ukf, one section each "
+                        "(default: fmnet)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     args = p.parse_args(argv)
     runs = args.batch / "runs.parquet"
@@ -218,7 +221,8 @@ def main(argv=None) -> int:
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     tables = {ref: paired_table(rows, ref, seed=args.seed) for ref in dict.fromkeys(args.baselines)}
-    goal = goal_check(rows, seed=args.seed, predictor=args.goal_predictor)
+    goals = {g: goal_check(rows, seed=args.seed, predictor=g)
+             for g in dict.fromkeys(args.goal_predictor)}
     seeds = {}
     for sc, sd, pr in zip(rows["scenario"], rows["seed"], rows["predictor"]):
         seeds.setdefault((sc, pr), set()).add(sd)
@@ -226,7 +230,7 @@ def main(argv=None) -> int:
     counts = {"ok": len(ok), "failed": len(status) - len(ok),
               "scenarios": list(dict.fromkeys(rows["scenario"])),
               "seeds": "-".join(str(n) for n in (n_seeds[0], n_seeds[-1])) if n_seeds else "0"}
-    md = _markdown(tables, goal, counts, args.goal_predictor)
+    md = _markdown(tables, goals, counts).rstrip("\n") + "\n"
     (args.out / "paired.md").write_text(md)
     plots = [_plot(tables, args.out, m, lab) for m, lab in (
         ("pdm_score", "PDM score"), ("conflicts", "VRU conflicts"), ("hard_brakes", "hard brakes"),
