@@ -130,6 +130,15 @@ def test_compare_pairs_against_any_label_with_baselines(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "--baselines: cv not in" in err and "labels there: ukf, fmnet_uni, fmnet_mtp3" in err
     assert main([str(tmp_path / "b"), "--out", str(tmp_path / "d"), "--refs", "ukf"]) == 0
+    # several goal labels: one goal section each, in the order given
+    assert main([str(tmp_path / "b"), "--out", str(tmp_path / "e"), "--refs", "ukf",
+                 "--goal-predictor", "fmnet_uni", "fmnet_mtp3"]) == 0
+    md = (tmp_path / "e" / "paired.md").read_text()
+    goals = [ln for ln in md.splitlines() if ln.startswith("## Goal:")]
+    assert goals == ["## Goal: fmnet_uni <= 0.5 x UKF's VRU conflicts or hard brakes at <= 1.05 x "
+                     "travel time", "## Goal: fmnet_mtp3 <= 0.5 x UKF's VRU conflicts or hard "
+                     "brakes at <= 1.05 x travel time"]
+    assert "ratio fmnet_uni / ukf" in md and "ratio fmnet_mtp3 / ukf" in md
 
 
 # ----------------------------------------------------------------------------- real runs
