@@ -53,7 +53,8 @@ class StageMismatch(RuntimeError):
 
 def _done(marker: Path, key: str, *, output: Path) -> bool:
     """True when `output` exists and `marker` says it was made by `key` (the stage's command and
-    models); False when it is absent (run the stage: a marker left by a failed try is rewritten). Raises StageMismatch when it exists from another
+    models); False when it is absent (run the stage: a marker left by a failed try is
+    rewritten). Raises StageMismatch when it exists from another
     command or without a marker."""
     if not output.exists():
         return False
@@ -76,11 +77,12 @@ def _models_digest() -> str:
     return h.hexdigest()[:16]
 
 
-def _stage_run(marker: Path, output: Path, module: str, *args) -> None:
-    """Run the stage unless `_done`. The marker (its command + the shipped models' digest) is
-    written before the stage runs, so a stage that wrote its output and then failed (a batch
-    with a failed run exits 1 after its summary) is resumed by the next demo, not refused."""
-    key = " ".join(map(str, [module, *args])) + f" [models {_models_digest()}]"
+def _stage_run(marker: Path, output: Path, models: str, module: str, *args) -> None:
+    """Run the stage unless `_done`. The marker (its command + `models`, the shipped models'
+    digest from `_models_digest()`) is written before the stage runs, so a stage that wrote its
+    output and then failed (a batch with a failed run exits 1 after its summary) is resumed by
+    the next demo, not refused."""
+    key = " ".join(map(str, [module, *args])) + f" [models {models}]"
     if _done(marker, key, output=output):
         print(f"(done before: {output})", flush=True)
         return
@@ -116,19 +118,22 @@ def main(argv=None) -> int:
     _run("sim.generate", "--scenario", args.scenario, "--seeds", *args.seeds, "--duration",
          args.duration, "--out", data, "--workers", args.workers)
     rrd = out / "demo.rrd"
+    models = _models_digest()
     try:
         _stage(2, n, "offline evaluation of every predictor on the fresh seeds")
-        _stage_run(out / "eval" / ".demo-command", out / "eval" / "results.md",
+        _stage_run(out / "eval" / ".demo-command", out / "eval" / "results.md", models,
                    "metrics.evaluate", "--data", data, "--split", "all", "--predictors", fmnet,
                    "ukf", "cv", slstm, "oracle", "--stride", 10, "--out", out / "eval")
         _stage(3, n, "closed-loop batch: an ego vehicle planning on cv and on FMNet")
         _stage_run(out / "closed_loop" / ".demo-command", out / "closed_loop" / "summary.md",
+                   models,
                    "metrics.batch", "--scenarios", args.scenario, "--seeds", args.seeds[0],
                    "--predictors", "cv", fmnet, "--duration", args.closed_loop_duration,
                    "--workers", 1, "--out", out / "closed_loop")
         _stage(4, n, "Rerun recording of the first shard")
-        _stage_run(out / ".demo.rrd-command", rrd, "metrics.replay", "--data", data, "--shard",
-                   f"{args.scenario}_s{args.seeds[0]:03d}", "--predictors", "cv", "ukf", fmnet,
+        _stage_run(out / ".demo.rrd-command", rrd, models, "metrics.replay", "--data", data,
+                   "--shard", f"{args.scenario}_s{args.seeds[0]:03d}", "--predictors", "cv",
+                   "ukf", fmnet,
                    "oracle", "--frames", 300, "--every", 10, "--rrd", rrd)
     except StageMismatch as e:
         print(f"metrics.demo: {e}", file=sys.stderr)

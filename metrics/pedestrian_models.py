@@ -51,8 +51,9 @@ def motion_samples(tracks) -> dict[str, dict[str, np.ndarray]]:
     is undefined for a sample (no chord, no pedestrian near)."""
     out: dict[str, dict[str, list]] = {t: {k: [] for k in (*STATS, "actor")} for t in _TYPES}
     peds = tracks[tracks.actor_type == "pedestrian"]
-    ped_xy = {f: g[["gt_x", "gt_y"]].to_numpy() for f, g in peds.groupby("frame")}
-    ped_id = {f: g["actor_id"].to_numpy() for f, g in peds.groupby("frame")}
+    ped_xy, ped_id = {}, {}
+    for f, g in peds.groupby("frame"):
+        ped_xy[f], ped_id[f] = g[["gt_x", "gt_y"]].to_numpy(), g["actor_id"].to_numpy()
     for (atype, aid), g in tracks[tracks.actor_type.isin(_TYPES)].groupby(["actor_type", "actor_id"]):
         g = g.sort_values("frame")
         frame = g.frame.to_numpy()

@@ -38,7 +38,7 @@ from sim.dataset.identity import check_shard, file_sha256, shard_identity, stamp
 from sim.dataset.lock import clean_stale, publish, shard_lock, stage_dir
 from sim.outputs import OutputError, check_out_dir
 from sim.types import DT_S, World
-from sim.workers import JobError, die_with_parent
+from sim.workers import ONE_THREAD_ENV, JobError, die_with_parent
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.hdmap import HDMap
@@ -244,10 +244,7 @@ def _run_job(job: ShardJob) -> ShardSummary:
 
 def run_jobs(jobs: list[ShardJob], workers: int = 1) -> list[ShardSummary]:
     """Run every job (`run_job`), each in a fresh process, `workers` at a time."""
-    # One BLAS thread per child: multi-threaded reductions change the last bits of the UKF
-    # between runs, and the same seed must give the same bytes.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
+    os.environ.update(ONE_THREAD_ENV)  # spawned children inherit it
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, max_tasks_per_child=1,
                              initializer=die_with_parent, initargs=(os.getpid(),)) as pool:

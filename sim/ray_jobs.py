@@ -1,11 +1,13 @@
 """`sim.generate --ray`: the same shard jobs as the process pool, one Ray task each.
 
-A task runs `sim.generate.run_job` (passed in) unchanged (the shard lock, staging folder, identity stamp and
-atomic publish all happen in the task), in a fresh worker process (`max_calls=1`: libsumo is one
-simulation per process) with one BLAS thread (as the process pool: the same seed gives the same
-bytes). So a shard made by Ray is byte-identical to one made by `--workers N`
-(tests/test_generate.py::test_ray_makes_the_same_shard_bytes_as_the_process_pool). On a cluster (`--ray-address HOST:PORT`) `--out` must be a folder
-every node sees at the same path (a shared file system); the tasks write there directly.
+A task runs `sim.generate.run_job` (passed in) unchanged: the shard lock, staging folder,
+identity stamp and atomic publish all happen in the task, in a fresh worker process
+(`max_calls=1`: libsumo is one simulation per process) with one BLAS thread
+(`sim.workers.ONE_THREAD_ENV`, as the process pool: the same seed gives the same bytes). So a
+shard made by Ray is byte-identical to one made by `--workers N`
+(tests/test_generate.py::test_ray_makes_the_same_shard_bytes_as_the_process_pool). On a cluster
+(`--ray-address HOST:PORT`) `--out` must be a folder every node sees at the same path (a shared
+file system); the tasks write there directly.
 
 Errors: a job's JobError comes back as that JobError (first failed job, in job order, after every
 job has ended); a task that dies (worker killed, node lost) is a JobError naming the shard.
@@ -17,13 +19,11 @@ import dataclasses
 from pathlib import Path
 from typing import Callable
 
-from sim.workers import JobError
+from sim.workers import ONE_THREAD_ENV, JobError
 
 __all__ = ["RAY_MISSING", "check_ray_address", "run_jobs_ray"]
 
 RAY_MISSING = "--ray needs Ray: pip install '.[ray]'"
-_ONE_THREAD = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-# (the variables sim.generate.run_jobs sets for its process pool, for the same reason)
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
@@ -75,7 +75,7 @@ def run_jobs_ray(run_job: Callable, jobs: list, workers: int = 1, address: str |
                        f"{type(e).__name__}: {e}", 2) from None
     try:
         remote = ray.remote(num_cpus=1, max_calls=1, max_retries=0,
-                            runtime_env={"env_vars": _ONE_THREAD})(run_job)
+                            runtime_env={"env_vars": ONE_THREAD_ENV})(run_job)
         refs = [remote.remote(j) for j in jobs]
         index = {ref: i for i, ref in enumerate(refs)}
         results: list = [None] * len(jobs)

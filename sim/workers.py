@@ -14,9 +14,14 @@ import sys
 import threading
 import time
 
-__all__ = ["JobError", "die_with_parent"]
+__all__ = ["ONE_THREAD_ENV", "JobError", "die_with_parent"]
 
 _PR_SET_PDEATHSIG = 1
+
+# One BLAS thread per worker: multi-threaded reductions change the last bits of the UKF between
+# runs, and the same seed must give the same bytes (the process pool and Ray workers alike).
+ONE_THREAD_ENV = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                    "MKL_NUM_THREADS")}
 
 
 class JobError(RuntimeError):

@@ -149,7 +149,6 @@ def test_figure_command_writes_png_rrd_and_report(short_shard, tmp_path):
     args = ["--data", str(data), "--full", str(full), "--no-tl", str(no_tl), "--before-s", "1",
             "--png", str(out / "f.png"), "--rrd", str(out / "f.rrd"), "--md", str(out / "f.md"),
             "--no-progress"]
-    torch.set_num_threads(1)
     assert main(args) == 0
     img = cv2.imread(str(out / "f.png"))
     assert img is not None and img.ndim == 3 and min(img.shape[:2]) > 500

@@ -170,18 +170,9 @@ def test_state_reaches_the_output(fusion):
         assert model.spatial.shape_chw == (32, 4, 4)
 
 
-@pytest.fixture
-def one_thread():
-    """Run a test on one torch thread (xdist workers share the cores), restoring the count after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("arch,fusion", CASES)
-def test_each_model_overfits_a_tiny_batch(arch, fusion, one_thread):
+def test_each_model_overfits_a_tiny_batch(arch, fusion, one_torch_thread):
     torch.manual_seed(0)
     # AlexNet's paper-form head is a 9225 x 4096 layer (38M parameters): 150 Adam steps on it take
     # over a minute on one core, so its backbone is checked with the small legacy head

@@ -127,8 +127,7 @@ def _cfg(data_dir, out, **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
-def test_training_from_the_cache_equals_training_on_the_fly(shards, tmp_path):
-    torch.set_num_threads(1)
+def test_training_from_the_cache_equals_training_on_the_fly(shards, tmp_path, one_torch_thread):
     data = shards[0].parent
     plain = train(_cfg(data, tmp_path / "plain"), device="cpu", progress=False)
     cached = train(_cfg(data, tmp_path / "cached", raster_cache=str(tmp_path / "rc")),
