@@ -267,7 +267,7 @@ def test_fmnet_predictor_serves_an_mtp_checkpoint(tmp_path):
     assert predict_modes(p, ctx, []).num == 0
 
 
-def test_train_an_mtp_fmnet_with_spread_and_serve_it(tmp_path):
+def test_train_an_mtp_fmnet_with_spread_and_serve_it(tmp_path, one_torch_thread):
     """predictor.train --modes 3 --spread gaussian on tiny code-written shards: the run logs the
     multimodal validation, the checkpoint records the head, `fmnet=RUN` serves the modes, and a
     resume of the run with other head options is refused."""
@@ -279,27 +279,22 @@ def test_train_an_mtp_fmnet_with_spread_and_serve_it(tmp_path):
     data = tmp_path / "data"
     for seed in (0, 1, 2):
         write_toy_shard(data, seed=seed)
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        cfg = TrainConfig(str(data), str(tmp_path / "run"), raster_size=TINY, iterations=4,
-                          batch=4, val_every=2, log_every=1, workers=0, val_seeds=(1,),
-                          test_seeds=(2,), val_max_samples=8, lr=1e-3, modes=3,
-                          spread="gaussian")
-        train(cfg, progress=False)
-        rows = [json.loads(r) for r in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-        val = [r for r in rows if "val_ade" in r]
-        assert val and all(r["val_min_ade"] <= r["val_ade"] * (1 + 1e-5) for r in val)
-        assert all(np.isfinite(r["loss"]) for r in rows)
-        run = json.loads((tmp_path / "run" / "run.json").read_text())
-        assert (run["model_config"]["modes"], run["model_config"]["spread"]) == (3, "gaussian")
-        assert head_of(load_checkpoint(tmp_path / "run" / "best.pt").config) == (3, "gaussian")
-        import dataclasses
+    cfg = TrainConfig(str(data), str(tmp_path / "run"), raster_size=TINY, iterations=4,
+                      batch=4, val_every=2, log_every=1, workers=0, val_seeds=(1,),
+                      test_seeds=(2,), val_max_samples=8, lr=1e-3, modes=3,
+                      spread="gaussian")
+    train(cfg, progress=False)
+    rows = [json.loads(r) for r in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    val = [r for r in rows if "val_ade" in r]
+    assert val and all(r["val_min_ade"] <= r["val_ade"] * (1 + 1e-5) for r in val)
+    assert all(np.isfinite(r["loss"]) for r in rows)
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert (run["model_config"]["modes"], run["model_config"]["spread"]) == (3, "gaussian")
+    assert head_of(load_checkpoint(tmp_path / "run" / "best.pt").config) == (3, "gaussian")
+    import dataclasses
 
-        with pytest.raises(TrainError, match="--resume: modes was 3"):
-            train(dataclasses.replace(cfg, iterations=6, modes=2), resume=True, progress=False)
-    finally:
-        torch.set_num_threads(n)
+    with pytest.raises(TrainError, match="--resume: modes was 3"):
+        train(dataclasses.replace(cfg, iterations=6, modes=2), resume=True, progress=False)
     p = make_predictor(f"fmnet={tmp_path / 'run'}")
     mm = predict_modes(p, context(), LIVE)
     assert mm.num_modes == 3 and mm.spread_kind == "gaussian"
