@@ -28,6 +28,7 @@ import math
 import numpy as np
 
 from predictor.raster.palette import signal_class
+from sim.geometry import project_to_segments
 from sim.types import ActorType
 
 __all__ = ["RedOnsetCases", "find_red_onset_cases", "signal_series", "lane_position",
@@ -110,22 +111,13 @@ def lane_position(line_m: np.ndarray, xy_m: np.ndarray) -> tuple[np.ndarray, np.
     (N,) distance left along the line to its end (negative past the end: the last segment is
     extended) and (N,) heading (rad) of the segment each point projects onto."""
     a, b = line_m[:-1], line_m[1:]
-    d = b - a
-    seg_len = np.linalg.norm(d, axis=1)
+    seg_len = np.linalg.norm(b - a, axis=1)
     ok = seg_len > 1e-9
-    a, d, seg_len = a[ok], d[ok], seg_len[ok]
-    rel = xy_m[:, None, :] - a[None]  # (N, S, 2)
-    t = (rel * d[None]).sum(-1) / seg_len[None] ** 2
-    t_clip = np.clip(t, 0.0, 1.0)
-    t_clip[:, -1] = np.maximum(t[:, -1], 0.0)  # past the end: along the last segment's line
-    near = a[None] + t_clip[..., None] * d[None]
-    lat = np.linalg.norm(xy_m[:, None, :] - near, axis=-1)
-    s = np.argmin(lat, axis=1)
-    rows = np.arange(len(xy_m))
+    a, b, seg_len = a[ok], b[ok], seg_len[ok]
+    g, along, lat, _ = project_to_segments(a, b, np.asarray(xy_m, np.float64), extend_last=True)
     before = np.concatenate([[0.0], np.cumsum(seg_len)])[:-1]
-    along = before[s] + t_clip[rows, s] * seg_len[s]
-    heading = np.arctan2(d[s, 1], d[s, 0])
-    return lat[rows, s], seg_len.sum() - along, heading
+    d = b[g] - a[g]
+    return lat, seg_len.sum() - (before[g] + along), np.arctan2(d[:, 1], d[:, 0])
 
 
 def approach_line(hdmap, lane_index: int, length_m: float, *, join_m: float = 0.5,

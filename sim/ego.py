@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.geometry import project_to_segments
+
 __all__ = ["EgoRoute", "RouteError", "pick_ego_route", "route_from_edges"]
 
 EGO_VCLASS = "passenger"
@@ -87,18 +89,8 @@ class EgoRoute:
         a, b = self.xy_m[lo:hi - 1], self.xy_m[lo + 1:hi]  # (G, 2) segments
         if len(a) == 0:
             a, b, lo = self.xy_m[-2:-1], self.xy_m[-1:], len(self.s_m) - 2
-        d = b - a
-        seg_len = np.maximum(np.linalg.norm(d, axis=1), 1e-9)  # (G,)
-        u = d / seg_len[:, None]
-        rel = p[:, None, :] - a[None]  # (N, G, 2)
-        along = np.clip(np.einsum("ngk,gk->ng", rel, u), 0.0, seg_len[None])
-        foot = a[None] + along[..., None] * u[None]
-        dist = np.linalg.norm(p[:, None, :] - foot, axis=-1)  # (N, G)
-        g = np.argmin(dist, axis=1)
-        n = np.arange(len(p))
-        s = self.s_m[lo + g] + along[n, g]
-        cross = u[g, 0] * rel[n, g, 1] - u[g, 1] * rel[n, g, 0]
-        return s, np.sign(cross) * dist[n, g]
+        g, along, dist, left = project_to_segments(a, b, p)
+        return self.s_m[lo + g] + along, np.sign(left) * dist
 
 
 def _direction(edge, at_start: bool) -> np.ndarray:

@@ -19,6 +19,7 @@ __all__ = [
     "to_world_frame",
     "box_points",
     "box_corners",
+    "project_to_segments",
 ]
 
 # Unit templates in the actor frame, scaled by (length/2, width/2): (P, 2) (forward, left).
@@ -105,3 +106,29 @@ def box_corners(xy_m, heading_rad, length_m, width_m) -> np.ndarray:
     """(..., 4, 2) world corners of each bounding box (front-left, front-right, rear-right,
     rear-left); shapes as in `box_points`."""
     return box_points(xy_m, heading_rad, length_m, width_m, BOX_CORNERS)
+
+
+def project_to_segments(a: np.ndarray, b: np.ndarray, xy_m: np.ndarray, *,
+                        extend_last: bool = False):
+    """Nearest points of points xy_m (N, 2) on the segments a[g] -> b[g] (G, 2), metres.
+
+    Returns (g (N,) index of the nearest segment, along_m (N,) distance from a[g] to the foot
+    point, dist_m (N,) distance to it, left (N,) cross product of the segment direction and the
+    point: > 0 left of the segment). The foot point is clamped to its segment; with extend_last
+    the last segment continues past b[-1] (along_m may exceed its length there).
+    Segments shorter than 1e-9 m count as 1e-9 m long.
+    """
+    d = b - a
+    seg_len = np.maximum(np.linalg.norm(d, axis=1), 1e-9)  # (G,)
+    u = d / seg_len[:, None]
+    rel = xy_m[:, None, :] - a[None]  # (N, G, 2)
+    raw = np.einsum("ngk,gk->ng", rel, u)
+    along = np.clip(raw, 0.0, seg_len[None])
+    if extend_last:
+        along[:, -1] = np.maximum(raw[:, -1], 0.0)
+    foot = a[None] + along[..., None] * u[None]
+    dist = np.linalg.norm(xy_m[:, None, :] - foot, axis=-1)  # (N, G)
+    g = np.argmin(dist, axis=1)
+    n = np.arange(len(xy_m))
+    left = u[g, 0] * rel[n, g, 1] - u[g, 1] * rel[n, g, 0]
+    return g, along[n, g], dist[n, g], left

@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from sim.geometry import BOX_STRIP, box_corners, box_points, to_actor_frame, to_world_frame
+from sim.geometry import (
+    BOX_STRIP,
+    box_corners,
+    box_points,
+    project_to_segments,
+    to_actor_frame,
+    to_world_frame,
+)
 
 
 def test_frames_round_trip_and_orientation():
@@ -42,3 +49,27 @@ def test_box_strip_starts_at_centroid_then_nose():
     p = box_points(np.array([[1.0, 2.0]]), np.array([0.0]), np.array([2.0]), np.array([1.0]), BOX_STRIP)
     np.testing.assert_allclose(p[0, 0], [1, 2])
     np.testing.assert_allclose(p[0, 1], [2, 2])
+
+
+def test_project_to_segments_against_dense_sampling():
+    """The foot point is the nearest of densely sampled points of the polyline; the sign of
+    `left` says which side; extend_last continues the last segment past its end."""
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0], [4.0, 9.0]])
+    a, b = line[:-1], line[1:]
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-3, 13, size=(200, 2))
+    g, along, dist, left = project_to_segments(a, b, pts)
+    u = np.linspace(0, 1, 4001)[:, None, None]
+    dense = (a[None] + u * (b - a)[None]).reshape(-1, 2)  # (4001 * 3, 2)
+    brute = np.linalg.norm(pts[:, None] - dense[None], axis=-1).min(axis=1)
+    np.testing.assert_allclose(dist, brute, atol=5e-3)
+    foot = a[g] + along[:, None] * (b[g] - a[g]) / np.linalg.norm(b[g] - a[g], axis=1)[:, None]
+    np.testing.assert_allclose(np.linalg.norm(pts - foot, axis=1), dist, atol=1e-12)
+    d = b[g] - a[g]
+    cross = d[:, 0] * (pts - a[g])[:, 1] - d[:, 1] * (pts - a[g])[:, 0]
+    assert np.all(np.sign(left) == np.sign(cross))
+    beyond = (b[-1] + 0.5 * (b[-1] - a[-1]))[None]  # past the end of the last segment, on its line
+    _, along_c, dist_c, _ = project_to_segments(a, b, beyond)
+    g_e, along_e, dist_e, _ = project_to_segments(a, b, beyond, extend_last=True)
+    assert g_e[0] == 2 and dist_e[0] < 1e-9 and along_e[0] > np.hypot(6, 4)
+    assert dist_c[0] > 2.0
