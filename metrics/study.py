@@ -316,7 +316,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     PREFIX_verdicts.md into `results`; returns the markdown."""
     from predictor.registry import make_predictor
     from metrics.evaluate import _json_rows, summarize_errors
-    from metrics import study_modal
+    from metrics import context_subsets, study_modal
     from metrics.paper import FULL_ROW, VERDICT_NOTE, verdict_rows, verdict_table
     from metrics.study_plots import bar_plot, learning_curve
 
@@ -342,6 +342,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     table2, order2 = [], list(preds) + [a for a, _ in ABLATIONS] + [
         "vehicle model, no fine-tuning", "vehicle model fine-tuned", *hw, MTP_ROW]
     modal, modal_paired, mtp_run = [], [], f"mtp{MTP_MODES}"
+    subset_rows, subset_verdicts, rules = [], [], context_subsets.SubsetRules()
     verdicts, scale = [], (f"{cfg.iterations} it x batch {cfg.batch}, "
                            f"{cfg.raster_size or 'paper'} px, {len(cfg.model_seeds)} seed(s)")
     for atype in ("bicycle", "pedestrian"):
@@ -366,6 +367,13 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
                                         seed=cfg.seed)
         modal_paired += study_modal.paired_rows(res, atype, mtp_labels, seeds_of_row[FULL_ROW],
                                                 seed=cfg.seed, scale=scale, full_row=FULL_ROW)
+        in_subset = context_subsets.label_result(res, data, rules)
+        for subset in context_subsets.SUBSETS:  # every row, and its verdict, on each subset
+            sub = context_subsets.take_rows(res, in_subset[subset])
+            if len(sub["err"]):
+                subset_rows += [dict(r, subset=subset) for r in summarize_errors(sub, seed=cfg.seed)]
+                subset_verdicts += [dict(r, subset=subset) for r in verdict_rows(
+                    sub, atype, seeds_of_row, seed=cfg.seed, scale=scale)]
         seen = summarize_errors(res, seed=cfg.seed, group="scenario")
         table2 += [dict(r, predictor=f"{r['predictor']} @ {r['scenario']}") for r in seen]
     # Table I: architectures on vehicles
@@ -389,6 +397,8 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
           f"RasterNet rows show training seed {cfg.model_seeds[0]}; the JSON holds every seed "
           "(labels `[seed N]`).", "", _table(table2, order2, types), ""]
     md += [study_modal.section(modal, modal_paired, [*preds, FULL_ROW, MTP_ROW]), ""]
+    md += [context_subsets.section(subset_rows, subset_verdicts, order2, types, rules,
+                                   _table), ""]
     for s in scen:
         md += [f"## Table II: scenario `{s}`" + (" (held out: unseen map)"
                                                  if s in cfg.heldout_scenarios else ""), "",
@@ -402,12 +412,16 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     (results / f"{prefix}.md").write_text(text)
     (results / f"{prefix}_verdicts.md").write_text(
         f"# Computed verdicts, preset `{preset}`\n\nCommand: `python -m metrics.study "
-        f"{' '.join(argv)}`\n\n{VERDICT_NOTE}\n\n{verdict_table(verdicts)}")
+        f"{' '.join(argv)}`\n\n{VERDICT_NOTE}\n\n{verdict_table(verdicts)}\n"
+        f"{context_subsets.verdict_section(subset_verdicts)}\n")
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
                                                        "config": dataclasses.asdict(cfg),
                                                        "verdicts": verdicts, "table2": table2,
                                                        "multimodal": _json_rows(modal),
                                                        "multimodal_paired": modal_paired,
+                                                       "subset_rules": dataclasses.asdict(rules),
+                                                       "subsets": subset_rows,
+                                                       "subset_verdicts": subset_verdicts,
                                                        "table1": table1}, indent=2) + "\n")
     bar_plot(table2, order2, types, results / f"{prefix}_table2.png", "Table II on simulated data")
     bar_plot(table1, [a for a, _, _ in ARCHS] + ["constant velocity"], ["vehicle"],

@@ -1,0 +1,46 @@
+"""metrics.results_table: the README's results table is what the command writes from the
+committed study JSON, and bad inputs give one-line errors."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from metrics.results_table import BEGIN, END, main, replace_block, table_markdown
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_table_cells_come_from_the_json(tmp_path):
+    study = json.loads((ROOT / "docs" / "results" / "study_tiny.json").read_text())
+    md = table_markdown(study, "study_tiny.json")
+    full = next(r for r in study["table2"] if r["actor_type"] == "pedestrian"
+                and r["predictor"] == "RasterNet 0.2 m (paper)")
+    assert f"{full['ade']:.2f} [{full['ade_lo']:.2f}, {full['ade_hi']:.2f}]" in md
+    v = next(v for v in study["verdicts"] if v["actor_type"] == "bicycle"
+             and v["row"] == "no lane heading")
+    line = next(ln for ln in md.splitlines() if ln.startswith("| no lane heading |"))
+    assert f"{v['delta_m']:+.2f}" in line and v["verdict"] in line
+    assert "[seed" not in md and " @ " not in md
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{BEGIN}\nold\n{END}\nafter\n")
+    (tmp_path / "s.json").write_text(json.dumps(study))
+    assert main(["--study", str(tmp_path / "s.json"), "--readme", str(readme), "--check"]) == 1
+    assert main(["--study", str(tmp_path / "s.json"), "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert text.startswith("intro\n") and text.endswith(f"{END}\nafter\n") and "old" not in text
+    assert main(["--study", str(tmp_path / "s.json"), "--readme", str(readme), "--check"]) == 0
+
+
+def test_bad_inputs_are_one_line_errors(tmp_path, capsys):
+    readme = tmp_path / "README.md"
+    readme.write_text("no markers\n")
+    (tmp_path / "s.json").write_text("{}")
+    assert main(["--study", str(tmp_path / "s.json"), "--readme", str(readme)]) == 2
+    assert "not a metrics.study JSON" in capsys.readouterr().err
+    (tmp_path / "t.json").write_text("{not json")
+    assert main(["--study", str(tmp_path / "t.json"), "--readme", str(readme)]) == 2
+    assert "t.json" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="exactly one"):
+        replace_block("x", "y", "README.md")
+    assert readme.read_text() == "no markers\n"
