@@ -8,7 +8,13 @@
     network / demand build, map loading and the final file, which (a) does not pay either).
 Prints seconds for each and the ratios b/a1, b/a2 and c/a2. Target: b/a2 <= 2 (stretch 1.5).
 
+With --step-interference it measures instead how much slower SUMO's own step gets when other work
+runs between steps: `simulationStep` CPU time with position + angle subscriptions, with speed and
+signal subscriptions added (what sim.world subscribes), and with a NumPy pass over an array of
+2, 8 and 32 MB between two steps (standing in for the tracker and writer of the generate path).
+
     python benchmarks/generate.py [--scenario urban_grid] [--duration 300] [--seed 0]
+    python benchmarks/generate.py --step-interference
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # a
     os.environ.setdefault(_var, "1")
 
 import libsumo  # noqa: E402
+import numpy as np  # noqa: E402
 
 
 def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
@@ -56,6 +63,51 @@ def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
         libsumo.close()
 
 
+_POS, _ANGLE, _SPEED, _TL_STATE = 0x42, 0x43, 0x40, 0x20
+
+
+def step_seconds(inputs, ticks: int, variables, signals: bool, between_mb: int) -> float:
+    """CPU seconds spent in simulationStep over `ticks` steps."""
+    cmd = ["sumo", "-n", str(inputs.net_file), "-r", ",".join(map(str, inputs.route_files)),
+           *inputs.sumo_args, "--no-warnings", "true"]
+    if inputs.additional_files:
+        cmd += ["-a", ",".join(map(str, inputs.additional_files))]
+    libsumo.start(cmd)
+    try:
+        if signals:
+            for tls in libsumo.trafficlight.getIDList():
+                libsumo.trafficlight.subscribe(tls, [_TL_STATE])
+        work = np.zeros(between_mb * 131072) if between_mb else None  # 8 bytes per float
+        total = 0.0
+        for _ in range(ticks):
+            t0 = time.process_time()
+            libsumo.simulationStep()
+            total += time.process_time() - t0
+            for domain, new in ((libsumo.vehicle, libsumo.simulation.getDepartedIDList()),
+                                (libsumo.person, libsumo.simulation.getDepartedPersonIDList())):
+                for actor in new:
+                    domain.subscribe(actor, variables)
+                domain.getAllSubscriptionResults()
+            if work is not None:
+                work += 1.0
+        return total
+    finally:
+        libsumo.close()
+
+
+def _interference(inputs, ticks: int) -> None:
+    runs = [("position + angle", [_POS, _ANGLE], False, 0),
+            ("+ speed + signals (as sim.world)", [_POS, _ANGLE, _SPEED], True, 0),
+            *((f"+ NumPy pass over {mb} MB between steps", [_POS, _ANGLE, _SPEED], True, mb)
+              for mb in (2, 8, 32))]
+    base = None
+    print(f"{ticks} ticks; CPU s in simulationStep")
+    for label, variables, signals, mb in runs:
+        s = step_seconds(inputs, ticks, variables, signals, mb)
+        base = base or s
+        print(f"{label:42s} {s:7.2f} s  {s / base:5.2f}x")
+
+
 def main(argv=None) -> int:
     from sim.demand import build_demand
     from sim.generate import ShardJob, generate_shard
@@ -66,6 +118,8 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO)
     p.add_argument("--duration", type=float, default=300.0, help="simulated seconds")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--step-interference", action="store_true",
+                   help="measure SUMO's step time with work between steps instead (docstring)")
     args = p.parse_args(argv)
     scenario = load_scenario(args.scenario)
     ticks = int(round(args.duration / 0.1))
@@ -74,6 +128,10 @@ def main(argv=None) -> int:
         net = build_network(scenario)
         inputs = build_demand(scenario, net, seed=args.seed, workdir=tmp / "demand",
                               end_s=args.duration)
+        if args.step_interference:
+            print(f"scenario {scenario.name}, seed {args.seed}")
+            _interference(inputs, ticks)
+            return 0
         a1, n1, _ = _bare(inputs, ticks, subscribe=False)
         a2, n2, a2_cpu = _bare(inputs, ticks, subscribe=True)
         job = ShardJob(args.scenario, args.seed, args.duration, tmp / "out", progress=False)
