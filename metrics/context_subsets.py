@@ -73,15 +73,17 @@ class _ShardContext:
         keys = [(str(cw.tls_id[p]), int(cw.link_index[p])) for p in sig]
         keys += [(str(sl.tls_id[s]), int(sl.link_index[s])) for s in lanes]
         self.series = signal_series(shard, keys) if keys else np.zeros((len(shard.frames), 0))
-        self.row_of = {int(f): r for r, f in enumerate(shard.frames)}
-        jn = hd.polygons["junction"]
-        self.junctions = shapely.union_all([shapely.Polygon(jn.polygon(p)) for p in range(jn.num)])
+        self.frames = np.asarray(shard.frames, dtype=np.int64)
+        jn = hd.polygons["junction"]  # SUMO junction shapes of imported maps can be invalid
+        self.junctions = shapely.STRtree(shapely.make_valid(np.array(
+            [shapely.Polygon(jn.polygon(p)) for p in range(jn.num)], dtype=object)))
         self.window = int(round(rules.window_s / rules.dt_s))
 
     def changes(self, frame: int) -> np.ndarray:
-        """(K,) bool: element k's signal takes more than one class within the window."""
-        r = self.row_of[int(frame)]
-        block = self.series[max(r - self.window, 0):r + self.window + 1]
+        """(K,) bool: element k's signal changes class at a frame within `window` frames of
+        `frame`, before or after (the change at frame t is between frames t - 1 and t)."""
+        lo, hi = np.searchsorted(self.frames, [frame - self.window - 1, frame + self.window + 1])
+        block = self.series[lo:hi]
         lo = np.where(block >= 0, block, 127).min(axis=0)
         hi = block.max(axis=0)
         return (hi >= 0) & (lo != hi)
@@ -120,8 +122,8 @@ def label_samples(shard, frames, actor_ids, actor_types, rules: SubsetRules = Su
                 d = path_xy[-1] - path_xy[-1 - last]
                 if math.hypot(d[0], d[1]) > 0.5:  # moving at the end: its direction is defined
                     turned = abs(float(wrap_angle(math.atan2(d[1], d[0]) - h0))) > turn
-                    out["bicycle_turning"][i] = turned and bool(
-                        shapely.intersects(ctx.junctions, shapely.LineString(path_xy)))
+                    out["bicycle_turning"][i] = turned and bool(len(ctx.junctions.query(
+                        shapely.LineString(path_xy), predicate="intersects")))
     out["rest"] = ~(out["crossing_entry"] | out["signal_change"] | out["bicycle_turning"])
     return out
 

@@ -92,8 +92,10 @@ class RedOnsetCases:
 
 def signal_series(shard, keys) -> np.ndarray:
     """(F, K) int8 signal class (0 red, 1 yellow, 2 green, -1 none) of the K (tls_id, link_index)
-    keys at each of the shard's F frames (`shard.frames` order)."""
-    slot = {(str(t), int(i)): k for k, (t, i) in enumerate(keys)}
+    keys at each of the shard's F frames (`shard.frames` order); a key given twice (crosswalks
+    of one joined signal share a link index on imported maps) gets its column twice."""
+    keys = [(str(t), int(i)) for t, i in keys]
+    slot = {key: k for k, key in enumerate(dict.fromkeys(keys))}
     out = np.full((len(shard.frames), len(slot)), -1, dtype=np.int8)
     for r, frame in enumerate(shard.frames):
         s = shard.signals_at(int(frame))
@@ -102,7 +104,7 @@ def signal_series(shard, keys) -> np.ndarray:
             k = slot.get((str(t), int(i)))
             if k is not None:
                 out[r, k] = c
-    return out
+    return out[:, [slot[key] for key in keys]]
 
 
 def lane_position(line_m: np.ndarray, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray,

@@ -47,9 +47,13 @@ def _main_rows(study: dict) -> list[str]:
 def table_markdown(study: dict, source: str) -> str:
     """The block's markdown (without the markers) for one study JSON; `source` names it."""
     try:
-        rows, cfg, verdicts = study["table2"], study["config"], study["verdicts"]
+        return _markdown(study, source)
     except (KeyError, TypeError) as e:
         raise ResultsTableError(f"{source}: not a metrics.study JSON (missing {e})") from None
+
+
+def _markdown(study: dict, source: str) -> str:
+    rows, cfg, verdicts = study["table2"], study["config"], study["verdicts"]
     by = {(r["actor_type"], r["predictor"]): r for r in rows}
     verdict = {(v["actor_type"], v["row"]): v for v in verdicts}
     head = ["row"] + [f"{t} {c}" for t in _TYPES for c in ("ADE 6 s (m)", "delta vs full (m)",

@@ -370,7 +370,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
         in_subset = context_subsets.label_result(res, data, rules)
         for subset in context_subsets.SUBSETS:  # every row, and its verdict, on each subset
             sub = context_subsets.take_rows(res, in_subset[subset])
-            if len(sub["err"]):
+            if sub["valid"].all(axis=1).any():  # a sample with its whole 6 s future
                 subset_rows += [dict(r, subset=subset) for r in summarize_errors(sub, seed=cfg.seed)]
                 subset_verdicts += [dict(r, subset=subset) for r in verdict_rows(
                     sub, atype, seeds_of_row, seed=cfg.seed, scale=scale)]

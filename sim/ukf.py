@@ -143,6 +143,12 @@ def _repair(p: np.ndarray) -> np.ndarray:
     return (evecs * np.maximum(evals, 1e-9)[..., None, :]) @ np.swapaxes(evecs, -1, -2)
 
 
+def _check_repaired(ok: np.ndarray) -> None:
+    if not ok.all():
+        raise np.linalg.LinAlgError("UKF: a covariance has no Cholesky factor even with its "
+                                    "eigenvalues clipped to >= 1e-9")
+
+
 def _scale(n: int, alpha: float, kappa: float) -> float:
     return alpha ** 2 * (n + kappa)  # lambda + n
 
@@ -154,13 +160,17 @@ def merwe_sigma_points(x: np.ndarray, p: np.ndarray, alpha: float, kappa: float)
     (lambda + n) P, points n+1..2n subtract them (filterpy's order and definition). A P whose
     factor does not exist has its eigenvalues clipped to >= 1e-9 / (lambda + n) first.
     """
-    x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1, STATE_DIM)
-    p = np.ascontiguousarray(p, dtype=np.float64).reshape(-1, STATE_DIM, STATE_DIM)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    if x.shape[-1:] != (STATE_DIM,) or p.shape != x.shape[:-1] + (STATE_DIM, STATE_DIM):
+        raise ValueError(f"merwe_sigma_points: x {x.shape}, p {p.shape}; want (N, 6), (N, 6, 6)")
+    x, p = x.reshape(-1, STATE_DIM), p.reshape(-1, STATE_DIM, STATE_DIM)
     scale = _scale(STATE_DIM, alpha, kappa)
     sig, ok = _k.sigma_points(x, p, scale)
     if not ok.all():
         bad = np.flatnonzero(~ok)
-        sig[bad] = _k.sigma_points(x[bad], _repair(scale * p[bad]) / scale, scale)[0]
+        sig[bad], ok2 = _k.sigma_points(x[bad], _repair(scale * p[bad]) / scale, scale)
+        _check_repaired(ok2)
     return sig
 
 
@@ -182,10 +192,17 @@ class BatchedUKF:
         self.alpha, self.beta, self.kappa = alpha, beta, kappa
         self.Wm, self.Wc = merwe_weights(STATE_DIM, alpha, beta, kappa)
 
+    def _rows(self) -> int:
+        """N, after checking that x and P (public, so possibly reassigned) still agree."""
+        n = self.x.shape[0]
+        if self.x.shape != (n, STATE_DIM) or self.P.shape != (n, STATE_DIM, STATE_DIM):
+            raise ValueError(f"BatchedUKF: x {self.x.shape} and P {self.P.shape} disagree")
+        return n
+
     def predict(self, dt_s: float, Q: np.ndarray) -> None:
         """Propagate all filters dt_s seconds; Q: (6, 6) or (N, 6, 6) process noise.
         A covariance whose Cholesky factor does not exist has its eigenvalues clipped first."""
-        n = self.x.shape[0]
+        n = self._rows()
         if n == 0:
             return
         q = np.ascontiguousarray(np.broadcast_to(np.asarray(Q, np.float64),
@@ -196,8 +213,9 @@ class BatchedUKF:
         if not ok.all():
             bad = np.flatnonzero(~ok)
             fixed = _repair(scale * p[bad]) / scale
-            x_new[bad], p_new[bad], _ = _k.predict(x[bad], fixed, q[bad], float(dt_s), scale,
-                                                   self.Wm, self.Wc)
+            x_new[bad], p_new[bad], ok2 = _k.predict(x[bad], fixed, q[bad], float(dt_s), scale,
+                                                     self.Wm, self.Wc)
+            _check_repaired(ok2)
         self.x, self.P = x_new, p_new
 
     def update(self, z: np.ndarray, R: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -211,12 +229,15 @@ class BatchedUKF:
         form (the Kalman update with H = [I3 0]), with the heading innovation wrapped.
 
         Returns (N,) float64 normalised innovation squared y^T S^-1 y (NaN outside the mask)."""
-        n = self.x.shape[0]
+        n = self._rows()
         if n == 0:
             return np.zeros(0)
         mask = np.ones(n, bool) if mask is None else np.asarray(mask, dtype=bool)
+        z = np.asarray(z, dtype=np.float64)
+        if z.shape != (n, MEAS_DIM) or mask.shape != (n,):  # the kernel does not check bounds
+            raise ValueError(f"BatchedUKF.update: z {z.shape}, mask {mask.shape} for {n} filters")
         r = np.ascontiguousarray(np.broadcast_to(np.asarray(R, np.float64),
                                                  (n, MEAS_DIM, MEAS_DIM)))
         self.x, self.P, nis = _k.update(np.ascontiguousarray(self.x), np.ascontiguousarray(self.P),
-                                        np.ascontiguousarray(z, dtype=np.float64), r, mask)
+                                        np.ascontiguousarray(z), r, mask)
         return nis

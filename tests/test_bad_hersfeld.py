@@ -145,3 +145,30 @@ def test_same_seed_same_bytes(shard, tmp_path):
     files = json.loads((shard / "meta.json").read_text())["files"]
     assert files == json.loads((again / "meta.json").read_text())["files"]
     assert set(files) >= {"tracks.parquet", "signals.parquet", "map.parquet"}
+
+
+@pytest.mark.sumo
+def test_context_subsets_label_the_imported_map_with_its_oddities(shard):
+    """Crosswalks of one joined signal share a link index there, and some junction shapes are
+    invalid polygons: the study's context subsets (metrics.context_subsets) still label every
+    sample, one signal column per crosswalk."""
+    from metrics.context_subsets import SUBSETS, label_samples
+    from metrics.red_onset import signal_series
+    from sim.dataset import Shard
+    from sim.types import ActorType
+
+    s = Shard.open(shard)
+    cw = s.hdmap.polygons["crosswalk"]
+    keys = [(t, int(i)) for t, i in zip(cw.tls_id, cw.link_index) if i >= 0]
+    assert len(set(keys)) < len(keys)  # the oddity is there
+    series = signal_series(s, keys)
+    assert series.shape == (len(s.frames), len(keys))
+    first = {k: j for j, k in reversed(list(enumerate(keys)))}
+    assert all((series[:, j] == series[:, first[k]]).all() for j, k in enumerate(keys))
+    jn = s.hdmap.polygons["junction"]
+    assert not all(shapely.Polygon(jn.polygon(p)).is_valid for p in range(jn.num))
+    samples = s.samples((ActorType.PEDESTRIAN, ActorType.BICYCLE), stride=5)
+    lab = label_samples(s, samples["frame"], samples["actor_id"],
+                        [ActorType(t).label for t in samples["actor_type"]])
+    assert set(lab) == set(SUBSETS) and all(v.shape == (len(samples),) for v in lab.values())
+    assert not (lab["rest"] & lab["signal_change"]).any()

@@ -58,10 +58,10 @@ def test_labels_follow_their_rules_on_real_shards(tiny_dataset):
                 d = path_xy[-1] - path_xy[-11]
                 assert abs(float(wrap_angle(np.arctan2(d[1], d[0]) - gt.heading_rad[g]))) > np.radians(
                     rules.turn_deg)
-            if lab["signal_change"][i]:  # some signal of the shard changes class near the frame
-                r = int(np.searchsorted(frames, frame))
+            if lab["signal_change"][i]:  # some signal of the shard changes class within 3 s
+                near = frames[(frames >= frame - 31) & (frames <= frame + 30)]
                 states = [tuple(signal_class(shard.signals_at(int(f)).state).tolist())
-                          for f in frames[max(r - 30, 0):r + 31]]
+                          for f in near]
                 assert len(set(states)) > 1
         for k in SUBSETS:
             totals[k] += int(lab[k].sum())

@@ -390,3 +390,35 @@ def test_tracker_on_sumo_grid(tmp_path):
         assert len(trk) > 300 and len(det) > 300, ActorType(t).label
         print(f"{ActorType(t).label}: tracked {_rmse(trk):.3f} m, detected {_rmse(det):.3f} m, n={len(trk)}")
         assert _rmse(trk) < _rmse(det), f"{ActorType(t).label}: {_rmse(trk):.3f} vs {_rmse(det):.3f}"
+
+
+def test_batched_ukf_checks_shapes_before_its_compiled_loops():
+    ukf = U.BatchedUKF(np.zeros((3, 6)), np.tile(np.eye(6), (3, 1, 1)))
+    with pytest.raises(ValueError, match="z"):
+        ukf.update(np.zeros((2, 3)), np.eye(3))
+    with pytest.raises(ValueError, match="mask"):
+        ukf.update(np.zeros((3, 3)), np.eye(3), np.ones(2, bool))
+    ukf.P = ukf.P[:2]  # the owner gathered x and P inconsistently
+    with pytest.raises(ValueError, match="disagree"):
+        ukf.predict(0.1, np.eye(6))
+    with pytest.raises(ValueError, match="want"):
+        U.merwe_sigma_points(np.zeros((2, 4)), np.tile(np.eye(4), (2, 1, 1)), 1.0, 0.0)
+
+
+def test_batched_ukf_repairs_a_covariance_without_cholesky_factor():
+    """A covariance with a negative eigenvalue has the eigenvalues of (lambda + n) P clipped to
+    >= 1e-9 and is predicted like the repaired matrix; one that stays without a factor after
+    that raises, as NumPy's did."""
+    p = np.tile(np.eye(6), (2, 1, 1))
+    p[1, 3, 3] = -1e-3  # row 1 has no Cholesky factor
+    ukf = U.BatchedUKF(np.zeros((2, 6)), p.copy())
+    ukf.predict(0.1, np.zeros((6, 6)))
+    fixed = p[1].copy()
+    fixed[3, 3] = 1e-9 / 6.0  # lambda + n = alpha^2 (n + kappa) = 6
+    ref = U.BatchedUKF(np.zeros((1, 6)), fixed[None])
+    ref.predict(0.1, np.zeros((6, 6)))
+    np.testing.assert_allclose(ukf.x[1], ref.x[0], atol=1e-12)
+    np.testing.assert_allclose(ukf.P[1], ref.P[0], atol=1e-12)
+    bad = U.BatchedUKF(np.zeros((1, 6)), np.full((1, 6, 6), np.nan))
+    with pytest.raises(np.linalg.LinAlgError):
+        bad.predict(0.1, np.zeros((6, 6)))
