@@ -22,7 +22,8 @@ markers >= 4 px across (`RasterConfig.min_box_px` / `min_tl_px`), 1000 iteration
 of batch 32 at lr 1e-3, strided samples, training seeds 0-2 for every VRU RasterNet row, every
 run reading its rasters from one shared raster cache (OUT/raster_cache, `predictor.raster_cache`;
 each row's preset and the train / val split has its own cache folder inside, shared by its
-seeds). The work folder defaults to ~/.cache/vru-harness/study-PRESET (outside the checkout), so
+seeds), and Social-LSTM on every training window for at most 3 epochs (best validation epoch
+kept; early stopping with patience 3 cannot act within 3, so the cap ends it). The work folder defaults to ~/.cache/vru-harness/study-PRESET (outside the checkout), so
 a later run on the same machine resumes it. `--preset paper` runs the
 paper's settings (300 px, 0.2 m, batch 64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
 
@@ -93,8 +94,9 @@ class StudyConfig:
 
 
 PRESETS = {
+    # Social-LSTM: every training window (215k), capped at 3 epochs (~12 min each on one core)
     "cpu": StudyConfig(model_seeds=(0, 1, 2), iterations=1000, raster_min_box_px=2.0,
-                       raster_min_tl_px=4.0),
+                       raster_min_tl_px=4.0, social_lstm_epochs=3),
     "tiny": StudyConfig(scenarios=("urban_grid",), heldout_scenarios=("midblock",), duration_s=60,
                         highway_env=None,
                         raster_size=64, iterations=20, vehicle_iterations=20, batch=8,
