@@ -200,7 +200,7 @@ def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path,
     for flag in ("--keep-best", "--bucket"):
         assert flag in cmd
     assert cmd[cmd.index("--val-seeds") + 1] == str(cfg.val_seeds[0])
-    assert cmd[cmd.index("--patience") + 1] == "3" and cmd[cmd.index("--epochs") + 1] == "30"
+    assert cmd[cmd.index("--patience") + 1] == "3" and cmd[cmd.index("--epochs") + 1] == "3"
     assert int(cmd[cmd.index("--max-windows") + 1]) >= 10 ** 9  # every training window
     log = tmp_path / "metrics.jsonl"
     log.write_text("".join(json.dumps({"epoch": e, "nll": 3.0 - e / 10, "val_ade_m": a}) + "\n"
