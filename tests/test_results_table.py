@@ -9,6 +9,15 @@ import pytest
 from metrics.results_table import BEGIN, END, main, replace_block, table_markdown
 
 ROOT = Path(__file__).resolve().parent.parent
+STUDY = ROOT / "docs" / "results" / "study.json"
+
+
+def test_committed_readme_holds_the_table_of_the_committed_study(monkeypatch):
+    monkeypatch.chdir(ROOT)  # the block names the JSON by its path in the repo
+    assert main(["--study", str(STUDY.relative_to(ROOT)), "--readme", "README.md",
+                 "--check"]) == 0 or pytest.fail(
+        "README.md's results table is not the one metrics.results_table writes from "
+        "docs/results/study.json")
 
 
 def test_table_cells_come_from_the_json(tmp_path):
