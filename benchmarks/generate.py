@@ -32,15 +32,22 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # a
 import libsumo  # noqa: E402
 import numpy as np  # noqa: E402
 
+_POS, _ANGLE, _SPEED, _TL_STATE = 0x42, 0x43, 0x40, 0x20  # libsumo variable ids
 
-def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
-    """(wall s, actor-ticks read, CPU s of this process) for `ticks` steps reading every actor's
-    position and angle."""
+
+def _start_sumo(inputs) -> None:
+    """libsumo.start on the demand's net, routes and additional files, warnings off."""
     cmd = ["sumo", "-n", str(inputs.net_file), "-r", ",".join(map(str, inputs.route_files)),
            *inputs.sumo_args, "--no-warnings", "true"]
     if inputs.additional_files:
         cmd += ["-a", ",".join(map(str, inputs.additional_files))]
     libsumo.start(cmd)
+
+
+def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
+    """(wall s, actor-ticks read, CPU s of this process) for `ticks` steps reading every actor's
+    position and angle."""
+    _start_sumo(inputs)
     n = 0
     start, cpu = time.perf_counter(), time.process_time()
     try:
@@ -50,7 +57,7 @@ def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
                 for d, new in ((libsumo.vehicle, libsumo.simulation.getDepartedIDList()),
                                (libsumo.person, libsumo.simulation.getDepartedPersonIDList())):
                     for a in new:
-                        d.subscribe(a, [0x42, 0x43])
+                        d.subscribe(a, [_POS, _ANGLE])
                     n += len(d.getAllSubscriptionResults())
             else:
                 for d in (libsumo.vehicle, libsumo.person):
@@ -63,16 +70,9 @@ def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
         libsumo.close()
 
 
-_POS, _ANGLE, _SPEED, _TL_STATE = 0x42, 0x43, 0x40, 0x20
-
-
 def step_seconds(inputs, ticks: int, variables, signals: bool, between_mb: int) -> float:
     """CPU seconds spent in simulationStep over `ticks` steps."""
-    cmd = ["sumo", "-n", str(inputs.net_file), "-r", ",".join(map(str, inputs.route_files)),
-           *inputs.sumo_args, "--no-warnings", "true"]
-    if inputs.additional_files:
-        cmd += ["-a", ",".join(map(str, inputs.additional_files))]
-    libsumo.start(cmd)
+    _start_sumo(inputs)
     try:
         if signals:
             for tls in libsumo.trafficlight.getIDList():

@@ -100,6 +100,9 @@ def label_samples(shard, frames, actor_ids, actor_types, rules: SubsetRules = Su
     ctx = _ShardContext(shard, rules)
     turn = math.radians(rules.turn_deg)
     last = int(round(1.0 / rules.dt_s))
+    # the elements each type is judged against: (indices into ctx.geoms, their geometries)
+    elements = {bike: (k, ctx.geoms[k]) for bike in (False, True)
+                for k in [np.flatnonzero(~ctx.for_bicycle_only | bike)]}
     for frame in np.unique(frames):
         rows = np.flatnonzero(frames == frame)
         gt = shard.ground_truth(int(frame))
@@ -110,9 +113,8 @@ def label_samples(shard, frames, actor_ids, actor_types, rules: SubsetRules = Su
             g = col[ids[i]]
             p0, v0, h0 = gt.xy_m[g], float(gt.speed_mps[g]), float(gt.heading_rad[g])
             path_xy = np.concatenate([p0[None], future[j][valid[j]]])
-            usable = ~ctx.for_bicycle_only | is_bike[i]
-            if len(ctx.geoms) and usable.any():
-                geoms = ctx.geoms[usable]
+            usable, geoms = elements[bool(is_bike[i])]
+            if len(usable):
                 now = shapely.distance(geoms, shapely.Point(p0)) <= rules.near_m
                 on_path = shapely.distance(geoms, shapely.LineString(path_xy)
                                            if len(path_xy) > 1 else shapely.Point(p0)) <= rules.path_m
