@@ -43,10 +43,10 @@ def bare_sumo_rtf(scenario: str, seed: int, seconds: float) -> float:
     """RTF of SumoWorld.step alone (no tracker, no ego) over `seconds` simulated seconds."""
     import dataclasses
 
-    from sim.demand import build_demand
-    from sim.netbuild import build_network
-    from sim.scenario import load_scenario
-    from sim.world import SumoWorld
+    from sim.scenario.demand import build_demand
+    from sim.scenario.netbuild import build_network
+    from sim.scenario.spec import load_scenario
+    from sim.world.sumo import SumoWorld
 
     sc = dataclasses.replace(load_scenario(scenario), duration_s=seconds + 10.0)
     net = build_network(sc)
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     import torch
 
-    from metrics.closed_loop import RunSpec, run_closed_loop
+    from metrics.closed_loop.run import RunSpec, run_closed_loop
 
     torch.set_num_threads(args.torch_threads)
     with tempfile.TemporaryDirectory() as tmp:

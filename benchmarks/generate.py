@@ -10,7 +10,7 @@ Prints seconds for each and the ratios b/a1, b/a2 and c/a2. Target: b/a2 <= 2 (s
 
 With --step-interference it measures instead how much slower SUMO's own step gets when other work
 runs between steps: `simulationStep` CPU time with position + angle subscriptions, with speed and
-signal subscriptions added (what sim.world subscribes), and with a NumPy pass over an array of
+signal subscriptions added (what sim.world.sumo subscribes), and with a NumPy pass over an array of
 2, 8 and 32 MB between two steps (standing in for the tracker and writer of the generate path).
 
     python benchmarks/generate.py [--scenario urban_grid] [--duration 300] [--seed 0]
@@ -97,7 +97,7 @@ def step_seconds(inputs, ticks: int, variables, signals: bool, between_mb: int) 
 
 def _interference(inputs, ticks: int) -> None:
     runs = [("position + angle", [_POS, _ANGLE], False, 0),
-            ("+ speed + signals (as sim.world)", [_POS, _ANGLE, _SPEED], True, 0),
+            ("+ speed + signals (as sim.world.sumo)", [_POS, _ANGLE, _SPEED], True, 0),
             *((f"+ NumPy pass over {mb} MB between steps", [_POS, _ANGLE, _SPEED], True, mb)
               for mb in (2, 8, 32))]
     base = None
@@ -109,10 +109,10 @@ def _interference(inputs, ticks: int) -> None:
 
 
 def main(argv=None) -> int:
-    from sim.demand import build_demand
+    from sim.scenario.demand import build_demand
     from sim.generate import ShardJob, generate_shard
-    from sim.netbuild import build_network
-    from sim.scenario import DEFAULT_SCENARIO, load_scenario
+    from sim.scenario.netbuild import build_network
+    from sim.scenario.spec import DEFAULT_SCENARIO, load_scenario
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--scenario", default=DEFAULT_SCENARIO)

@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     from sim.generate import ShardJob, generate_shard
-    from sim.scenario import DEFAULT_SCENARIO
+    from sim.scenario.spec import DEFAULT_SCENARIO
     from sim.types import DT_S
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)

@@ -7,7 +7,7 @@ which select the same samples).
 
 Per actor type: the mean of each metric (most-likely ADE, FDE, minADE_M, minFDE_M, miss rate at
 2 m) in both runs over the samples both scored, and the paired difference B - A with a 95 %
-interval resampling actors (`metrics.displacement.cluster_bootstrap_ci`); the verdict ("B lower",
+interval resampling actors (`metrics.scoring.displacement.cluster_bootstrap_ci`); the verdict ("B lower",
 "B higher", "no difference at 95 %") is read off that interval. Exit 2 with one line for a
 missing folder, a predictor absent from one run, or runs with no sample in common.
 """
@@ -49,7 +49,7 @@ def _load(folder: Path, predictor: str) -> dict:
 
 def compare(a: dict, b: dict, *, seed: int = 0) -> list[dict]:
     """Rows {actor_type, metric, n, a, b, diff, lo, hi, verdict} over the common samples."""
-    from metrics.displacement import cluster_bootstrap_ci, interval_reading
+    from metrics.scoring.displacement import cluster_bootstrap_ci, interval_reading
 
     common = sorted(set(a) & set(b))
     if not common:

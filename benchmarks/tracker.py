@@ -1,4 +1,4 @@
-"""Tracker cost per 0.1 s tick: `sim.tracker.Tracker.step` (perception + batched UKF) for N actors,
+"""Tracker cost per 0.1 s tick: `sim.tracking.tracker.Tracker.step` (perception + batched UKF) for N actors,
 against a reference measured in the same run: filterpy's UnscentedKalmanFilter stepped once per
 actor with the same model, sigma points, noise and mean/residual functions. Times are CPU time of
 this process (time.process_time), best of a few runs, so other load on a shared machine inflates
@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # this checkout's sim
 
-from sim import tracker as T  # noqa: E402
-from sim import ukf as U  # noqa: E402
+from sim.tracking import tracker as T  # noqa: E402
+from sim.tracking import ukf as U  # noqa: E402
 from sim.types import ActorStates, ActorType  # noqa: E402
 
 

@@ -553,7 +553,7 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry point; returns the exit status (2 on bad arguments, with one line on stderr)."""
     argv = sys.argv[1:] if argv is None else argv
     args = _parser().parse_args(argv)
-    from sim.outputs import OutputError, check_out_dir, check_out_file
+    from sim.common.outputs import OutputError, check_out_dir, check_out_file
 
     try:
         cfg = _config_from_args(args)

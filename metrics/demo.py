@@ -10,7 +10,7 @@ one line naming it, instead of being reused or overwritten):
      models/README.md), UKF rollout, constant velocity, the shipped Social-LSTM, and the
      ground-truth oracle (metrics.evaluate);
   3. run closed-loop scenario batches with an ego vehicle planning on cv and on FMNet
-     (metrics.batch);
+     (metrics.closed_loop.batch);
   4. write a Rerun recording of the first shard with every predictor (metrics.replay);
   5. write out/demo/report.md linking everything.
 """
@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.cli import SeedsAction
+from sim.common.seeds import SeedsAction
 
 __all__ = ["main", "SHIPPED_FMNET", "SHIPPED_FMNET_RUNS", "SHIPPED_SOCIAL_LSTM"]
 
@@ -92,7 +92,7 @@ def _stage_run(marker: Path, output: Path, models: str, module: str, *args) -> N
 
 
 def main(argv=None) -> int:
-    from sim.scenario import DEFAULT_SCENARIO
+    from sim.scenario.spec import DEFAULT_SCENARIO
 
     p = argparse.ArgumentParser(prog="python -m metrics.demo", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -127,7 +127,7 @@ def main(argv=None) -> int:
         _stage(3, n, "closed-loop batch: an ego vehicle planning on cv and on FMNet")
         _stage_run(out / "closed_loop" / ".demo-command", out / "closed_loop" / "summary.md",
                    models,
-                   "metrics.batch", "--scenarios", args.scenario, "--seeds", args.seeds[0],
+                   "metrics.closed_loop.batch", "--scenarios", args.scenario, "--seeds", args.seeds[0],
                    "--predictors", "cv", fmnet, "--duration", args.closed_loop_duration,
                    "--workers", 1, "--out", out / "closed_loop")
         _stage(4, n, "Rerun recording of the first shard")

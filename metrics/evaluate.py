@@ -5,7 +5,7 @@ For each shard of the split, each frame on the stride grid, every sample (1 s tr
 PredictionContext. Per actor type and predictor: ADE over 6 s, displacement at 1 s and 5 s (the
 paper's columns), FDE at 6 s, each with a 95 % bootstrap interval. Samples count only where their
 6 s ground truth exists (the sample index guarantees it; the mask is still checked). Every number
-comes from `metrics.displacement` (errors, table columns, the actor-clustered bootstrap).
+comes from `metrics.scoring.displacement` (errors, table columns, the actor-clustered bootstrap).
 
 A multimodal predictor (`predict_modes`, M modes with probabilities, optionally a spread) is
 scored on its most likely mode in these columns, and results.md gets a second table with
@@ -33,11 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.displacement import (MODAL_METRICS, ade_from_errors, complete, de_at_from_errors,
+from metrics.scoring.displacement import (MODAL_METRICS, ade_from_errors, complete, de_at_from_errors,
                                   displacement, fde_from_errors, modal_metrics,
                                   modal_summary_rows, summary_rows)
-from sim.cli import SeedsAction
-from sim.outputs import atomic_path, write_text_atomic
+from sim.common.seeds import SeedsAction
+from sim.common.outputs import atomic_path, write_text_atomic
 from sim.types import DT_S, HORIZON, ActorType, predict_modes
 
 __all__ = ["EvalError", "EvalConfig", "evaluate", "main", "select_shards", "summarize_errors",
@@ -107,7 +107,7 @@ def _bind(predictors: dict, shard, frame: int) -> dict:
 def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dict:
     """Run every predictor on the split's samples. Returns columns of per-sample results:
     {"shard", "scenario", "frame", "actor_id", "actor_type", "predictor", "err" (M, 60) float64
-    metres from `metrics.displacement.displacement` (0.0 where not valid), "valid" (M, 60) bool,
+    metres from `metrics.scoring.displacement.displacement` (0.0 where not valid), "valid" (M, 60) bool,
     "latency_s" (per frame call)}."""
     from tqdm import tqdm
 
@@ -157,7 +157,7 @@ def evaluate(cfg: EvalConfig, predictors: dict, *, progress: bool = True) -> dic
 
 
 def _add_modal(acc: dict, modes, gt, valid) -> None:
-    """Append one call's multimodal scores (`metrics.displacement.modal_metrics`) to `acc`."""
+    """Append one call's multimodal scores (`metrics.scoring.displacement.modal_metrics`) to `acc`."""
     scores = modal_metrics(modes.xy_m, modes.prob, gt, valid, spread_m=modes.spread_m,
                            spread_kind=modes.spread_kind)
     for key, (v, ok) in scores.items():
@@ -186,7 +186,7 @@ def is_multimodal(res: dict) -> bool:
 
 
 def summarize_modal(res: dict, *, seed: int = 0) -> list[dict]:
-    """Multimodal table rows of an `evaluate` result (`metrics.displacement.modal_summary_rows`)
+    """Multimodal table rows of an `evaluate` result (`metrics.scoring.displacement.modal_summary_rows`)
     for every predictor (a unimodal one is M = 1: minADE_1 = its ADE), with the most likely
     mode's ADE of the main table beside them ("ade")."""
     n = len(res["err"])
@@ -203,7 +203,7 @@ def summarize_modal(res: dict, *, seed: int = 0) -> list[dict]:
 
 
 def summarize_errors(res: dict, *, seed: int = 0, group: str | None = None) -> list[dict]:
-    """Table rows of an `evaluate` result (`metrics.displacement.summary_rows`): per actor type
+    """Table rows of an `evaluate` result (`metrics.scoring.displacement.summary_rows`): per actor type
     [, `group` column value] and predictor, 95 % intervals resampling actors (shard/actor_id);
     a sample counts only where all 60 ground-truth steps exist."""
     n = len(res["err"])
@@ -387,7 +387,7 @@ def make_predictors(specs) -> dict:
 
 def main(argv=None) -> int:
     from sim.dataset import ShardError
-    from sim.outputs import check_out_dir
+    from sim.common.outputs import check_out_dir
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)

@@ -13,7 +13,7 @@ sampled once per second while it moves (true speed >= MOVING_MPS):
 - nearest_ped_m: distance to the nearest other pedestrian, when one is within 10 m.
 
 For each statistic and type: the mean under each model with a 95 % interval resampling actors
-(metrics.displacement.cluster_bootstrap_ci), and the difference JuPedSim - striping with a 95 %
+(metrics.scoring.displacement.cluster_bootstrap_ci), and the difference JuPedSim - striping with a 95 %
 interval from resampling actors of both runs independently (two_sample_cluster_ci) (the two runs share no actors, so
 no pairing); the reading "higher" / "lower" / "no difference at 95 %" is computed from it.
 
@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.displacement import cluster_bootstrap_ci, interval_reading, two_sample_cluster_ci
-from sim.cli import SeedsAction
-from sim.outputs import OutputError, check_out_file, write_text_atomic
+from metrics.scoring.displacement import cluster_bootstrap_ci, interval_reading, two_sample_cluster_ci
+from sim.common.seeds import SeedsAction
+from sim.common.outputs import OutputError, check_out_file, write_text_atomic
 from sim.types import wrap_angle
 
 __all__ = ["MOVING_MPS", "STATS", "motion_samples", "compare", "main"]

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.outputs import OutputError, atomic_path, check_out_file
+from sim.common.outputs import OutputError, atomic_path, check_out_file
 from sim.types import ActorStates, ActorType
 
 __all__ = ["ReplayConfig", "ReplayError", "replay", "build_parser", "main"]
@@ -141,9 +141,9 @@ def _vrus_near(tracks, focus_xy: np.ndarray, radius_m: float) -> tuple[list, np.
 
 
 def _score(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, float, int]:
-    """Mean ADE and FDE (m, `metrics.displacement`) over the predictions whose future is
+    """Mean ADE and FDE (m, `metrics.scoring.displacement`) over the predictions whose future is
     complete, and their count (nan, nan, 0 when none is)."""
-    from metrics.displacement import ade, fde
+    from metrics.scoring.displacement import ade, fde
 
     e_ade, full = ade(pred, gt, valid)
     if not full.any():
@@ -153,9 +153,9 @@ def _score(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, 
 
 
 def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
-    from metrics.palette import predictor_rgb
+    from metrics.scoring.palette import predictor_rgb
     from predictor.baselines.oracle import ShardFuture, bind_truth
-    from sim import rerun_log as rp
+    from sim.rerun import log as rp
     from sim.types import predict_modes
 
     cols = ctx.tracks.index_of(ids)
@@ -191,8 +191,8 @@ def _record(path: Path, cfg: ReplayConfig, predictors: dict, shard, frames, rast
     """Log the shard's frames into a recording at `path`; (raster ids, prediction ticks, stats)."""
     from tqdm import tqdm
 
-    from metrics.palette import predictor_rgb
-    from sim import rerun_log as rp
+    from metrics.scoring.palette import predictor_rgb
+    from sim.rerun import log as rp
 
     rec = rp.new_recording("vru_replay", path=path,
                            blueprint=rp.default_blueprint(bounds_m=bounds))
@@ -244,7 +244,7 @@ def _record(path: Path, cfg: ReplayConfig, predictors: dict, shard, frames, rast
 def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
     """Write cfg.rrd. Returns {"rrd", "frames", "prediction_ticks", "raster_ids", "scores":
     {name: {"ade_m", "fde_m", "n"}}}. Raises ReplayError on bad input (before writing)."""
-    from sim import rerun_log as rp
+    from sim.rerun import log as rp
 
     predictors, shard, frames, rasterizer = _check_inputs(cfg)
     first = shard.ground_truth(int(frames[0]))

@@ -1,6 +1,6 @@
 """`python -m metrics.tracker_consistency`: is the tracker's UKF consistent, per actor type?
 
-The tracker (sim.perception + sim.tracker, the settings of sim.tracker_config) is re-run in-process
+The tracker (sim.tracking.perception + sim.tracking.tracker, the settings of sim.tracking.config) is re-run in-process
 over the ground truth (gt_* columns) of SUMO shards, keeping what shards do not store: each
 track's covariance and each update's innovation. Per actor type it measures
 
@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.cli import SeedsAction
+from sim.common.seeds import SeedsAction
 from sim.types import ActorType, wrap_angle
 
 __all__ = ["MOVING_MPS", "Samples", "collect", "summarize", "markdown_table", "predictive_value",
@@ -73,14 +73,14 @@ def _vel_nees(x: np.ndarray, p: np.ndarray, gt_heading: np.ndarray, gt_speed: np
 
 
 def collect(shard_dirs, config, *, seed: int = 0, progress: bool = True) -> Samples:
-    """Run `sim.tracker.Tracker(config, seed=seed + k)` over the ground truth of each shard k.
+    """Run `sim.tracking.tracker.Tracker(config, seed=seed + k)` over the ground truth of each shard k.
 
     Reads the tracker's filter (its `_ukf` x / P and track ids) after every step and wraps its
     `update` to record the innovation statistics; the tracker itself is unchanged."""
     from tqdm import tqdm
 
     from sim.dataset import Shard
-    from sim.tracker import Tracker
+    from sim.tracking.tracker import Tracker
 
     kin = {k: [] for k in ("type", "track", "frame", "accel", "yaw_rate", "gt_speed", "gt_heading")}
     vals = {k: [] for k, _, _ in _METRICS}
@@ -314,7 +314,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         from sim.dataset import ShardError, list_shards
-        from sim.tracker_config import TRACKER_DEFAULT
+        from sim.tracking.config import TRACKER_DEFAULT
 
         config = dataclasses.replace(TRACKER_DEFAULT, **_parse_set(args.set))
         if args.data is not None:

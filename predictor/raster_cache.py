@@ -49,7 +49,7 @@ from predictor.data import STATE_DIM, RasterSampleDataset, Sample, sample_subset
 from predictor.raster import num_channels
 from sim.dataset.identity import content_key, file_sha256, identity_diff
 from sim.dataset.lock import publish, shard_lock, stage_dir
-from sim.outputs import write_text_atomic
+from sim.common.outputs import write_text_atomic
 from sim.types import HISTORY, HORIZON, ActorType
 
 __all__ = ["CACHE_VERSION", "CODE_FILES", "CacheError", "RasterCache", "CachedSampleDataset",
@@ -63,7 +63,7 @@ CODE_FILES = ("predictor/raster/config.py", "predictor/raster/palette.py",
               "predictor/raster/scene.py", "predictor/raster/rasterizer.py", "predictor/data.py",
               "sim/geometry.py", "sim/types.py", "sim/dataset/reader.py",
               "sim/dataset/map_table.py", "sim/dataset/schema.py", "sim/hdmap.py",
-              "sim/track_window.py")
+              "sim/tracking/track_window.py")
 _LIBRARIES = ("numpy", "opencv-python-headless", "opencv-python", "shapely")  # drawing numerics
 
 

@@ -12,7 +12,7 @@ scheduler, grad scaler, iteration, torch RNG and the position in the seeded samp
 under torchrun (env RANK / WORLD_SIZE; nccl on cuda, gloo on cpu); only rank 0 writes.
 
 Every `TrainConfig` field is one option (derived from the dataclass; help in field metadata);
-`--config FILE` reads a whole TrainConfig JSON (`TrainConfig.as_json`, as `metrics.study` passes
+`--config FILE` reads a whole TrainConfig JSON (`TrainConfig.as_json`, as `metrics.study.run` passes
 each run), and options given as well override it. The config and its options live in
 predictor/train_config.py, the torchrun plumbing in predictor/distributed.py.
 
@@ -42,7 +42,7 @@ from predictor.models.losses import ade_loss, mtp_loss
 from predictor.train_config import (TrainConfig, TrainError, config_from_args, config_parser,
                                     load_config)
 from sim.dataset import ShardError, Splits, split_shards
-from sim.outputs import OutputError, check_run_dir, write_text_atomic
+from sim.common.outputs import OutputError, check_run_dir, write_text_atomic
 from sim.types import HORIZON, ActorType
 
 __all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_args", "load_config",

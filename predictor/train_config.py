@@ -13,7 +13,7 @@ import json
 import typing
 from pathlib import Path
 
-from sim.cli import SeedsAction
+from sim.common.seeds import SeedsAction
 from sim.types import ActorType
 
 __all__ = ["TrainConfig", "TrainError", "config_parser", "config_from_args", "load_config"]

@@ -2,7 +2,7 @@
 dataset shards, the closed-loop env and ego planner, Rerun logging. Imports nothing from
 `predictor` or `metrics`; predictors are seen only through `sim.types.Predictor`.
 
-Submodules are imported on use (`from sim.world import SumoWorld`); this package exports the
+Submodules are imported on use (`from sim.world.sumo import SumoWorld`); this package exports the
 shared types only, so importing it stays cheap.
 """
 

@@ -31,18 +31,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
 
-from sim.cli import SeedsAction
+from sim.common.seeds import SeedsAction
 from sim.dataset import ShardWriter, is_complete
 from sim.dataset.counts import ShardCounts
 from sim.dataset.identity import check_shard, file_sha256, shard_identity, stamp_shard
 from sim.dataset.lock import clean_stale, publish, shard_lock, stage_dir
-from sim.outputs import OutputError, check_out_dir
+from sim.common.outputs import OutputError, check_out_dir
 from sim.types import DT_S, World
-from sim.workers import ONE_THREAD_ENV, JobError, die_with_parent
+from sim.common.workers import ONE_THREAD_ENV, JobError, die_with_parent
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.hdmap import HDMap
-    from sim.tracker import TrackerConfig
+    from sim.tracking.tracker import TrackerConfig
 
 __all__ = ["JobError", "ShardJob", "ShardSummary", "generate_shard", "job_identity", "main",
            "run_job", "run_jobs", "shard_name"]
@@ -97,8 +97,8 @@ def _scenario(job: ShardJob):
     """The job's Scenario (SUMO backend) or None (highway-env)."""
     if job.backend != "sumo":
         return None
-    from sim.net_demand import scenario_for_user_net
-    from sim.scenario import load_scenario
+    from sim.scenario.net_demand import scenario_for_user_net
+    from sim.scenario.spec import load_scenario
 
     return scenario_for_user_net(job.net) if job.net else load_scenario(job.scenario)
 
@@ -107,7 +107,7 @@ def job_scenario_name(job: ShardJob) -> str:
     """The scenario name a job's shard carries (known before any simulation starts)."""
     scenario = _scenario(job)
     if scenario is None:
-        from sim.highway import scenario_name
+        from sim.world.highway import scenario_name
 
         return scenario_name(job.scenario)
     return scenario.name
@@ -121,7 +121,7 @@ def job_shard_name(job: ShardJob) -> str:
 def job_identity(job: ShardJob) -> dict:
     """The shard identity (sim.dataset.identity) the job's shard will carry: scenario spec after
     defaults, net file sha256, seed, duration, tracker settings, versions."""
-    from sim.tracker import TrackerConfig
+    from sim.tracking.tracker import TrackerConfig
 
     scenario = _scenario(job)
     if scenario is None:
@@ -139,18 +139,18 @@ def job_identity(job: ShardJob) -> dict:
 def _open_world(job: ShardJob, workdir: Path,
                 duration_s: float | None) -> tuple[World, "HDMap", "TrackerConfig", float]:
     """(world, hdmap, tracker config, default duration) for the job's backend."""
-    from sim.sumo_map import load_hdmap
-    from sim.tracker import TrackerConfig
+    from sim.world.sumo_map import load_hdmap
+    from sim.tracking.tracker import TrackerConfig
 
     scenario = _scenario(job)
     if scenario is None:
-        from sim.highway import HighwayWorld
+        from sim.world.highway import HighwayWorld
 
         world = HighwayWorld(job.scenario, seed=job.seed)
         return world, world.hdmap, TrackerConfig(), world.default_duration_s
-    from sim.demand import build_demand
-    from sim.netbuild import build_network
-    from sim.world import SumoWorld
+    from sim.scenario.demand import build_demand
+    from sim.scenario.netbuild import build_network
+    from sim.world.sumo import SumoWorld
 
     net_file = build_network(scenario)
     inputs = build_demand(scenario, net_file, seed=job.seed, workdir=workdir,
@@ -166,7 +166,7 @@ def generate_shard(job: ShardJob, *, on_tick: Callable[[int], None] | None = Non
     `on_tick(ticks_done)`, when given, is called after every tick (benchmarks/memory.py)."""
     from tqdm import tqdm
 
-    from sim.tracker import Tracker
+    from sim.tracking.tracker import Tracker
 
     start = time.perf_counter()
     name = job_scenario_name(job)
@@ -348,8 +348,8 @@ def _precheck(jobs: list[ShardJob]) -> str:
 
 
 def main(argv=None) -> int:
-    from sim.netbuild import NetBuildError, check_net_file
-    from sim.scenario import DEFAULT_SCENARIO, ScenarioError, list_scenarios, load_scenario
+    from sim.scenario.netbuild import NetBuildError, check_net_file
+    from sim.scenario.spec import DEFAULT_SCENARIO, ScenarioError, list_scenarios, load_scenario
 
     args = build_parser().parse_args(argv)
     if args.list:
@@ -379,11 +379,11 @@ def main(argv=None) -> int:
                 raise ScenarioError(f"--net: file not found: {args.net}")
             check_net_file(args.net)
         if args.backend == "highway-env":
-            from sim.highway import check_env_id
+            from sim.world.highway import check_env_id
 
             check_env_id(scenario)
         if args.ray_address:
-            from sim.ray_jobs import check_ray_address
+            from sim.common.ray_jobs import check_ray_address
 
             check_ray_address(args.ray_address)
         check_out_dir(args.out)
@@ -394,7 +394,7 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     try:
         if args.ray or args.ray_address:
-            from sim.ray_jobs import run_jobs_ray
+            from sim.common.ray_jobs import run_jobs_ray
 
             summaries = run_jobs_ray(run_job, jobs, args.workers, args.ray_address,
                                      progress=not args.no_progress)

@@ -1,5 +1,5 @@
 """The static HD map as flat arrays (no SUMO import here, so the rasterizer and tests can build
-maps in code). Built from a SUMO network by `sim.sumo_map.load_hdmap`, stored in map.parquet by
+maps in code). Built from a SUMO network by `sim.world.sumo_map.load_hdmap`, stored in map.parquet by
 `sim.dataset`.
 
 Polygon layers, drawn by the rasterizer large areas first:

@@ -20,7 +20,7 @@ import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.hdmap import HDMap
-    from sim.world import WorldTick
+    from sim.world.sumo import WorldTick
 
 __all__ = [
     "DT_S", "HISTORY", "HORIZON", "VRU_TYPES", "ActorType", "ActorStates", "SignalStates",
@@ -202,7 +202,7 @@ class Tracks:
     vel_mps: (T, N, 2) float64 world-frame velocity.
     acc_mps2: (T, N, 2) float64 world-frame acceleration.
     heading_rad: (T, N) float64. heading_rate_rps: (T, N) float64.
-    Invalid entries hold arbitrary finite values (0 in windows made by `sim.track_window`);
+    Invalid entries hold arbitrary finite values (0 in windows made by `sim.tracking.track_window`);
     always read them with `valid`.
     """
 
@@ -489,8 +489,8 @@ def predict_modes(predictor, context: PredictionContext, actor_ids) -> MultiModa
 
 @runtime_checkable
 class World(Protocol):
-    """A running simulation that yields ground truth every 0.1 s: `sim.world.SumoWorld` and
-    `sim.highway.HighwayWorld`. What `sim.generate` relies on, and nothing more.
+    """A running simulation that yields ground truth every 0.1 s: `sim.world.sumo.SumoWorld` and
+    `sim.world.highway.HighwayWorld`. What `sim.generate` relies on, and nothing more.
 
     frame: int, frame number of the last tick (-1 before the first step).
     teleports: int, actors the simulator teleported so far (SUMO jams; 0 where there are none).

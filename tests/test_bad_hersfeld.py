@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import shapely
 
-from sim.scenario import SCENARIO_DIR, load_scenario
+from sim.scenario.spec import SCENARIO_DIR, load_scenario
 
 NET = SCENARIO_DIR / "nets" / "bad_hersfeld_centre.net.xml.gz"
 
@@ -24,7 +24,7 @@ def _gen(out, *, seed: int = 0, duration: float = 20):
 
 
 def test_the_crop_is_in_the_repo_with_its_licence_and_the_study_holds_it_out():
-    from metrics.study import PRESETS
+    from metrics.study.run import PRESETS
 
     s = load_scenario("bad_hersfeld")
     assert s.network.net_file == NET.resolve() and s.network.generator == ""
@@ -42,7 +42,7 @@ def test_the_crop_is_in_the_repo_with_its_licence_and_the_study_holds_it_out():
 
 @pytest.fixture(scope="module")
 def hdmap():
-    from sim.sumo_map import load_hdmap
+    from sim.world.sumo_map import load_hdmap
 
     m = load_hdmap(NET)
     m.validate()
@@ -150,10 +150,10 @@ def test_same_seed_same_bytes(shard, tmp_path):
 @pytest.mark.sumo
 def test_context_subsets_label_the_imported_map_with_its_oddities(shard):
     """Crosswalks of one joined signal share a link index there, and some junction shapes are
-    invalid polygons: the study's context subsets (metrics.context_subsets) still label every
+    invalid polygons: the study's context subsets (metrics.study.context_subsets) still label every
     sample, one signal column per crosswalk."""
-    from metrics.context_subsets import SUBSETS, label_samples
-    from metrics.red_onset import signal_series
+    from metrics.study.context_subsets import SUBSETS, label_samples
+    from metrics.figure6.red_onset import signal_series
     from sim.dataset import Shard
     from sim.types import ActorType
 

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from metrics.batch import BatchInputError, main, markdown_table, parse_seeds, summarize_runs
-from metrics.closed_loop import RunResult, RunSpec
+from metrics.closed_loop.batch import BatchInputError, main, markdown_table, parse_seeds, summarize_runs
+from metrics.closed_loop.run import RunResult, RunSpec
 
 
 def test_parse_seeds_ranges_and_lists():
@@ -153,7 +153,7 @@ def test_end_to_end_tiny_batch(tmp_path):
         assert cells[9] == str(runs["hard_brakes"][i])
     assert sorted(p.name for p in (out / "rrd").glob("*.rrd")) == [
         "urban_grid_s000_cv.rrd", "urban_grid_s000_ukf.rrd"]
-    from sim.rerun_log import read_recording
+    from sim.rerun.log import read_recording
 
     entities = {k.lstrip("/") for k in read_recording(out / "rrd" / "urban_grid_s000_cv.rrd")}
     for e in ("world/actors/gt", "world/actors/tracked", "world/predictions/cv"):
@@ -171,8 +171,8 @@ TINY = dict(duration_s=3.0, warmup_s=2.0)
 def test_a_crash_is_recorded_the_rest_finish_and_a_rerun_skips_finished_runs(tmp_path):
     import pyarrow.parquet as pq
 
-    from metrics.batch import write_results
-    from metrics.batch_exec import execute, failure_path, load_failure, load_result
+    from metrics.closed_loop.batch import write_results
+    from metrics.closed_loop.batch_exec import execute, failure_path, load_failure, load_result
 
     good = RunSpec("zebra", 0, "cv", **TINY)
     bad = RunSpec("no_such_scenario", 0, "cv", **TINY)  # raises inside its run
@@ -201,7 +201,7 @@ def test_a_crash_is_recorded_the_rest_finish_and_a_rerun_skips_finished_runs(tmp
 @pytest.mark.sumo
 @pytest.mark.slow
 def test_a_run_past_the_time_limit_is_killed_and_recorded(tmp_path):
-    from metrics.batch_exec import execute, load_failure
+    from metrics.closed_loop.batch_exec import execute, load_failure
 
     spec = RunSpec("zebra", 1, "cv", duration_s=60.0, warmup_s=2.0)
     summary = execute([spec], tmp_path, run_timeout_s=1.0, progress=False)
@@ -216,7 +216,7 @@ _TIMING = {"wall_s", "rtf", "latency_median_ms", "latency_p99_ms"}
 @pytest.mark.slow
 def test_ray_gives_the_same_run_rows_as_the_process_pool(tmp_path):
     ray = pytest.importorskip("ray")
-    from metrics.batch_exec import execute, load_result
+    from metrics.closed_loop.batch_exec import execute, load_result
 
     spec = RunSpec("zebra", 2, "cv", **TINY)
     try:

@@ -6,7 +6,7 @@ lines. `sim.generate`'s work (`run_jobs`) is replaced by a recorder here, so eac
 the validation that runs before any simulation; test_faults.py runs the real thing.
 Also: the run-folder rule (`--resume` / `--overwrite`) and outputs checked before work for
 predictor.train, Social-LSTM, metrics.evaluate, metrics.replay, metrics.architecture and
-metrics.study.
+metrics.study.run.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import sim.generate as gen
-from sim.checked import CheckedError
-from sim.scenario import load_scenario_file
+from sim.common.checked import CheckedError
+from sim.scenario.spec import load_scenario_file
 
 FAST = settings(max_examples=100, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -215,7 +215,7 @@ def other_run(tmp_path) -> Path:
 
 
 def test_check_run_dir_rules(tmp_path, other_run):
-    from sim.outputs import OutputError, check_run_dir
+    from sim.common.outputs import OutputError, check_run_dir
 
     with pytest.raises(OutputError, match="--resume continues it, --overwrite replaces it"):
         check_run_dir(other_run, resume=False, overwrite=False)
@@ -258,7 +258,7 @@ def test_outputs_checked_before_work(tiny_dataset, tmp_path, tool):
         "replay": ("metrics.replay", "--data", tiny_dataset, "--shard", "urban_grid_s000",
                    "--rrd", tmp_path),  # a folder where the .rrd file should go
         "architecture": ("metrics.architecture", "--device", "cpu", "--out", bad),
-        "study": ("metrics.study", "--out", bad),
+        "study": ("metrics.study.run", "--out", bad),
         "train": ("predictor.train", "--data", tiny_dataset, "--out", bad, "--iterations", 1,
                   "--val-seeds", 1, "--test-seeds", 9, "--device", "cpu"),
         "social_lstm": ("predictor.baselines.social_lstm", "--data", tiny_dataset,
@@ -275,7 +275,7 @@ def test_outputs_checked_before_work(tiny_dataset, tmp_path, tool):
 def test_one_random_field(tmp_path_factory, pair, value):
     """One field set to a random value: refused naming that field, or accepted within the
     documented bounds (rates <= 36000 / h, durations <= 86400 s, every number finite)."""
-    from sim.scenario import MAX_DURATION_S, MAX_RATE_PER_HOUR
+    from sim.scenario.spec import MAX_DURATION_S, MAX_RATE_PER_HOUR
 
     table, key = pair
     body = f"{key} = {_toml_value(value)}\n"

@@ -1,4 +1,4 @@
-"""The closed-loop run (metrics.closed_loop): online scoring, hard-brake / safety tally, the
+"""The closed-loop run (metrics.closed_loop.run): online scoring, hard-brake / safety tally, the
 replay oracle's fill fraction, the Recorder protocol and the predictor's own prediction rate.
 
 Scorer, tally and oracle tests build their inputs in code; the run-loop tests drive a short real
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from metrics.closed_loop import (HARD_BRAKE_MPS2, OnlineScorer, RecordedFuture, RunSpec, _Tally,
+from metrics.closed_loop.run import (HARD_BRAKE_MPS2, OnlineScorer, RecordedFuture, RunSpec, _Tally,
                                  run_closed_loop)
 from predictor.baselines import ConstantVelocityPredictor, OraclePredictor
 from predictor.registry import PredictorSpecError
@@ -208,7 +208,7 @@ def test_replay_oracle_run_beats_cv_online():
 
 def _rows(values: dict) -> dict:
     """runs.parquet-like columns from {(scenario, seed, predictor): {metric: value}}."""
-    from metrics.closed_loop_compare import METRICS
+    from metrics.closed_loop.compare import METRICS
 
     keys = list(values)
     cols = {"scenario": [k[0] for k in keys], "seed": [k[1] for k in keys],
@@ -219,7 +219,7 @@ def _rows(values: dict) -> dict:
 
 
 def test_paired_differences_use_only_same_scenario_and_seed():
-    from metrics.closed_loop_compare import bootstrap_mean_ci, paired_table
+    from metrics.closed_loop.compare import bootstrap_mean_ci, paired_table
 
     vals = {}
     for sd in range(6):
@@ -236,7 +236,7 @@ def test_paired_differences_use_only_same_scenario_and_seed():
 
 
 def test_goal_verdict_is_computed_from_the_pairs():
-    from metrics.closed_loop_compare import goal_check
+    from metrics.closed_loop.compare import goal_check
 
     def batch(fm_brakes, fm_travel):
         vals = {}

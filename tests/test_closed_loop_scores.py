@@ -1,12 +1,12 @@
-"""metrics.closed_loop_scores on hand-built tracks: a straight 200 m route along +x, an ego at
+"""metrics.scoring.closed_loop on hand-built tracks: a straight 200 m route along +x, an ego at
 constant speed, pedestrians crossing it at known times (no SUMO)."""
 
 import numpy as np
 import pytest
 
-from metrics.closed_loop_scores import (CollisionEvent, EgoTrack, VruRows, hard_brake_count,
+from metrics.scoring.closed_loop import (CollisionEvent, EgoTrack, VruRows, hard_brake_count,
                                         score_run, time_to_reach)
-from sim.ego import EgoRoute
+from sim.closed_loop.ego import EgoRoute
 
 DT = 0.1
 

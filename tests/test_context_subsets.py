@@ -1,4 +1,4 @@
-"""Context subsets (metrics.context_subsets) on real SUMO shards: each label's rule re-checked
+"""Context subsets (metrics.study.context_subsets) on real SUMO shards: each label's rule re-checked
 with an independent reading of the shard (OpenCV's point-polygon distance, the raw signal table),
 and the labels spread over an evaluate-style result."""
 
@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from metrics.context_subsets import SUBSETS, SubsetRules, label_result, label_samples, take_rows
+from metrics.study.context_subsets import SUBSETS, SubsetRules, label_result, label_samples, take_rows
 from predictor.raster.palette import signal_class
 from sim.dataset import Shard, list_shards
 from sim.types import ActorType, wrap_angle

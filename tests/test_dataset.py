@@ -7,7 +7,7 @@ import pytest
 from sim.dataset import (SIGNAL_SCHEMA, TRACK_COLUMNS, TRACK_SCHEMA, Shard, ShardError, ShardWriter,
                          list_shards, map_from_table, map_to_table, write_shard)
 from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
-from sim.track_window import TrackRows, tracks_window
+from sim.tracking.track_window import TrackRows, tracks_window
 from sim.types import ActorStates, ActorType, SignalStates
 
 
@@ -139,7 +139,7 @@ def _tick_states(frame: int) -> ActorStates:
 
 
 def test_writer_follows_the_schema_and_reads_back(tmp_path):
-    from sim.tracker import Tracker
+    from sim.tracking.tracker import Tracker
 
     tracker, writer, frames = Tracker(seed=0), ShardWriter(), []
     sig = SignalStates(np.array(["J"], object), np.array([3], np.int32), np.array(["G"], "<U1"))

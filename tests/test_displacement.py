@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from metrics.displacement import (ade, ade_from_errors, cluster_bootstrap_ci, de_at,
+from metrics.scoring.displacement import (ade, ade_from_errors, cluster_bootstrap_ci, de_at,
                                   de_at_from_errors, displacement, fde, fde_from_errors,
                                   step_index, summary_rows, table_metrics)
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from sim.dataset import Shard, ShardWriter
-from sim.env import QUICK_ENV, EnvConfig, VRUHarnessEnv, check_env_determinism
-from sim.safety import vru_safety
+from sim.closed_loop.env import QUICK_ENV, EnvConfig, VRUHarnessEnv, check_env_determinism
+from sim.closed_loop.safety import vru_safety
 from sim.geometry import to_world_frame
 from sim.types import HISTORY, ActorStates, ActorType, Tracks
 
@@ -37,7 +37,7 @@ def test_route_passes_signalised_crossings(env):
     r = env.route
     assert r.signalised_junctions >= 2 and r.crossing_s_m.size >= 2
     assert r.length_m > 200 and np.all(np.diff(r.s_m) > 0)
-    from sim.ego import pick_ego_route
+    from sim.closed_loop.ego import pick_ego_route
 
     assert pick_ego_route(env.source.net_file).edges == r.edges  # deterministic
 
@@ -153,7 +153,7 @@ def test_reset_without_seed_continues_the_rng_stream(env):
 
 
 def test_vru_safety_gap_and_ttc():
-    from sim.env import EgoState
+    from sim.closed_loop.env import EgoState
 
     ego = EgoState(np.zeros(2), 0.0, 10.0, 0.0, 0.0, 5.0, 1.8)
     # pedestrian 20 m ahead standing in the path: gap 20 - 2.5 - 0.3, ttc ~ (20 - 1.6 - 0.9 - 0.3)/10

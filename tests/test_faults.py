@@ -263,9 +263,9 @@ def malformed(tmp_path_factory):
 
 @pytest.mark.parametrize("kind", ["empty", "not_xml", "truncated", "routes", "truncated_gz"])
 def test_malformed_net_one_line_naming_the_file(tmp_path, malformed, kind):
-    from sim.demand import DemandError, _capable_edge_counts
-    from sim.netbuild import NetBuildError, summarize_net
-    from sim.sumo_map import MapError, load_hdmap
+    from sim.scenario.demand import DemandError, _capable_edge_counts
+    from sim.scenario.netbuild import NetBuildError, summarize_net
+    from sim.world.sumo_map import MapError, load_hdmap
 
     net = malformed[kind]
     r = _gen("--net", net, "--duration", DURATION, "--out", tmp_path / "d")

@@ -1,4 +1,4 @@
-"""Figure 6 (`metrics.red_onset`, `metrics.figure6`): the red-onset case finder on a synthetic
+"""Figure 6 (`metrics.figure6.red_onset`, `metrics.figure6.run`): the red-onset case finder on a synthetic
 lane and on a real 45 s SUMO shard, and the figure command writing its PNG, .rrd and report.
 
 The SUMO shard is `urban_grid` seed 61 for 45 s: its first red onsets are at frame 360 (36 s),
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from metrics.red_onset import RED, approach_line, find_red_onset_cases, lane_position
+from metrics.figure6.red_onset import RED, approach_line, find_red_onset_cases, lane_position
 from predictor.raster.palette import signal_class
 from sim.hdmap import Centerlines, HDMap, StopLines
 from sim.types import ActorType
@@ -45,7 +45,7 @@ def test_approach_line_chains_the_lanes_before_a_short_controlled_lane():
 
 
 def test_the_sentence_follows_the_interval():
-    from metrics.figure6_scores import interval_sentence
+    from metrics.figure6.scores import interval_sentence
 
     assert "lower for the full model" in interval_sentence("ADE", -0.3, -0.5, -0.1)
     assert "higher for the full model" in interval_sentence("ADE", 0.3, 0.1, 0.5)
@@ -102,7 +102,7 @@ def test_cases_are_bicyclists_approaching_a_line_at_its_red_onset(short_shard):
 
 @pytest.mark.sumo
 def test_the_counterfactual_input_shows_only_the_changed_links_green(short_shard):
-    from metrics.figure6_scores import shown_green
+    from metrics.figure6.scores import shown_green
     from predictor.raster import Rasterizer, get_preset, scaled
 
     _, shard = short_shard
@@ -137,8 +137,8 @@ def _write_run(run_dir, raster: str, *, seed: int):
 
 @pytest.mark.sumo
 def test_figure_command_writes_png_rrd_and_report(short_shard, tmp_path):
-    from metrics.figure6 import main
-    from sim.rerun_log import read_recording
+    from metrics.figure6.run import main
+    from sim.rerun.log import read_recording
 
     data, shard = short_shard
     full = _write_run(tmp_path / "full", "paper", seed=1)

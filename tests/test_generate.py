@@ -101,9 +101,9 @@ def test_user_net_demand_scales_with_the_network(tmp_path):
     import gzip
 
     from sim.generate import ShardJob, job_shard_name
-    from sim.net_demand import REFERENCE_KM, demand_for_net, net_lane_km
-    from sim.netbuild import build_network
-    from sim.scenario import DEFAULT_DEMAND, Scenario
+    from sim.scenario.net_demand import REFERENCE_KM, demand_for_net, net_lane_km
+    from sim.scenario.netbuild import build_network
+    from sim.scenario.spec import DEFAULT_DEMAND, Scenario
 
     default = build_network(Scenario(name="d"), cache_dir=tmp_path / "cache")
     assert net_lane_km(default) == pytest.approx(REFERENCE_KM, rel=1e-3)

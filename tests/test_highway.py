@@ -13,7 +13,7 @@ import shapely
 
 pytest.importorskip("highway_env")
 
-from sim.highway import (HIGHWAY_DEFAULT, SUPPORTED_ENV_IDS, HighwayConfig,  # noqa: E402
+from sim.world.highway import (HIGHWAY_DEFAULT, SUPPORTED_ENV_IDS, HighwayConfig,  # noqa: E402
                          HighwayWorld, check_env_id, check_highway_determinism, lane_id,
                          scenario_name, world_from_highway)
 from sim.types import ActorType, DT_S, World, wrap_angle  # noqa: E402

@@ -1,7 +1,8 @@
 """The architecture rules of docs/architecture.md, checked on the source: layers `sim` <-
-`predictor` <- `metrics` (nothing imports upward), no import cycle between modules (imports
-inside functions count too: a lazy import still loads the module), and no module over ~400
-lines unless its docstring says why (a line starting with "Length:")."""
+`predictor` <- `metrics` (nothing imports upward), the rooms inside `sim` and `metrics` in their
+order too, no import cycle between modules (imports inside functions count too: a lazy import still
+loads the module), at most 8 top-level modules in `sim` and `metrics` besides their rooms, and no
+module over 400 lines outside a reviewed list of at most three, each with its reason."""
 
 from __future__ import annotations
 
@@ -12,6 +13,20 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("sim", "predictor", "metrics")
 LAYER = {"sim": 0, "predictor": 1, "metrics": 2}
 MAX_LINES = 400
+MAX_TOP_MODULES = 8
+# Rooms inside a package, lowest first: a room imports only from rooms at its level or below.
+ROOM_LEVEL = {
+    "sim": {"common": 0, "geometry": 1, "types": 2, "hdmap": 3, "tracking": 4, "scenario": 5,
+            "world": 6, "dataset": 7, "closed_loop": 8, "rerun": 8, "generate": 9, "demand": 9},
+    "metrics": {"scoring": 0, "closed_loop": 1, "figure6": 1, "evaluate": 1, "study": 2,
+                "batch": 2, "replay": 2, "architecture": 2, "tracker_consistency": 2,
+                "pedestrian_models": 2, "realism": 2, "sensitivity": 3, "demo": 4},
+}
+# The reviewed exceptions to MAX_LINES (at most three), each with its reason.
+LONG_MODULES = {
+    "sim.types": "every type the layers share, each with its fields' shapes, units and validate(), "
+                 "and the one predict_modes adapter: split, the types would import each other",
+}
 
 
 def _modules() -> dict[str, Path]:
@@ -107,15 +122,40 @@ def test_no_import_cycles():
     assert not cycles, "\n".join(cycles)
 
 
-def test_long_modules_say_why():
-    long = []
-    for m, path in _modules().items():
-        text = path.read_text()
-        if text.count("\n") > MAX_LINES:
-            doc = ast.get_docstring(ast.parse(text)) or ""
-            if not any(line.startswith("Length:") for line in doc.splitlines()):
-                long.append(f"{path.relative_to(ROOT)} ({text.count(chr(10))} lines)")
-    assert not long, "modules over 400 lines without a 'Length:' note: " + ", ".join(long)
+def _room(module: str) -> tuple[str, str] | None:
+    """(package, room) of a module inside sim or metrics; None for the package itself."""
+    parts = module.split(".")
+    return (parts[0], parts[1]) if len(parts) > 1 and parts[0] in ROOM_LEVEL else None
+
+
+def test_rooms_import_in_order():
+    bad = []
+    for m, ts in _graph().items():
+        src = _room(m)
+        for t in ts:
+            dst = _room(t)
+            if not src or not dst or src[0] != dst[0] or src == dst:
+                continue
+            levels = ROOM_LEVEL[src[0]]
+            if src[1] not in levels or dst[1] not in levels:
+                bad.append(f"{m} or {t}: room missing from ROOM_LEVEL")
+            elif levels[dst[1]] > levels[src[1]]:
+                bad.append(f"{m} imports {t} (a higher room)")
+    assert not bad, "\n".join(bad)
+
+
+def test_few_top_level_modules():
+    for pkg in ROOM_LEVEL:
+        top = sorted(p.stem for p in (ROOT / pkg).glob("*.py") if p.stem != "__init__")
+        assert len(top) <= MAX_TOP_MODULES, f"{pkg}/ has {len(top)} top-level modules: {top}"
+
+
+def test_no_long_modules_outside_the_reviewed_list():
+    assert len(LONG_MODULES) <= 3
+    long = [f"{path.relative_to(ROOT)} ({path.read_text().count(chr(10))} lines)"
+            for m, path in _modules().items()
+            if path.read_text().count("\n") > MAX_LINES and m not in LONG_MODULES]
+    assert not long, "modules over 400 lines: " + ", ".join(long)
 
 
 def test_layer_test_sees_an_upward_import(tmp_path):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from metrics.displacement import (ade, fde, mode_calibration, modal_metrics,
+from metrics.scoring.displacement import (ade, fde, mode_calibration, modal_metrics,
                                   modal_summary_rows)
 from predictor.models import build_model, load_checkpoint, mtp_loss, point_nll, save_checkpoint
 from predictor.models.checkpoint import head_of

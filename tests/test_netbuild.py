@@ -6,15 +6,15 @@ import warnings
 
 import pytest
 
-from sim import netbuild
-from sim.demand import (
+from sim.scenario import netbuild
+from sim.scenario.demand import (
     DemandWarning,
     build_demand,
     check_demand_deterministic,
     sumo_args,
 )
-from sim.netbuild import NetBuildError, build_network, network_key, summarize_net
-from sim.scenario import (
+from sim.scenario.netbuild import NetBuildError, build_network, network_key, summarize_net
+from sim.scenario.spec import (
     CrossingSpec,
     DemandSpec,
     EdgeSpec,

@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from metrics.pedestrian_models import compare, motion_samples
-from sim.scenario import load_scenario
+from sim.scenario.spec import load_scenario
 
 
 def _walk(actor: str, xy: np.ndarray, atype: str = "pedestrian", f0: int = 0) -> pd.DataFrame:

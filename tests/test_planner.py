@@ -5,10 +5,10 @@ controlled input here (a stub implementing the Predictor protocol); no SUMO."""
 import numpy as np
 import pytest
 
-from sim.ego import EgoRoute
-from sim.env import EgoState
+from sim.closed_loop.ego import EgoRoute
+from sim.closed_loop.env import EgoState
 from sim.hdmap import Centerlines, HDMap, StopLines
-from sim.planner import DEFAULT_PLANNER, PlannerConfig, PredictivePlanner
+from sim.closed_loop.planner import DEFAULT_PLANNER, PlannerConfig, PredictivePlanner
 from sim.types import HISTORY, HORIZON, ActorType, PredictionContext, SignalStates, Tracks
 
 

@@ -1,6 +1,6 @@
 """Predictor labels, `LABEL@SPEC` (predictor.registry): two predictors of one factory in one
-command, keyed by their labels in metrics.evaluate, metrics.replay, metrics.batch (run ids,
-runs.parquet, summary.md, resume, recordings) and metrics.closed_loop_compare (--baselines)."""
+command, keyed by their labels in metrics.evaluate, metrics.replay, metrics.closed_loop.batch (run ids,
+runs.parquet, summary.md, resume, recordings) and metrics.closed_loop.compare (--baselines)."""
 
 from __future__ import annotations
 
@@ -78,7 +78,7 @@ def test_external_spec_takes_a_label():
 
 
 def test_cli_refusals_exit_2_with_one_line(tmp_path, capsys):
-    from metrics.batch import main as batch_main
+    from metrics.closed_loop.batch import main as batch_main
     from metrics.evaluate import main as eval_main
 
     assert batch_main(["--out", str(tmp_path / "o"), "--predictors", "a b@cv"]) == 2
@@ -96,7 +96,7 @@ def _runs_parquet(path, values: dict) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from metrics.closed_loop_compare import METRICS
+    from metrics.closed_loop.compare import METRICS
 
     keys = list(values)
     cols = {"run_id": [f"{k[0]}_s{k[1]:03d}_{k[2]}" for k in keys],
@@ -109,7 +109,7 @@ def _runs_parquet(path, values: dict) -> None:
 
 
 def test_compare_pairs_against_any_label_with_baselines(tmp_path, capsys):
-    from metrics.closed_loop_compare import METRICS, main
+    from metrics.closed_loop.compare import METRICS, main
 
     vals = {}
     for sd in range(5):
@@ -147,7 +147,7 @@ def test_compare_pairs_against_any_label_with_baselines(tmp_path, capsys):
 def test_evaluate_and_replay_key_by_label(tiny_dataset, tmp_path):
     from metrics.evaluate import EvalConfig, evaluate, summarize_errors
     from metrics.replay import ReplayConfig, replay
-    from sim.rerun_log import read_recording
+    from sim.rerun.log import read_recording
 
     cfg = EvalConfig(tiny_dataset, split="all", stride=40, max_samples=30)
     res = evaluate(cfg, make_predictors(["a@cv", "b@cv"]), progress=False)
@@ -172,8 +172,8 @@ def test_evaluate_and_replay_key_by_label(tiny_dataset, tmp_path):
 def test_batch_with_two_labels_of_one_predictor_gives_identical_rows(tmp_path):
     import pyarrow.parquet as pq
 
-    from metrics.batch import main
-    from sim.rerun_log import read_recording
+    from metrics.closed_loop.batch import main
+    from sim.rerun.log import read_recording
 
     out = tmp_path / "batch"
     argv = ["--scenarios", "urban_grid", "--seeds", "0", "--predictors", "a@cv", "b@cv",

@@ -11,7 +11,7 @@ import pytest
 
 from predictor.raster import Rasterizer, channel_names, training_config
 
-SIZE, MIN_BOX_PX, MIN_TL_PX = 64, 2.0, 4.0  # metrics.study PRESETS["cpu"]
+SIZE, MIN_BOX_PX, MIN_TL_PX = 64, 2.0, 4.0  # metrics.study.run PRESETS["cpu"]
 
 
 def _parts(mask: np.ndarray) -> list[np.ndarray]:

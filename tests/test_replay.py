@@ -1,7 +1,7 @@
-"""Rerun logging (sim.rerun_log) and the replay command (metrics.replay).
+"""Rerun logging (sim.rerun.log) and the replay command (metrics.replay).
 
 Recordings are written to tmp files, then read back with `rerun rrd verify` and rerun's chunk
-reader (`sim.rerun_log.read_recording`), checking entity paths, static-ness, the one timeline and
+reader (`sim.rerun.log.read_recording`), checking entity paths, static-ness, the one timeline and
 logged values. Most tests build the map and actors in code; the end-to-end test generates a
 20 s SUMO shard.
 """
@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim import rerun_log as rp
-from sim.rerun_recorder import ClosedLoopRecorder
+from sim.rerun import log as rp
+from sim.rerun.recorder import ClosedLoopRecorder
 from tests.map_fixtures import tiny_map
 from sim.types import HISTORY, HORIZON, ActorStates, ActorType, Tracks
 
@@ -80,7 +80,7 @@ def test_box_outlines_nose_points_along_heading():
 
 
 def test_predictor_colours_are_stable_and_distinct():
-    from metrics.palette import EXTRA_RGB, PREDICTOR_RGB, predictor_rgb
+    from metrics.scoring.palette import EXTRA_RGB, PREDICTOR_RGB, predictor_rgb
 
     builtins = [predictor_rgb(n) for n in ("cv", "ukf", "fmnet", "social_lstm", "oracle")]
     assert len(set(builtins)) == 5 and predictor_rgb("fmnet=runs/x") == PREDICTOR_RGB["fmnet"]

@@ -1,4 +1,4 @@
-"""metrics.results_table: the README's results table is what the command writes from the
+"""metrics.study.results_table: the README's results table is what the command writes from the
 committed study JSON, and bad inputs give one-line errors."""
 
 import json
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from metrics.results_table import BEGIN, END, main, replace_block, table_markdown
+from metrics.study.results_table import BEGIN, END, main, replace_block, table_markdown
 
 ROOT = Path(__file__).resolve().parent.parent
 STUDY = ROOT / "docs" / "results" / "study.json"
@@ -16,7 +16,7 @@ def test_committed_readme_holds_the_table_of_the_committed_study(monkeypatch):
     monkeypatch.chdir(ROOT)  # the block names the JSON by its path in the repo
     assert main(["--study", str(STUDY.relative_to(ROOT)), "--readme", "README.md",
                  "--check"]) == 0 or pytest.fail(
-        "README.md's results table is not the one metrics.results_table writes from "
+        "README.md's results table is not the one metrics.study.results_table writes from "
         "docs/results/study.json")
 
 

@@ -6,8 +6,8 @@ import textwrap
 
 import pytest
 
-from sim import scenario as sc
-from sim.scenario import (
+from sim.scenario import spec as sc
+from sim.scenario.spec import (
     DEFAULT_SCENARIO,
     DemandSpec,
     NetworkSpec,
@@ -18,7 +18,7 @@ from sim.scenario import (
     load_scenario,
     scenario_for_net,
 )
-from sim.tracker_config import TRACKER_DEFAULT, TrackerConfig
+from sim.tracking.config import TRACKER_DEFAULT, TrackerConfig
 
 
 def _write(tmp_path, text: str, name: str = "x.toml"):
@@ -279,7 +279,7 @@ def test_scenario_name_validation():
 
 
 def test_scenario_for_net_name_drops_every_suffix(tmp_path):
-    from sim.scenario import scenario_for_net
+    from sim.scenario.spec import scenario_for_net
 
     for name in ("bad_hersfeld.net.xml.gz", "bad_hersfeld.net.xml", "bad_hersfeld.xml"):
         (tmp_path / name).write_text("<net/>")

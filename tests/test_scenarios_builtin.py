@@ -7,7 +7,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from sim.scenario import DemandSpec, list_scenarios, load_scenario
+from sim.scenario.spec import DemandSpec, list_scenarios, load_scenario
 
 INTERACTION = {  # name: (turn in degrees, left positive; signalised)
     "right_hook": (-90.0, True),
@@ -38,8 +38,8 @@ def _turn_deg(xy: np.ndarray) -> float:
 def test_the_ego_route_takes_the_intended_manoeuvre(name):
     import sumolib
 
-    from sim.ego import route_from_edges
-    from sim.netbuild import build_network
+    from sim.closed_loop.ego import route_from_edges
+    from sim.scenario.netbuild import build_network
 
     turn, signalised = INTERACTION[name]
     s = load_scenario(name)
@@ -59,7 +59,7 @@ def test_the_ego_route_takes_the_intended_manoeuvre(name):
 
 
 def test_red_running_bicycles_are_a_vtype_distribution(tmp_path):
-    from sim.demand import BIKE_RED_TYPE, BIKE_TYPE, write_vtypes
+    from sim.scenario.demand import BIKE_RED_TYPE, BIKE_TYPE, write_vtypes
 
     root = ET.parse(write_vtypes(DemandSpec(bike_red_violation_prob=0.25,
                                             bike_red_violation_window_s=7.0),

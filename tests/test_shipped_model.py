@@ -4,7 +4,7 @@ actor to its type's model, and each model beats constant velocity on its own typ
 The fresh-seed check is paired: FMNet and constant velocity are scored on the same samples
 (every 10th frame of a 90 s `urban_grid` shard of seed 50, actors tracked over the whole 6 s
 horizon), and the 95 % interval of the mean per-sample ADE difference, bootstrapped over actors
-(`metrics.displacement.cluster_bootstrap_ci`), must lie below zero."""
+(`metrics.scoring.displacement.cluster_bootstrap_ci`), must lie below zero."""
 
 import subprocess
 import sys
@@ -59,7 +59,7 @@ def fresh_eval(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize("atype", ["pedestrian", "bicycle"])
 def test_shipped_fmnet_beats_cv_on_its_own_type_on_a_fresh_seed(fresh_eval, atype):
-    from metrics.displacement import cluster_bootstrap_ci
+    from metrics.scoring.displacement import cluster_bootstrap_ci
 
     res = fresh_eval
     pred, typ = np.array(res["predictor"]), np.array(res["actor_type"])

@@ -1,4 +1,4 @@
-"""metrics.study: run plan, config checks and tables (the full study is a long job, not a test)."""
+"""metrics.study.run: run plan, config checks and tables (the full study is a long job, not a test)."""
 
 import dataclasses
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from metrics.evaluate import summarize_errors
-from metrics.study import ABLATIONS, PRESETS, StudyConfig, _table, study_runs
+from metrics.study.run import ABLATIONS, PRESETS, StudyConfig, _table, study_runs
 
 
 def test_fine_tuning_runs_come_after_their_vehicle_model():
@@ -47,7 +47,7 @@ def test_train_config_is_the_run_and_goes_whole_to_the_child(tmp_path, monkeypat
     `predictor.train --config` reads back exactly that config."""
     import json
 
-    import metrics.study as study
+    import metrics.study.run as study
     from predictor.train import TrainConfig, load_config
 
     cfg = PRESETS["cpu"]
@@ -82,7 +82,7 @@ def test_train_config_is_the_run_and_goes_whole_to_the_child(tmp_path, monkeypat
 
 
 def test_three_training_seeds_per_vru_rasternet_row_in_the_cpu_preset(tmp_path):
-    import metrics.study as study
+    import metrics.study.run as study
 
     cfg = PRESETS["cpu"]
     runs = study_runs(cfg)
@@ -98,8 +98,8 @@ def test_three_training_seeds_per_vru_rasternet_row_in_the_cpu_preset(tmp_path):
 
 
 def test_paired_delta_is_the_cluster_bootstrap_for_one_seed_and_wider_with_seed_noise():
-    from metrics.displacement import cluster_bootstrap_ci
-    from metrics.paper import paired_delta
+    from metrics.scoring.displacement import cluster_bootstrap_ci
+    from metrics.study.paper import paired_delta
 
     rng = np.random.default_rng(0)
     m = 400
@@ -124,7 +124,7 @@ def test_paired_delta_is_the_cluster_bootstrap_for_one_seed_and_wider_with_seed_
     (-0.005, 0.008, 0, "agrees"), (0.02, 0.05, 0, "disagrees"), (-0.005, 0.03, 0, "inconclusive"),
     (0.02, 0.05, None, "no paper claim")])
 def test_verdict_rule(lo, hi, sign, want):
-    from metrics.paper import verdict
+    from metrics.study.paper import verdict
 
     assert verdict(lo, hi, sign, margin_m=0.01) == want
 
@@ -146,7 +146,7 @@ def _res(errors: dict, n_actors=30, per_actor=5):
 
 
 def test_verdict_rows_pair_the_same_samples_and_compute_the_verdict():
-    from metrics.paper import FULL_ROW, verdict_rows, verdict_table
+    from metrics.study.paper import FULL_ROW, verdict_rows, verdict_table
 
     rng = np.random.default_rng(1)
     full = rng.gamma(2.0, 0.3, 150)
@@ -170,8 +170,8 @@ def test_verdict_rows_pair_the_same_samples_and_compute_the_verdict():
 
 
 def test_paper_table_entries_name_their_source_and_only_sourced_numbers():
-    from metrics.paper import FULL_ROW, PAPER_TABLE1, PAPER_TABLE2
-    from metrics.study import ABLATIONS
+    from metrics.study.paper import FULL_ROW, PAPER_TABLE1, PAPER_TABLE2
+    from metrics.study.run import ABLATIONS
 
     rows = {label for label, _ in ABLATIONS} | {"vehicle model fine-tuned",
                                                  "vehicle model, no fine-tuning"}
@@ -189,8 +189,8 @@ def test_paper_table_entries_name_their_source_and_only_sourced_numbers():
 def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path, monkeypatch):
     import json
 
-    import metrics.study as study
-    from metrics.study_plots import learning_curve
+    import metrics.study.run as study
+    from metrics.study.plots import learning_curve
 
     calls = []
     monkeypatch.setattr(study, "_run", lambda cmd, log: calls.append(cmd))
@@ -211,7 +211,7 @@ def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path,
 
 
 def test_prefix_must_be_a_plain_name(tmp_path, capsys):
-    from metrics.study import main
+    from metrics.study.run import main
 
     assert main(["--preset", "tiny", "--out", str(tmp_path), "--prefix", "../escape"]) == 1
     assert "--prefix" in capsys.readouterr().err
@@ -221,8 +221,8 @@ def test_prefix_must_be_a_plain_name(tmp_path, capsys):
 # ----------------------------------------------------------------------------- RasterNet MTP row
 
 def test_mtp_row_is_the_full_rasternet_with_three_modes_for_both_types_and_every_seed(tmp_path):
-    import metrics.study as study
-    from metrics.study_modal import MTP_MODES
+    import metrics.study.run as study
+    from metrics.study.modal import MTP_MODES
 
     cfg = PRESETS["cpu"]
     runs = {r.name: r for r in study_runs(cfg)}
@@ -249,8 +249,8 @@ def _res_modal(errors: dict, min_ade: dict, n_actors=30, per_actor=5):
 
 
 def test_paired_mtp_rows_are_paired_deltas_on_the_same_samples():
-    from metrics.paper import FULL_ROW, paired_delta
-    from metrics.study_modal import MTP_ROW, paired_markdown, paired_rows
+    from metrics.study.paper import FULL_ROW, paired_delta
+    from metrics.study.modal import MTP_ROW, paired_markdown, paired_rows
 
     rng = np.random.default_rng(2)
     full = rng.gamma(2.0, 0.3, 150)
@@ -311,10 +311,10 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
     table, and leave the paper verdicts to the unimodal rows."""
     import json
 
-    import metrics.study as study
+    import metrics.study.run as study
     import predictor.registry as registry
-    from metrics.paper import FULL_ROW
-    from metrics.study_modal import MTP_ROW
+    from metrics.study.paper import FULL_ROW
+    from metrics.study.modal import MTP_ROW
     from tests.test_data import TINY
 
     out, results = tmp_path / "out", tmp_path / "results"
@@ -372,7 +372,7 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
 def test_a_finished_run_is_reused_only_with_the_same_training_config(tmp_path):
     import json as _json
 
-    from metrics.study import _check_done
+    from metrics.study.run import _check_done
 
     done = tmp_path / "run" / "done.json"
     done.parent.mkdir()

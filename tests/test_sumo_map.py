@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sim.sumo_map import MapError, load_hdmap
+from sim.world.sumo_map import MapError, load_hdmap
 from tests.sumo_fixtures import grid_net, with_osm_oddities
 
 pytestmark = pytest.mark.sumo

@@ -1,4 +1,4 @@
-"""Tests of sim.tracker, sim.ukf and sim.perception: CTRA model, batched UKF vs filterpy,
+"""Tests of sim.tracking.tracker, sim.tracking.ukf and sim.tracking.perception: CTRA model, batched UKF vs filterpy,
 perception, tracker life cycle,
 determinism, tracking accuracy on synthetic and SUMO trajectories."""
 
@@ -11,9 +11,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from sim import perception as P
-from sim import tracker as T
-from sim import ukf as U
+from sim.tracking import perception as P
+from sim.tracking import tracker as T
+from sim.tracking import ukf as U
 from sim.types import ActorStates, ActorType, sumo_angle_to_heading, wrap_angle
 
 PED, BIKE, VEH, EGO = (int(t) for t in ActorType)

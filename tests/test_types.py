@@ -1,5 +1,5 @@
 """sim.types: validate() checks shapes and dtypes on every type; derived properties; the
-World protocol; sim.track_window builds Tracks windows from tracked rows."""
+World protocol; sim.tracking.track_window builds Tracks windows from tracked rows."""
 
 import dataclasses
 import re
@@ -9,7 +9,7 @@ import pytest
 
 from sim.geometry import box_corners
 from sim.hdmap import Centerlines, HDMap, StopLines
-from sim.track_window import TrackRows, tracks_window
+from sim.tracking.track_window import TrackRows, tracks_window
 from sim.types import (HORIZON, ActorStates, Prediction, PredictionContext,
                        SignalStates, Tracks, World)
 

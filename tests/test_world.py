@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sim.types import ActorType, World
-from sim.world import SumoWorld, WorldError
+from sim.world.sumo import SumoWorld, WorldError
 from tests.sumo_fixtures import grid_net, vehicle_route, with_osm_oddities
 
 pytestmark = pytest.mark.sumo

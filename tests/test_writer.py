@@ -16,7 +16,7 @@ import pytest
 from sim.dataset import Shard, ShardWriter, list_shards
 from sim.dataset.writer import staging_dir
 from sim.dataset.counts import ShardCounts
-from sim.tracker import Tracker
+from sim.tracking.tracker import Tracker
 from sim.types import ActorStates, SignalStates
 from tests.test_dataset import _map
 

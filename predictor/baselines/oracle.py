@@ -8,7 +8,7 @@ is a `FutureSource`: an object whose `future_xy(context, actor_ids)` returns the
     oracle = make_predictor("oracle").with_truth(ShardFuture(shard, frame))   # a dataset shard
     predictors = bind_truth(predictors, ShardFuture(shard, frame))            # every oracle
 
-(the closed loop binds it to a recording of a first pass, `metrics.closed_loop`). Where the truth
+(the closed loop binds it to a recording of a first pass, `metrics.closed_loop.run`). Where the truth
 is missing (the actor left, the recording ended) the oracle holds the last known position,
 starting at the tracked position now, so a trajectory never jumps to the origin;
 `fill_fraction` is the fraction of steps so filled since the oracle was bound. Calling `predict`

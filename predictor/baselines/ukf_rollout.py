@@ -1,12 +1,12 @@
 """UKF-rollout baseline: roll the tracker's CTRA motion model forward from the current track.
 
-The state follows `sim.tracker`: [x_m, y_m, heading_rad, speed_mps, accel_mps2, yaw_rate_rps].
+The state follows `sim.tracking.tracker`: [x_m, y_m, heading_rad, speed_mps, accel_mps2, yaw_rate_rps].
 It is built from the tracked values at the current tick (index -1):
   speed = vel . (cos h, sin h)    (signed projection on the heading; equals |vel| when the tracker
                                    reports vel = speed * (cos h, sin h) with speed >= 0)
   accel = acc . (cos h, sin h)    (tangential part; the centripetal part is the turn itself)
   yaw_rate = heading_rate_rps
-and advanced HORIZON times by `sim.tracker.motion_model(state, dt_s)`, the very model the UKF uses.
+and advanced HORIZON times by `sim.tracking.tracker.motion_model(state, dt_s)`, the very model the UKF uses.
 
 Physical limits (the DEFAULT preset; each is a property of the actor, none replaces the model):
 - `stop_at_zero_speed`: a decelerating actor stops instead of reversing: once a step brakes the
@@ -91,11 +91,11 @@ def _limit_table(actor_type: np.ndarray) -> np.ndarray:
 
 def rollout(state: np.ndarray, config: UKFRolloutConfig = DEFAULT,
             actor_type: np.ndarray | None = None) -> np.ndarray:
-    """(K, H, 2) positions from rolling `sim.tracker.motion_model` H steps from state (K, 6).
+    """(K, H, 2) positions from rolling `sim.tracking.tracker.motion_model` H steps from state (K, 6).
 
     actor_type: (K,) ActorType values for the per-type `LIMITS`; None applies the largest bound
     of any type to every row."""
-    from sim.tracker import motion_model  # the tracker's own model, imported where used
+    from sim.tracking.tracker import motion_model  # the tracker's own model, imported where used
 
     x = np.array(state, dtype=np.float64)  # (K, 6)
     out = np.empty((x.shape[0], config.horizon, 2))

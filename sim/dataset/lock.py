@@ -19,7 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from sim.workers import JobError
+from sim.common.workers import JobError
 
 __all__ = ["ShardBusy", "clean_stale", "publish", "shard_lock", "stage_dir"]
 

@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 from sim.dataset.map_table import map_from_table
 from sim.dataset.schema import SHARD_FILES, TRACK_COLUMNS
 from sim.hdmap import HDMap
-from sim.track_window import TrackRows, tracks_window
+from sim.tracking.track_window import TrackRows, tracks_window
 from sim.types import DT_S, HISTORY, HORIZON, ActorStates, ActorType, PredictionContext, SignalStates
 
 __all__ = ["Shard", "ShardError", "is_complete", "list_shards", "open_shard"]
@@ -147,7 +147,7 @@ class Shard:
                             s["state"][a:b].astype("<U1"))
 
     def context(self, frame: int, history: int = HISTORY) -> PredictionContext:
-        """Context at `frame`: tracks of frames frame-history..frame (`sim.track_window`) of the
+        """Context at `frame`: tracks of frames frame-history..frame (`sim.tracking.track_window`) of the
         actors tracked at frame, and the signals of frame."""
         rows, c = self._rows(frame - history, frame), self._col
         track_rows = TrackRows(

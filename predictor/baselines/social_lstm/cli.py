@@ -18,7 +18,7 @@ from predictor.baselines.social_lstm.config import HARNESS, LR_SCHEDULES, TrainC
 from predictor.baselines.social_lstm.model import new_model
 from predictor.baselines.social_lstm.train import train_windows
 from predictor.baselines.social_lstm.windows import windows_from_shards
-from sim.cli import parse_seeds
+from sim.common.seeds import parse_seeds
 from sim.types import ActorType
 
 __all__ = ["main"]
@@ -101,7 +101,7 @@ def _settings(args: argparse.Namespace) -> TrainConfig:
 
 
 def _run(args: argparse.Namespace) -> tuple[str, dict]:
-    from sim.outputs import check_run_dir
+    from sim.common.outputs import check_run_dir
 
     config, settings = HARNESS, _settings(args)
     args.train_seeds = parse_seeds(args.train_seeds, flag="--train-seeds")

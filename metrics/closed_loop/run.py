@@ -1,0 +1,374 @@
+"""One closed-loop run: a predictor drives the ego planner in the SUMO env; per-run metrics.
+
+`run_closed_loop(RunSpec(...))` builds the env (`sim.closed_loop.env`), the predictor
+(`predictor.registry.make_predictors`) and the planner (`sim.closed_loop.planner`, calling the predictor at
+the spec's `predict_hz` or else at the predictor's own `predict_hz`), drives one episode and
+returns a `RunResult`:
+
+- online prediction accuracy: every prediction the planner made is scored once its 6 s future has
+  happened (ADE / FDE from `metrics.scoring.displacement`, full 60-step ground truth only; predictions
+  whose future runs past the episode end are not scored);
+- safety: ego-VRU collisions reported by SUMO, conflicts (a VRU within 1.5 m of the ego's box or
+  with a time to collision under 1 s; counted per VRU), minimum gap and TTC to any VRU;
+- comfort / progress: hard-brake events (deceleration > 4 m/s^2, counted once per episode of
+  braking);
+- the scores of `metrics.scoring.closed_loop.score_run` (VRU encounters, at-fault collisions,
+  TTC / PET at conflict points, progress, travel time (the episode length when timed out),
+  jerk / comfort, the PDM-form composite `pdm_score`);
+- runtime: predictor latency per call (median, p99) and the real-time factor of the whole loop
+  (simulated seconds / wall seconds, world + tracker + planner + scoring).
+
+The `oracle` predictor is a *replay oracle*: the same scenario and seed is first run with the
+constant-velocity planner, recording every VRU's ground truth per frame; the closed-loop oracle
+is then bound (`OraclePredictor.with_truth`) to that recording (`RecordedFuture`). VRUs in SUMO
+barely react to the ego, so the replayed future is close to, but not exactly, the true one; where
+an actor's recorded future is missing the oracle holds the last position, and `oracle_fill_frac`
+reports the fraction of steps so filled. Its online ADE shows how far the replay is from the
+true future.
+
+`recorder`: a `Recorder` (e.g. `RerunRecorder`, writing a Rerun .rrd) called from the run loop.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import time
+from typing import Protocol
+
+import numpy as np
+
+from metrics.scoring.closed_loop import TrackLog
+from metrics.scoring.displacement import ade, fde
+from predictor.baselines.oracle import OraclePredictor
+from predictor.registry import spec_label
+from sim.types import HORIZON, ActorType
+
+__all__ = ["RunSpec", "RunResult", "Recorder", "OnlineScorer", "RecordedFuture", "RerunRecorder",
+           "run_closed_loop", "HARD_BRAKE_MPS2"]
+
+HARD_BRAKE_MPS2 = 4.0
+
+
+class Recorder(Protocol):
+    """What the run loop calls: `on_reset(env)` once after the env's reset, `on_tick(env,
+    plan_result, planner)` after every step, `close()` once when the run ends (also on error)."""
+
+    def on_reset(self, env) -> None: ...
+
+    def on_tick(self, env, plan_result, planner) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run. duration_s: ego driving time (s); warmup_s before the ego enters;
+    predict_hz: planner prediction rate (None: the predictor's own, `predict_hz_of`)."""
+
+    scenario: str
+    seed: int
+    predictor: str
+    duration_s: float = 120.0
+    warmup_s: float = 30.0
+    predict_hz: float | None = None
+    rrd_path: str | None = None
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.scenario}_s{self.seed:03d}_{spec_label(self.predictor)}"
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """metrics: flat {name: scalar} (see module docstring); predictions: {column: (M,) array}
+    of the scored predictions; latencies_s: (C,) predictor call latencies."""
+
+    spec: RunSpec
+    metrics: dict
+    predictions: dict
+    latencies_s: np.ndarray
+
+
+class OnlineScorer:
+    """Scores predictions once their future has happened.
+
+    `observe(frame, actors)` stores ground-truth VRU centroids per frame (the last HORIZON+1
+    frames are kept); `add(frame, ids, types, xy)` queues a (K, H, 2) prediction made at frame;
+    `score_ready(frame)` scores the ones whose last step (frame + H) has been observed.
+    """
+
+    def __init__(self, horizon: int = HORIZON):
+        self.horizon = horizon
+        self._gt: collections.OrderedDict = collections.OrderedDict()
+        self._pending: collections.deque = collections.deque()
+        self.rows: dict[str, list] = {"frame": [], "actor_id": [], "actor_type": [],
+                                      "ade_m": [], "fde_m": []}
+
+    def observe(self, frame: int, actors) -> None:
+        vru = actors.is_vru
+        self._gt[frame] = dict(zip(actors.actor_ids[vru], actors.xy_m[vru]))
+        while len(self._gt) > self.horizon + 1:
+            self._gt.popitem(last=False)
+
+    def add(self, frame: int, ids, types, xy: np.ndarray) -> None:
+        if len(ids):
+            self._pending.append((frame, list(ids), np.asarray(types), np.asarray(xy)))
+
+    def score_ready(self, frame: int) -> None:
+        while self._pending and self._pending[0][0] + self.horizon <= frame:
+            f0, ids, types, xy = self._pending.popleft()
+            gt = np.zeros_like(xy)
+            valid = np.zeros(xy.shape[:2], bool)
+            for h in range(self.horizon):
+                at = self._gt.get(f0 + h + 1, {})
+                for k, a in enumerate(ids):
+                    if a in at:
+                        gt[k, h], valid[k, h] = at[a], True
+            e_ade, ok = ade(xy, gt, valid)
+            e_fde, _ = fde(xy, gt, valid)
+            for k in np.flatnonzero(ok):
+                self.rows["frame"].append(f0)
+                self.rows["actor_id"].append(ids[k])
+                self.rows["actor_type"].append(ActorType(int(types[k])).label)
+                self.rows["ade_m"].append(float(e_ade[k]))
+                self.rows["fde_m"].append(float(e_fde[k]))
+
+    def table(self) -> dict:
+        return {"frame": np.array(self.rows["frame"], np.int64),
+                "actor_id": np.array(self.rows["actor_id"], dtype=object),
+                "actor_type": np.array(self.rows["actor_type"], dtype=object),
+                "ade_m": np.array(self.rows["ade_m"]), "fde_m": np.array(self.rows["fde_m"])}
+
+
+class _Tally:
+    """Per-tick safety / comfort accumulators."""
+
+    def __init__(self):
+        self.vru_hits, self.other_hits, self.conflict_ids = set(), set(), set()
+        self.conflict_ticks = self.hard_brakes = 0
+        self.min_gap, self.min_ttc, self.max_decel = np.inf, np.inf, 0.0
+        self._braking = False
+
+    def add(self, info: dict) -> None:
+        self.vru_hits.update(info["vru_collisions"])
+        self.other_hits.update(info["other_collisions"])
+        self.conflict_ids.update(info["conflict_ids"])
+        self.conflict_ticks += bool(info["conflict_ids"])
+        self.min_gap = min(self.min_gap, info["min_vru_gap_m"])
+        self.min_ttc = min(self.min_ttc, info["min_vru_ttc_s"])
+        decel = -info["ego_accel_mps2"]
+        self.max_decel = max(self.max_decel, decel)
+        hard = decel > HARD_BRAKE_MPS2
+        self.hard_brakes += hard and not self._braking
+        self._braking = hard
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordedFuture:
+    """FutureSource (predictor.baselines.oracle) over a recording {frame: {VRU id: (2,) xy}}:
+    the future of a context is read at env.frame + 1 .. + HORIZON of the running `env`."""
+
+    record: dict
+    env: object
+
+    def future_xy(self, context, actor_ids) -> tuple[np.ndarray, np.ndarray]:
+        frame = self.env.frame
+        xy = np.zeros((len(actor_ids), HORIZON, 2))
+        valid = np.zeros((len(actor_ids), HORIZON), bool)
+        for h in range(HORIZON):
+            at = self.record.get(frame + h + 1, {})
+            for k, a in enumerate(actor_ids):
+                if a in at:
+                    xy[k, h], valid[k, h] = at[a], True
+        return xy, valid
+
+
+def _record_first_pass(spec: RunSpec, env_config) -> dict:
+    """{frame: {VRU id: (2,) xy}} of the spec's scenario and seed driven by the cv planner, up to
+    HORIZON + 1 frames past its end (see the module docstring)."""
+    from predictor.baselines.cv import ConstantVelocityPredictor
+    from sim.closed_loop.env import VRUHarnessEnv
+    from sim.closed_loop.planner import PlannerConfig, PredictivePlanner
+
+    record: dict[int, dict] = {}
+    env = VRUHarnessEnv(env_config)
+    try:
+        env.reset(seed=spec.seed)
+        planner = PredictivePlanner(ConstantVelocityPredictor(), PlannerConfig())
+        done, left = False, HORIZON + 1
+        while left > 0:
+            if not done:
+                _, _, term, trunc, _ = env.step(planner.act(env))
+                done = term or trunc
+                tick = env.tick
+            else:  # keep SUMO running so the last predictions have a future
+                tick = env.world.step()
+                left -= 1
+            a = tick.actors
+            vru = a.is_vru
+            record[tick.frame] = dict(zip(a.actor_ids[vru], a.xy_m[vru]))
+    finally:
+        env.close()
+    return record
+
+
+def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
+                    progress: bool = False) -> RunResult:
+    """Drive one episode; see the module docstring. Raises PredictorSpecError, ScenarioError,
+    WorldError as the parts do; `recorder.close()` is called in every case."""
+    import torch
+
+    from predictor.registry import make_predictors, predict_hz_of
+    from sim.closed_loop.env import EnvConfig, VRUHarnessEnv
+    from sim.closed_loop.planner import PlannerConfig, PredictivePlanner
+
+    # One intra-op thread: SUMO, the tracker and the planner share the cores with the model, and
+    # OpenMP threads spinning against them made FMNet calls ~10x slower (measured: 29 ms vs
+    # 392 ms median for 5 VRUs at 64 px on a loaded 2-core machine). Runs scale out by process.
+    torch.set_num_threads(1)
+    env_config = EnvConfig(scenario=spec.scenario, episode_s=spec.duration_s,
+                           warmup_s=spec.warmup_s)
+    env = None
+    try:
+        (predictor,) = make_predictors([spec.predictor]).values()
+        is_oracle = isinstance(predictor, OraclePredictor)
+        record = _record_first_pass(spec, env_config) if is_oracle else None
+        hz = spec.predict_hz or predict_hz_of(predictor)
+        env = VRUHarnessEnv(env_config)
+        if is_oracle:
+            predictor = predictor.with_truth(RecordedFuture(record, env))
+        planner = PredictivePlanner(predictor, PlannerConfig(predict_hz=hz))
+        return _drive(spec, env, planner, recorder, progress, hz)
+    finally:
+        if env is not None:
+            env.close()
+        if recorder is not None:
+            recorder.close()
+
+
+def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
+    from tqdm import tqdm
+
+    env.reset(seed=spec.seed)
+    if recorder is not None:
+        recorder.on_reset(env)
+    scorer, tally, tracks = OnlineScorer(), _Tally(), TrackLog()
+    tracks.add(env, [])
+    ticks, n_vrus, start = 0, [], time.perf_counter()
+    t0, s0, done = env.t_s, env.ego.s_m, False
+    terminated = False
+    with tqdm(total=int(round(spec.duration_s * 10)), desc=spec.run_id, disable=not progress,
+              unit="tick", leave=False) as bar:
+        while not done:
+            action = planner.act(env)
+            if planner.last_result.predicted:
+                pred = planner.last_prediction
+                scorer.add(env.frame, list(pred.actor_ids), pred.actor_type, pred.xy_m)
+                n_vrus.append(pred.num)
+            _, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            scorer.observe(env.frame, env.tick.actors)
+            scorer.score_ready(env.frame)
+            tally.add(info)
+            tracks.add(env, info["collision_events"])
+            if recorder is not None:
+                recorder.on_tick(env, planner.last_result, planner)
+            ticks += 1
+            bar.update(1)
+    wall_s = time.perf_counter() - start
+    sim_s = env.t_s - t0
+    lat = np.asarray(planner.latencies_s, dtype=np.float64)
+    preds = scorer.table()
+    metrics = {
+        "run_id": spec.run_id, "scenario": spec.scenario, "seed": spec.seed,
+        "predictor": spec_label(spec.predictor), "predictor_spec": spec.predictor,
+        "predict_hz": hz, "ticks": ticks, "sim_s": sim_s, "wall_s": wall_s,
+        "rtf": sim_s / wall_s if wall_s > 0 else float("nan"),
+        "vru_collisions": len(tally.vru_hits), "other_collisions": len(tally.other_hits),
+        "conflicts": len(tally.conflict_ids), "conflict_ticks": tally.conflict_ticks,
+        "min_vru_gap_m": tally.min_gap, "min_vru_ttc_s": tally.min_ttc,
+        "hard_brakes": tally.hard_brakes, "max_decel_mps2": tally.max_decel,
+        "completed": bool(terminated), "distance_m": env.ego.s_m - s0, "route_length_m": env.route.length_m,
+        "mean_speed_mps": (env.ego.s_m - s0) / sim_s if sim_s > 0 else float("nan"),
+        "predict_calls": int(lat.size),
+        "mean_vrus_per_call": float(np.mean(n_vrus)) if n_vrus else 0.0,
+        "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else float("nan"),
+        "latency_p99_ms": float(np.quantile(lat, 0.99) * 1e3) if lat.size else float("nan"),
+        "oracle_fill_frac": (planner.predictor.fill_fraction
+                             if isinstance(planner.predictor, OraclePredictor) else float("nan")),
+    }
+    metrics.update(tracks.scores(env, completed=bool(terminated), episode_s=spec.duration_s))
+    for label in ("all", "pedestrian", "bicycle"):
+        sel = np.ones(len(preds["ade_m"]), bool) if label == "all" else preds["actor_type"] == label
+        metrics[f"n_scored_{label}"] = int(sel.sum())
+        metrics[f"ade_{label}_m"] = float(preds["ade_m"][sel].mean()) if sel.any() else float("nan")
+        metrics[f"fde_{label}_m"] = float(preds["fde_m"][sel].mean()) if sel.any() else float("nan")
+    return RunResult(spec, metrics, preds, lat)
+
+
+class RerunRecorder:
+    """Run-loop recorder writing one Rerun .rrd through `sim.rerun.recorder.ClosedLoopRecorder`: static
+    map and route, then per tick the ground-truth actors, the tracks, the ego, the planner's
+    latest predictions and the ego's acceleration, on the `sim_time` timeline. `label`: the
+    predictions' entity name (world/predictions/{label}; the run's `spec_label`), else the
+    predictor's own `name`."""
+
+    def __init__(self, path, *, max_rasters: int = 6, raster_every: int = 10,
+                 label: str | None = None):
+        self.path = str(path)
+        self.label = label
+        self._rec = None
+        self._rasterizer = None
+        self.max_rasters = int(max_rasters)
+        self.raster_every = int(raster_every)
+        self._ticks = 0
+
+    def on_reset(self, env) -> None:
+        from sim.rerun.recorder import ClosedLoopRecorder
+
+        from predictor.raster import PAPER, Rasterizer
+
+        self._rec = ClosedLoopRecorder(self.path, env.hdmap, app_id="vru_closed_loop",
+                                       max_rasters=self.max_rasters)
+        self._rec.log_route(env.route.xy_m)
+        self._rasterizer = Rasterizer(env.hdmap, PAPER)
+        self._ticks = 0
+
+    def _rasters(self, env, context, ids, xy_now):
+        """PAPER rasters of the predicted VRUs nearest the ego (every `raster_every` ticks)."""
+        if self._ticks % self.raster_every or not len(ids):
+            return None
+        tracks = context.tracks
+        live = [i for i, a in enumerate(ids) if a in set(tracks.actor_ids)]
+        if not live:
+            return None
+        d = np.linalg.norm(np.asarray(xy_now)[live] - np.asarray(env.ego.xy_m), axis=-1)
+        chosen = [ids[live[k]] for k in np.argsort(d)[:self.max_rasters]]
+        cols = tracks.index_of(chosen)
+        chosen = [a for a, c in zip(chosen, cols) if tracks.valid[-1, c]]
+        if not chosen:
+            return None
+        batch = self._rasterizer.render(tracks, context.signals, chosen)
+        return np.array(chosen, dtype=object), batch.images
+
+    def on_tick(self, env, plan_result, planner) -> None:
+        from metrics.scoring.palette import predictor_rgb
+
+        preds, rasters = {}, None
+        context = env.prediction_context()
+        pred = planner.last_prediction
+        name = self.label or planner.predictor.name
+        if pred is not None and pred.num:
+            preds[name] = (pred.actor_ids.astype(object), pred.xy_m)
+            rasters = self._rasters(env, context, list(pred.actor_ids), pred.xy_m[:, 0])
+        self._ticks += 1
+        self._rec.on_tick(env.t_s, env.tick.actors, tracked=context.tracks,
+                          ego_xy_m=tuple(env.ego.xy_m), ego_heading_rad=env.ego.heading_rad,
+                          planned_speed_mps=env.ego.speed_mps, predictions=preds,
+                          prediction_rgb={name: predictor_rgb(name)}, rasters=rasters,
+                          scalars={"ego/accel_mps2": plan_result.accel_mps2})
+
+    def close(self) -> None:
+        if self._rec is not None:
+            self._rec.close()

@@ -1,0 +1,1 @@
+"""Scores: displacement errors and the actor-clustered bootstrap (`displacement`), closed-loop scores (`closed_loop`), predictor colours (`palette`)."""

@@ -1,0 +1,1 @@
+"""The paper's study: `python -m metrics.study` (`run`), the paper's record and computed verdicts (`paper`), plots, the MTP rows (`modal`), context subsets of test samples (`context_subsets`), and the README's results table (`python -m metrics.study.results_table`)."""

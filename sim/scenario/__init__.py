@@ -1,0 +1,1 @@
+"""Scenarios: the TOML format (`spec`), network building (`netbuild`), seeded demand (`demand`) and the default demand of a user's net (`net_demand`). `python -m sim.scenario` checks scenario files."""

@@ -1,0 +1,1 @@
+"""The synthetic tracker: settings (`config`), noisy detections (`perception`), the batched CTRA UKF (`ukf`, its compiled loops in `ukf_kernels`), the tracker that joins them (`tracker`), and `Tracks` windows from tracked frames (`track_window`)."""

@@ -1,0 +1,227 @@
+"""SUMO-backed world: one libsumo simulation per process, ground truth per 0.1 s tick.
+
+Conventions are converted here, once: SUMO's angle (degrees clockwise from north) becomes a heading
+in radians counter-clockwise from +x, and SUMO's vehicle / bicycle / person position (front-bumper
+centre) becomes the bounding-box centroid by shifting back by length/2 along the heading.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from sim.types import ActorStates, ActorType, SignalStates, sumo_angle_to_heading
+
+__all__ = ["SumoWorld", "WorldError", "WorldTick"]
+
+_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED = 0x42, 0x43, 0x40
+_TL_STATE = 0x20
+_ACTIVE = []  # the one live world of this process (libsumo is one simulation per process)
+
+
+class WorldError(RuntimeError):
+    """SUMO failed: bad network or routes, a routing failure, too many teleports."""
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldTick:
+    """Ground truth at one tick: frame number (0 = first step), time in s, actors, signals."""
+
+    frame: int
+    t_s: float
+    actors: ActorStates
+    signals: SignalStates
+
+
+def _check_net(net_file: Path) -> None:
+    """Fail early on what crashes libsumo outright (a net without edges segfaults SUMO 1.28)."""
+    if not net_file.is_file():
+        raise WorldError(f"{net_file}: network file not found")
+    opener = gzip.open if net_file.suffix == ".gz" else open
+    with opener(net_file, "rt", errors="replace") as f:
+        head = f.read(1 << 20)
+    if "<edge" not in head:
+        raise WorldError(f"{net_file}: not a SUMO network with edges")
+
+
+def _libsumo():
+    import libsumo
+
+    return libsumo
+
+
+class SumoWorld:
+    """A running libsumo simulation.
+
+    `SumoWorld(inputs, seed=...)` starts SUMO with `inputs` (a `sim.scenario.demand.SumoInputs`: net file,
+    route files, additional files, extra options). Each `step()` advances 0.1 s and returns a
+    `WorldTick`. Use as a context manager or call `close()`. Raises WorldError on SUMO failures.
+    `max_teleports` bounds SUMO teleports (jams) before the run is declared broken.
+
+    Implements `sim.types.World`: `frame`, `t_s`, `teleports` (SUMO's starting teleports so far),
+    `collisions` (always 0: SUMO resolves collisions itself with its --collision.action, and the
+    world removes no actor; the closed-loop env reads SUMO's collision list directly).
+    """
+
+    def __init__(self, inputs, *, seed: int, max_teleports: int = 50, ego_id: str | None = None):
+        if _ACTIVE:
+            raise WorldError("a SUMO simulation is already running in this process (libsumo allows "
+                             "one per process; close it first or use another process)")
+        self.inputs = inputs
+        self.seed = int(seed)
+        self.max_teleports = int(max_teleports)
+        self.ego_id = ego_id
+        self.frame = -1
+        self.teleports = 0
+        self.collisions = 0
+        self._meta: dict[str, tuple[int, float, float]] = {}  # id -> (type, length, width)
+        self._signal_rows: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # by state lengths
+        self._traci = _libsumo()
+        self._start()
+        _ACTIVE.append(self)
+        self._tls_ids = tuple(self._traci.trafficlight.getIDList())
+        for tls in self._tls_ids:
+            self._traci.trafficlight.subscribe(tls, [_TL_STATE])
+
+    @property
+    def traci(self):
+        """The libsumo module, for callers that drive SUMO directly (ego control)."""
+        return self._traci
+
+    @property
+    def net_file(self) -> Path:
+        return Path(self.inputs.net_file)
+
+    def _command(self) -> list[str]:
+        cmd = ["sumo", "-n", str(self.inputs.net_file)]
+        if self.inputs.route_files:
+            cmd += ["-r", ",".join(str(p) for p in self.inputs.route_files)]
+        if self.inputs.additional_files:
+            cmd += ["-a", ",".join(str(p) for p in self.inputs.additional_files)]
+        cmd += list(self.inputs.sumo_args)
+        if "--seed" not in cmd:
+            cmd += ["--seed", str(self.seed)]
+        for flag, value in (("--step-length", "0.1"), ("--no-step-log", "true"),
+                            ("--no-warnings", "true")):
+            if flag not in cmd:
+                cmd += [flag, value]
+        return cmd
+
+    def _start(self) -> None:
+        _check_net(Path(self.inputs.net_file))
+        log = tempfile.NamedTemporaryFile(prefix="sumo-err-", suffix=".log", delete=False)
+        log.close()
+        self._error_log = Path(log.name)
+        try:
+            self._traci.start(self._command() + ["--error-log", str(self._error_log)])
+        except Exception as e:
+            raise WorldError(f"SUMO failed to start on {self.inputs.net_file}: "
+                             f"{self._sumo_error() or e}") from None
+        step = self._traci.simulation.getDeltaT()
+        if abs(step - 0.1) > 1e-9:
+            self.close()
+            raise WorldError(f"SUMO step length is {step} s; the harness runs at 0.1 s")
+
+    def _sumo_error(self) -> str:
+        """Last error line SUMO wrote to its error log ('' if none)."""
+        try:
+            lines = [ln.strip() for ln in self._error_log.read_text().splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        errors = [ln for ln in lines if ln.startswith("Error")]
+        return (errors or lines or [""])[-1]
+
+    def __enter__(self) -> "SumoWorld":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """End the simulation (idempotent)."""
+        if self in _ACTIVE:
+            _ACTIVE.remove(self)
+            try:
+                self._traci.close()
+            except Exception:  # already closed by SUMO after an error
+                pass
+            self._error_log.unlink(missing_ok=True)
+
+    @property
+    def t_s(self) -> float:
+        return float(self._traci.simulation.getTime())
+
+    def step(self) -> WorldTick:
+        """Advance one 0.1 s tick; return ground truth. Raises WorldError on SUMO errors."""
+        sim = self._traci.simulation
+        try:
+            self._traci.simulationStep()
+        except Exception as e:
+            raise WorldError(f"SUMO step failed at t={self.t_s:.1f}s: "
+                             f"{str(e).strip() or self._sumo_error()}") from None
+        self.frame += 1
+        self.teleports += sim.getStartingTeleportNumber()
+        if self.teleports > self.max_teleports:
+            raise WorldError(f"{self.teleports} SUMO teleports by t={self.t_s:.1f}s (limit "
+                             f"{self.max_teleports}): the demand jams the network {self.net_file}")
+        self._subscribe_new(self._traci.vehicle, sim.getDepartedIDList())
+        self._subscribe_new(self._traci.person, sim.getDepartedPersonIDList())
+        return WorldTick(self.frame, self.t_s, self._read_actors(), self._read_signals())
+
+    def _subscribe_new(self, domain, ids) -> None:
+        for actor_id in ids:
+            domain.subscribe(actor_id, [_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED])
+            if domain is self._traci.person:
+                kind = ActorType.PEDESTRIAN
+            elif actor_id == self.ego_id:
+                kind = ActorType.EGO
+            elif domain.getVehicleClass(actor_id) == "bicycle":
+                kind = ActorType.BICYCLE
+            else:
+                kind = ActorType.VEHICLE
+            self._meta[actor_id] = (int(kind), domain.getLength(actor_id), domain.getWidth(actor_id))
+
+    def _read_actors(self) -> ActorStates:
+        results = dict(self._traci.vehicle.getAllSubscriptionResults())
+        results.update(self._traci.person.getAllSubscriptionResults())
+        meta = self._meta
+        ids = sorted(results)
+        try:  # one (N, 7) conversion: x, y, angle, speed, type, length, width
+            vals = [(*r[_VAR_POSITION][:2], r[_VAR_ANGLE], r[_VAR_SPEED], *meta[a])
+                    for a, r in zip(ids, map(results.__getitem__, ids))]
+        except KeyError:  # an actor without results yet (or unknown): skip it
+            ids = [a for a in ids if _VAR_POSITION in results[a] and a in meta]
+            vals = [(*r[_VAR_POSITION][:2], r[_VAR_ANGLE], r[_VAR_SPEED], *meta[a])
+                    for a, r in zip(ids, map(results.__getitem__, ids))]
+        if not ids:
+            return ActorStates.empty()
+        vals = np.array(vals, dtype=np.float64)
+        heading = sumo_angle_to_heading(vals[:, 2])
+        length = vals[:, 5].copy()
+        centroid = vals[:, :2] - (length / 2.0)[:, None] * np.stack([np.cos(heading),
+                                                                     np.sin(heading)], 1)
+        return ActorStates(np.array(ids, dtype=object), vals[:, 4].astype(np.int8), centroid,
+                           heading, vals[:, 3].copy(), length, vals[:, 6].copy())
+
+    def _read_signals(self) -> SignalStates:
+        results = self._traci.trafficlight.getAllSubscriptionResults()
+        states = [results.get(tls, {}).get(_TL_STATE, "") for tls in self._tls_ids]
+        lengths = tuple(map(len, states))
+        rows = self._signal_rows.get(lengths)
+        if rows is None:  # every index of each state string, never -1; fixed per program
+            rows = (np.array([t for t, n in zip(self._tls_ids, lengths) for _ in range(n)],
+                             dtype=object),
+                    np.array([i for n in lengths for i in range(n)], dtype=np.int32))
+            self._signal_rows[lengths] = rows
+        if not rows[1].size:
+            return SignalStates.empty()
+        return SignalStates(rows[0].copy(), rows[1].copy(),
+                            np.array(list("".join(states)), dtype="<U1"))
+
+    def is_finished(self) -> bool:
+        """True when no vehicle or person is left and none is waiting to depart."""
+        return self._traci.simulation.getMinExpectedNumber() <= 0
