@@ -155,7 +155,7 @@ def _score(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, 
 def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
     from metrics.scoring.palette import predictor_rgb
     from predictor.baselines.oracle import ShardFuture, bind_truth
-    from sim.rerun import log as rp
+    import sim.rerun as rp
     from sim.types import predict_modes
 
     cols = ctx.tracks.index_of(ids)
@@ -192,7 +192,7 @@ def _record(path: Path, cfg: ReplayConfig, predictors: dict, shard, frames, rast
     from tqdm import tqdm
 
     from metrics.scoring.palette import predictor_rgb
-    from sim.rerun import log as rp
+    import sim.rerun as rp
 
     rec = rp.new_recording("vru_replay", path=path,
                            blueprint=rp.default_blueprint(bounds_m=bounds))
@@ -244,7 +244,7 @@ def _record(path: Path, cfg: ReplayConfig, predictors: dict, shard, frames, rast
 def replay(cfg: ReplayConfig, *, progress: bool = True) -> dict:
     """Write cfg.rrd. Returns {"rrd", "frames", "prediction_ticks", "raster_ids", "scores":
     {name: {"ade_m", "fde_m", "n"}}}. Raises ReplayError on bad input (before writing)."""
-    from sim.rerun import log as rp
+    import sim.rerun as rp
 
     predictors, shard, frames, rasterizer = _check_inputs(cfg)
     first = shard.ground_truth(int(frames[0]))

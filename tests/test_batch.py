@@ -153,7 +153,7 @@ def test_end_to_end_tiny_batch(tmp_path):
         assert cells[9] == str(runs["hard_brakes"][i])
     assert sorted(p.name for p in (out / "rrd").glob("*.rrd")) == [
         "urban_grid_s000_cv.rrd", "urban_grid_s000_ukf.rrd"]
-    from sim.rerun.log import read_recording
+    from sim.rerun import read_recording
 
     entities = {k.lstrip("/") for k in read_recording(out / "rrd" / "urban_grid_s000_cv.rrd")}
     for e in ("world/actors/gt", "world/actors/tracked", "world/predictions/cv"):

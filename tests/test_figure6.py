@@ -138,7 +138,7 @@ def _write_run(run_dir, raster: str, *, seed: int):
 @pytest.mark.sumo
 def test_figure_command_writes_png_rrd_and_report(short_shard, tmp_path):
     from metrics.figure6.run import main
-    from sim.rerun.log import read_recording
+    from sim.rerun import read_recording
 
     data, shard = short_shard
     full = _write_run(tmp_path / "full", "paper", seed=1)

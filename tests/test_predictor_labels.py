@@ -147,7 +147,7 @@ def test_compare_pairs_against_any_label_with_baselines(tmp_path, capsys):
 def test_evaluate_and_replay_key_by_label(tiny_dataset, tmp_path):
     from metrics.evaluate import EvalConfig, evaluate, summarize_errors
     from metrics.replay import ReplayConfig, replay
-    from sim.rerun.log import read_recording
+    from sim.rerun import read_recording
 
     cfg = EvalConfig(tiny_dataset, split="all", stride=40, max_samples=30)
     res = evaluate(cfg, make_predictors(["a@cv", "b@cv"]), progress=False)
@@ -173,7 +173,7 @@ def test_batch_with_two_labels_of_one_predictor_gives_identical_rows(tmp_path):
     import pyarrow.parquet as pq
 
     from metrics.closed_loop.batch import main
-    from sim.rerun.log import read_recording
+    from sim.rerun import read_recording
 
     out = tmp_path / "batch"
     argv = ["--scenarios", "urban_grid", "--seeds", "0", "--predictors", "a@cv", "b@cv",

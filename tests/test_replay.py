@@ -1,7 +1,7 @@
-"""Rerun logging (sim.rerun.log) and the replay command (metrics.replay).
+"""Rerun logging (sim.rerun) and the replay command (metrics.replay).
 
 Recordings are written to tmp files, then read back with `rerun rrd verify` and rerun's chunk
-reader (`sim.rerun.log.read_recording`), checking entity paths, static-ness, the one timeline and
+reader (`sim.rerun.read_recording`), checking entity paths, static-ness, the one timeline and
 logged values. Most tests build the map and actors in code; the end-to-end test generates a
 20 s SUMO shard.
 """
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.rerun import log as rp
+import sim.rerun as rp
 from sim.rerun.recorder import ClosedLoopRecorder
 from tests.map_fixtures import tiny_map
 from sim.types import HISTORY, HORIZON, ActorStates, ActorType, Tracks

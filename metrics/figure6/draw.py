@@ -8,7 +8,7 @@ current position (m) against the prediction time (s) for the three, with the bic
 to the stop line dashed. Titles give the simulation time, the time from the red onset and the
 state of the case's signal.
 
-.rrd (`sim.rerun.log`): the map, and every frame from 1 s before the "before" panel to 3 s after
+.rrd (`sim.rerun`): the map, and every frame from 1 s before the "before" panel to 3 s after
 the onset the true and tracked actors within RRD_RADIUS_M of the bicyclist; every `every` frames
 the two predictions of the bicyclist (world/predictions/fmnet_full, world/predictions/
 fmnet_no_tl), its true future, both models' input rasters (rasters/"ID full", rasters/"ID
@@ -154,7 +154,7 @@ def draw_png(path: Path, shard, s, k: int, before: int, full, no_tl) -> None:
 def write_rrd(path: Path, shard, s, k: int, before: int, full, no_tl, *, every: int = 5) -> None:
     """Write the Rerun recording of case k (module docstring) to `path`."""
     from predictor.raster import Rasterizer
-    from sim.rerun import log as rp
+    import sim.rerun as rp
     from sim.common.outputs import atomic_path
 
     rasterizers = {"fmnet_full": Rasterizer(shard.hdmap, full.raster_config),

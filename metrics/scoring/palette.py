@@ -1,4 +1,4 @@
-"""Colours of the predictors in recordings and plots (`sim.rerun.log` takes them from here).
+"""Colours of the predictors in recordings and plots (`sim.rerun` takes them from here).
 
 `predictor_rgb(label)`: fixed colours for the built-in predictor names, a stable hashed one from
 EXTRA_RGB for any other label. RGB tuples of ints in 0..255.

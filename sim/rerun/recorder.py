@@ -1,4 +1,4 @@
-"""A per-tick Rerun recorder for closed-loop runs, built on the `sim.rerun.log` functions.
+"""A per-tick Rerun recorder for closed-loop runs, built on the `sim.rerun` `log_*` functions.
 
 Closed-loop API (`ClosedLoopRecorder`), for a runner that calls it once per tick:
 
@@ -24,9 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from sim.hdmap import HDMap
-from sim.rerun.log import (clear_entities, default_blueprint, log_actors, log_ego, log_map,
-                           log_predictions, log_rasters, log_route, log_scalar, log_tracks,
-                           new_recording, raster_path)
+from sim.rerun.actors import log_actors, log_ego, log_route, log_tracks
+from sim.rerun.predictions import log_predictions
+from sim.rerun.recording import (clear_entities, default_blueprint, log_rasters, log_scalar,
+                                 new_recording, raster_path)
+from sim.rerun.static_map import log_map
 from sim.types import ActorStates, Tracks
 
 __all__ = ["ClosedLoopRecorder"]
