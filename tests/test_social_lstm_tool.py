@@ -1,7 +1,8 @@
-"""Social-LSTM as a tool on your own trajectories: text-file scenes, multi-scene fit / predict
-that never mixes agents across scenes, validation selection, early stopping, lr schedules,
-bucketed batches, the per-epoch progress bar, and the leave-one-out example of
-docs/social_lstm.md run as written on a synthetic ETH/UCY-like folder made here."""
+"""Social-LSTM as a tool on your own trajectories: text-file scenes (and file / folder paths),
+bad values refused by file, line and column, multi-scene fit / predict that never mixes agents
+across scenes, validation selection, early stopping, lr schedules, bucketed batches, progress
+within an epoch, the constant-velocity baseline. The leave-one-out protocol (the `--scenes` CLI
+and the docs example): tests/test_social_lstm_protocol.py."""
 
 import dataclasses
 import re
@@ -12,6 +13,7 @@ import pytest
 import torch
 
 from predictor.baselines import social_lstm as sl
+from predictor.baselines.social_lstm import train as sl_train
 from predictor.baselines.social_lstm.train import batch_loss
 from predictor.baselines.social_lstm.windows import batch_indices
 
@@ -166,36 +168,139 @@ def test_bucketed_batches_cost_less_and_compute_the_same():
                                sl.rollout_windows(model, windows), atol=1e-4)
 
 
-def test_progress_is_one_bar_per_run_and_off_by_default(capsys):
+def test_progress_counts_windows_within_each_epoch(capsys, monkeypatch):
+    """One bar over the windows of all epochs, redrawn batch by batch (every batch once the
+    redraw interval is 0), with windows / s; silent by default; windows_per_s in the history."""
     rows = crowd_rows(4, 30, seed=5)
-    sl.fit(rows, TINY, epochs=3, seed=0)
+    quiet = sl.fit(rows, TINY, epochs=2, seed=0)
     assert capsys.readouterr().err == ""
-    sl.fit(rows, TINY, epochs=3, batch_size=4, seed=0, progress=True)
+    assert all(g["windows_per_s"] > 0 for g in quiet.history)
+    monkeypatch.setattr(sl_train, "PROGRESS_INTERVAL_S", 0.0)
+    result = sl.fit(rows, TINY, epochs=2, batch_size=4, seed=0, progress=True)
+    n = result.train_windows
+    assert n == len(sl.windows_from_scenes(sl.as_scenes(rows), TINY)) > 8
     err = capsys.readouterr().err
-    assert "3/3" in err and err.count("epochs:") <= 3 + 2  # updates per epoch, not per batch
+    assert f"{2 * n}/{2 * n}" in err and "win/s" in err and "epoch 2/2" in err
+    counts = {int(c) for c in re.findall(r"\| *(\d+)/" + str(2 * n), err)}
+    assert len(counts & set(range(1, n))) >= 2  # drawn within the first epoch, not only at its end
 
 
-def test_docs_leave_one_out_example_runs_as_written(tmp_path, monkeypatch):
-    """The docs example, unchanged but for fewer epochs, on five synthetic scenes laid out as the
-    ETH/UCY download (datasets/<set>/test/<scene>.txt)."""
-    text = DOC.read_text()
-    code = re.search(r"<!-- example: leave-one-out -->\s*```python\n(.*?)```", text, re.S).group(1)
-    assert "epochs=50" in code
-    code = code.replace("epochs=50", "epochs=3")
-    names = {"eth": "biwi_eth", "hotel": "biwi_hotel", "univ": "students001",
-             "zara1": "crowds_zara01", "zara2": "crowds_zara02"}
-    for i, (folder, scene) in enumerate(names.items()):
-        write_scene(tmp_path / "datasets" / folder / "test" / f"{scene}.txt",
-                    crowd_rows(10, 120, seed=30 + i, id0=100 * i))
-    monkeypatch.chdir(tmp_path)
-    ns: dict = {}
-    exec(compile(code, str(DOC), "exec"), ns)
-    assert ns["HELD_OUT"] == "biwi_hotel" and [s.name for s in ns["test"]] == ["biwi_hotel"]
-    assert len(ns["halves"]) == 4  # leave-one-out: every other scene trains and validates
-    assert (tmp_path / "runs" / "slstm_loo" / "biwi_hotel" / "model.pt").is_file()
-    assert ns["scores"]["count"] > 0 and np.isfinite(ns["scores"]["ade_m"])
-    assert ns["preds"] and all(100 <= a < 200 for a in ns["preds"])  # hotel's agents only
-    assert all(p.shape == (12, 2) for p in ns["preds"].values())
+def test_bad_values_are_refused_with_file_line_and_column(tmp_path):
+    """NaN / inf in every column, a frame off the others' grid and a duplicate agent, in a text
+    file (file, line, column named) and in rows (row index named); nothing reaches the model."""
+    good = crowd_rows(3, 20, seed=40)
+    cases = {  # row index 4 is file line 6 (a comment line and 1-based lines)
+        "x": (4, 2, np.nan, r"line 6, column x: nan is not a finite number"),
+        "y": (4, 3, np.inf, r"line 6, column y: inf is not a finite number"),
+        "frame": (4, 0, np.nan, r"line 6, column frame: nan is not a finite number"),
+        "agent": (4, 1, np.nan, r"line 6, column agent_id: nan is not a finite number"),
+    }
+    for name, (i, j, value, message) in cases.items():
+        rows = good.copy()
+        rows[i, j] = value
+        write_scene(tmp_path / f"{name}.txt", rows)
+        with pytest.raises(ValueError, match=re.escape(str(tmp_path / f"{name}.txt")) + ": "
+                           + message):
+            sl.load_scene_file(tmp_path / f"{name}.txt")
+        with pytest.raises(ValueError, match=message.replace("line 6", "row 4")):
+            sl.Scene.from_rows(rows)
+    odd = np.concatenate([good, [[65.0, 99, 0.0, 0.0]]])  # frames every 10, one at 65
+    write_scene(tmp_path / "odd.txt", odd)
+    with pytest.raises(ValueError, match=rf"line {len(odd) + 1}, column frame: frame 65 is off "
+                                         r"the regular grid of step 10"):
+        sl.load_scene_file(tmp_path / "odd.txt")
+    twice = np.concatenate([good, good[2:3] + [0, 0, 1.0, 1.0]])
+    write_scene(tmp_path / "twice.txt", twice)
+    with pytest.raises(ValueError, match=rf"line 4 and line {len(twice) + 1}: agent "
+                                         rf"{int(good[2, 1])} appears twice in frame"):
+        sl.load_scene_file(tmp_path / "twice.txt")
+    (tmp_path / "word.txt").write_text("0 1 2.0 3.0\n10 1 abc 3.0\n")
+    with pytest.raises(ValueError, match=r"word.txt: line 2, column x: 'abc' is not a number"):
+        sl.load_scene_file(tmp_path / "word.txt")
+    sparse = [[f, 1, 0.1 * f, 0.0] for f in (0, 10, 30, 40, 60, 70, 90, 100, 120)]
+    np.testing.assert_array_equal(sl.Scene.from_rows(sparse).frames, np.arange(0, 130, 10))
+
+
+def test_nan_never_reaches_the_model_or_its_neighbours():
+    """A Scene built by hand with a NaN position, NaN training windows and a diverging loss are
+    each refused, where before they gave NaN predictions (the neighbours' too) or NaN weights."""
+    rows = crowd_rows(4, 30, seed=6, spread_m=1.0, life=(30, 31))
+    scene = sl.Scene.from_rows(rows, name="walk")
+    xy = scene.xy_m.copy()
+    xy[3, 1] = np.nan
+    bad = dataclasses.replace(scene, xy_m=xy)
+    model = sl.new_model(TINY, seed=0)
+    with pytest.raises(ValueError, match=r"'walk': agent 2 at frame 30 has a non-finite position"):
+        sl.predict(model, bad.crop(0, 8))
+    with pytest.raises(ValueError, match="non-finite position"):
+        sl.fit([bad], TINY, epochs=1, seed=0)
+    preds = sl.predict(model, scene.crop(0, 8))
+    assert all(np.isfinite(p).all() for p in preds.values())
+    windows = sl.windows_from_scenes([scene], TINY)
+    nan_xy = windows.xy_m.copy()
+    nan_xy[0, 2, 0] = np.nan
+    with pytest.raises(ValueError, match="training windows: 1 window"):
+        sl.train_windows(model, sl.Windows(nan_xy, windows.valid), sl.TrainConfig(epochs=1),
+                         seed=0)
+    huge = windows.xy_m * 0 + np.where(np.arange(TINY.seq_len) % 2, 1e30, -1e30)[
+        None, :, None, None].astype(np.float32)  # finite, but its squared error overflows
+    with pytest.raises(ValueError, match=r"epoch 1, batch 1: the training loss is (inf|nan)"):
+        sl.train_windows(sl.new_model(TINY, seed=0), sl.Windows(huge, windows.valid),
+                         sl.TrainConfig(epochs=1), seed=0)
+    for value in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="lr > 0"):
+            sl.TrainConfig(lr=value)
+
+
+def test_file_and_folder_paths_are_scenes(tmp_path):
+    rows = [crowd_rows(5, 40, seed=s, spread_m=2.0) for s in (50, 51)]
+    for i, r in enumerate(rows):
+        write_scene(tmp_path / "set" / f"s{i}.txt", r)
+    one = tmp_path / "set" / "s0.txt"
+    result = sl.fit(str(one), TINY, val=[one, tmp_path / "set" / "s1.txt"], epochs=1, seed=0)
+    again = sl.fit(rows[0], TINY, val=rows, epochs=1, seed=0)
+    assert result.history[0]["val_ade_m"] == pytest.approx(again.history[0]["val_ade_m"],
+                                                           rel=1e-4)
+    observed = rows[0][rows[0][:, 0] < 80]
+    write_scene(tmp_path / "obs.txt", observed)
+    by_path = sl.predict(result.model, tmp_path / "obs.txt")
+    by_rows = sl.predict(result.model, observed)
+    assert sorted(by_path) == sorted(by_rows)
+    for a in by_rows:
+        np.testing.assert_allclose(by_path[a], by_rows[a], atol=1e-2)
+    folder = sl.predict(result.model, tmp_path / "set")
+    assert isinstance(folder, list) and len(folder) == 2
+    assert sl.evaluate(result.model, tmp_path / "set")["count"] == sl.evaluate(
+        result.model, rows)["count"] > 0
+    with pytest.raises(FileNotFoundError, match="no such scene file"):
+        sl.fit(tmp_path / "missing.txt", TINY, epochs=1, seed=0)
+    with pytest.raises(ValueError, match="load_scene_file"):
+        sl.as_scenes(np.array(3.0))
+
+
+def test_constant_velocity_baseline_beside_the_model(capsys):
+    """Straight walkers: constant velocity is exact, the untrained model is not; evaluate scores
+    both on the same windows and prints them side by side; a gap uses the latest earlier frame."""
+    rows = []
+    for a in (1, 2, 3):
+        v = np.array([0.5, -0.2]) * a
+        rows += [(10.0 * k, a, 3.0 * a + v[0] * k, v[1] * k) for k in range(30)]
+    rows = np.array(rows)
+    observed = rows[rows[:, 0] < 80]
+    cv = sl.constant_velocity(observed, TINY)
+    assert sorted(cv) == [1, 2, 3]
+    for a, pred in cv.items():
+        v = np.array([0.5, -0.2]) * a
+        np.testing.assert_allclose(pred, [3.0 * a, 0.0] + v * np.arange(8, 20)[:, None],
+                                   atol=1e-5)  # windows hold float32
+    model = sl.new_model(TINY, seed=0)
+    scores = sl.evaluate(model, rows, verbose=True)
+    assert scores["cv_ade_m"] < 1e-4 and scores["ade_m"] > 0.1 and scores["count"] == 3 * 11
+    out = capsys.readouterr().out
+    assert "Social-LSTM ADE" in out and "constant velocity ADE 0.00 m" in out
+    assert "(33 windows)" in out
+    gap = observed[~((observed[:, 0] == 60) & (observed[:, 1] == 1))]
+    np.testing.assert_allclose(sl.constant_velocity(gap, TINY)[1], cv[1], atol=1e-5)
 
 
 def test_train_config_checks():

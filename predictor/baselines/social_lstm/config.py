@@ -4,12 +4,18 @@ every checkpoint) and one training run (`TrainConfig`)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from sim.types import DT_S, HISTORY, HORIZON
 
 __all__ = ["SocialLSTMConfig", "HARNESS", "ETH_UCY", "TrainConfig", "LR_SCHEDULES"]
 
 LR_SCHEDULES = ("constant", "cosine", "plateau")
+
+
+def _positive(x: float) -> bool:
+    """True for a finite number > 0 (NaN and inf are not)."""
+    return math.isfinite(x) and x > 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -20,7 +26,7 @@ class SocialLSTMConfig:
     pred_len: predicted frames; grid_size: N_o (pooling grid is N_o x N_o); neighborhood_m: side
     of the pooling square in metres; hidden / embed: LSTM state and embedding sizes;
     max_neighbors / neighbor_radius_m: window selection (see `windows.crop_windows`).
-    Raises ValueError for non-positive sizes.
+    Raises ValueError for non-positive (or non-finite) sizes.
     """
 
     dt_s: float = DT_S
@@ -34,13 +40,15 @@ class SocialLSTMConfig:
     neighbor_radius_m: float = 12.0
 
     def __post_init__(self):
-        if self.dt_s <= 0 or self.obs_len < 2 or self.pred_len < 1:
+        if not _positive(self.dt_s) or self.obs_len < 2 or self.pred_len < 1:
             raise ValueError(f"SocialLSTMConfig: need dt_s > 0, obs_len >= 2, pred_len >= 1 "
                              f"(got {self.dt_s}, {self.obs_len}, {self.pred_len})")
-        if self.grid_size < 1 or self.neighborhood_m <= 0 or self.hidden < 1 or self.embed < 1:
+        if self.grid_size < 1 or not _positive(self.neighborhood_m) or self.hidden < 1 \
+                or self.embed < 1:
             raise ValueError("SocialLSTMConfig: grid_size, neighborhood_m, hidden and embed "
                              "must be > 0")
-        if self.max_neighbors < 0 or self.neighbor_radius_m < 0:
+        if self.max_neighbors < 0 or not (math.isfinite(self.neighbor_radius_m)
+                                          and self.neighbor_radius_m >= 0):
             raise ValueError("SocialLSTMConfig: max_neighbors and neighbor_radius_m must be >= 0")
 
     @property
@@ -84,7 +92,7 @@ class TrainConfig:
     patience: stop after this many epochs without a better validation ADE (None: never; needs
     validation windows); keep_best: with validation windows, end on the weights of the epoch with
     the lowest validation ADE instead of the last epoch's.
-    Raises ValueError for values out of range or an unknown schedule.
+    Raises ValueError for values out of range (NaN and inf included) or an unknown schedule.
     """
 
     epochs: int = 10
@@ -98,7 +106,8 @@ class TrainConfig:
     keep_best: bool = True
 
     def __post_init__(self):
-        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.grad_clip <= 0:
+        if self.epochs < 1 or self.batch_size < 1 or not _positive(self.lr) \
+                or not _positive(self.grad_clip):
             raise ValueError(f"TrainConfig: need epochs >= 1, batch_size >= 1, lr > 0 and "
                              f"grad_clip > 0 (got {self.epochs}, {self.batch_size}, {self.lr}, "
                              f"{self.grad_clip})")

@@ -1,6 +1,7 @@
 """Training and scoring of a Social-LSTM on windows: Adam on the target's NLL, optional
 validation after every epoch with best-epoch selection and early stopping, a learning-rate
-schedule, one progress bar over the epochs; rollouts and ADE / FDE of the targets.
+schedule, one progress bar over the windows of all epochs (windows / s); rollouts and ADE / FDE
+of the targets.
 
 Training mode. By default the loss is taken over the predicted steps of exactly the inference
 rollout (observe with true inputs, then feed the mean back): the 10 Hz tracked history is noisy,
@@ -20,22 +21,28 @@ from tqdm import tqdm
 
 from predictor.baselines.social_lstm.config import TrainConfig
 from predictor.baselines.social_lstm.model import SocialLSTM, bivariate_nll
-from predictor.baselines.social_lstm.windows import Windows, batch_indices
+from predictor.baselines.social_lstm.windows import (Windows, batch_indices, check_finite,
+                                                     score_windows)
 
 __all__ = ["FitResult", "batch_loss", "train_windows", "rollout_windows", "evaluate_windows"]
+
+PROGRESS_INTERVAL_S = 0.5  # the least time between two redraws of the progress bar
 
 
 @dataclasses.dataclass(frozen=True)
 class FitResult:
     """model: the trained SocialLSTM (eval mode; the best epoch's weights when selected);
-    history: one dict per epoch run {epoch, nll, vel_mse, seconds[, val_ade_m, val_fde_m,
-    val_count][, lr]} (nll in nats, vel_mse in (m/s)^2, ADE / FDE in metres); best_epoch: the
-    1-based epoch whose weights the model holds; stopped_early: True when patience ran out."""
+    history: one dict per epoch run {epoch, nll, vel_mse, seconds, windows_per_s[, val_ade_m,
+    val_fde_m, val_count][, lr]} (nll in nats, vel_mse in (m/s)^2, ADE / FDE in metres);
+    best_epoch: the 1-based epoch whose weights the model holds; stopped_early: True when
+    patience ran out; train_windows / val_windows: windows trained / validated on."""
 
     model: SocialLSTM
     history: list
     best_epoch: int
     stopped_early: bool
+    train_windows: int = 0
+    val_windows: int = 0
 
 
 def batch_loss(model: SocialLSTM, xy: torch.Tensor, valid: torch.Tensor, teacher_forcing: bool):
@@ -75,11 +82,14 @@ def _scheduler(opt: torch.optim.Optimizer, settings: TrainConfig):
     return None
 
 
-def _epoch(model, opt, xy, valid, batches, n_agents, settings: TrainConfig) -> dict:
-    """One pass over `batches` of window indices; {nll, vel_mse, seconds} means over batches."""
+def _epoch(model, opt, xy, valid, batches, n_agents, settings: TrainConfig, *, epoch: int,
+           bar) -> dict:
+    """One pass over `batches` of window indices, advancing `bar` by each batch's windows;
+    {nll, vel_mse, seconds, windows_per_s} (means over batches). Raises ValueError when the
+    loss is not finite."""
     model.train()
     start, sums = time.perf_counter(), np.zeros(2)
-    for batch in batches:
+    for k, batch in enumerate(batches):
         idx = torch.from_numpy(batch)
         bx, bv = xy[idx], valid[idx]
         if settings.bucket:
@@ -90,9 +100,15 @@ def _epoch(model, opt, xy, valid, batches, n_agents, settings: TrainConfig) -> d
         nll.backward()
         nn.utils.clip_grad_norm_(model.parameters(), settings.grad_clip)
         opt.step()
-        sums += (nll.item(), mse.item())
+        loss = nll.item()
+        if not np.isfinite(loss):
+            raise ValueError(f"epoch {epoch}, batch {k + 1}: the training loss is {loss} (a lower "
+                             f"lr, now {settings.lr:g}, may help)")
+        sums += (loss, mse.item())
+        bar.update(len(batch))
+    seconds = time.perf_counter() - start
     return {"nll": float(sums[0] / len(batches)), "vel_mse": float(sums[1] / len(batches)),
-            "seconds": time.perf_counter() - start}
+            "seconds": seconds, "windows_per_s": float(sum(map(len, batches)) / max(seconds, 1e-9))}
 
 
 class _BestEpoch:
@@ -129,12 +145,16 @@ def train_windows(model: SocialLSTM, windows: Windows, settings: TrainConfig, *,
     every epoch (for keep_best, patience and the plateau schedule).
 
     `on_epoch(log)` is called with each epoch's log (e.g. to write it). With progress=True one
-    bar advances per epoch (stderr). Raises ValueError for no windows, or patience / plateau
-    without validation windows.
+    bar (stderr) counts the windows trained on, batch by batch, with windows / s and the epoch.
+    Raises ValueError for no windows, a non-finite valid position in the windows, a non-finite
+    loss (naming epoch and batch), or patience / plateau without validation windows.
     """
     if len(windows) == 0:
         raise ValueError("train_windows: no training windows")
+    check_finite(windows, "train_windows: training windows")
     val = val if val is not None and len(val) > 0 else None
+    if val is not None:
+        check_finite(val, "train_windows: validation windows")
     if settings.needs_validation and val is None:
         raise ValueError("train_windows: patience and the plateau schedule need validation windows")
     rng = np.random.default_rng(seed)
@@ -143,27 +163,29 @@ def train_windows(model: SocialLSTM, windows: Windows, settings: TrainConfig, *,
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
     sched = _scheduler(opt, settings)
     history, best, stopped = [], _BestEpoch(settings.keep_best), False
-    bar = tqdm(total=settings.epochs, desc="epochs", unit="epoch", disable=not progress)
-    for epoch in range(1, settings.epochs + 1):
-        batches = batch_indices(n_agents, settings.batch_size, rng=rng, bucket=settings.bucket)
-        log = {"epoch": epoch, **_epoch(model, opt, xy, valid, batches, n_agents, settings)}
-        _validate_and_schedule(model, val, opt, sched, settings, log)
-        history.append(log)
-        if on_epoch is not None:
-            on_epoch(log)
-        bar.set_postfix({k: f"{log[k]:.3f}" for k in ("nll", "val_ade_m") if k in log},
-                        refresh=False)
-        bar.update(1)  # one refresh per epoch
-        if val is not None:
-            best.offer(model, log)
-        if settings.patience is not None and epoch - best.epoch >= settings.patience:
-            stopped = True
-            break
-    bar.close()
+    with tqdm(total=settings.epochs * len(windows), desc="training", unit="win",
+              mininterval=PROGRESS_INTERVAL_S, disable=not progress) as bar:
+        for epoch in range(1, settings.epochs + 1):
+            bar.set_postfix_str(f"epoch {epoch}/{settings.epochs}", refresh=False)
+            batches = batch_indices(n_agents, settings.batch_size, rng=rng, bucket=settings.bucket)
+            log = {"epoch": epoch, **_epoch(model, opt, xy, valid, batches, n_agents, settings,
+                                            epoch=epoch, bar=bar)}
+            _validate_and_schedule(model, val, opt, sched, settings, log)
+            history.append(log)
+            if on_epoch is not None:
+                on_epoch(log)
+            bar.set_postfix_str(f"epoch {epoch}/{settings.epochs} " + " ".join(
+                f"{k} {log[k]:.3f}" for k in ("nll", "val_ade_m") if k in log), refresh=False)
+            if val is not None:
+                best.offer(model, log)
+            if settings.patience is not None and epoch - best.epoch >= settings.patience:
+                stopped = True
+                break
     if best.state is not None:
         model.load_state_dict(best.state)
     chosen = best.epoch if best.state is not None else len(history)
-    return FitResult(model.eval(), history, chosen, stopped)
+    return FitResult(model.eval(), history, chosen, stopped, len(windows),
+                     0 if val is None else len(val))
 
 
 @torch.no_grad()
@@ -190,11 +212,5 @@ def rollout_windows(model: SocialLSTM, windows: Windows, *, batch_size: int = 25
 def evaluate_windows(model: SocialLSTM, windows: Windows, *, bucket: bool = False) -> dict:
     """{ade_m, fde_m, count} of the target over windows whose future is fully valid (NaN and 0
     when there is none)."""
-    obs = model.config.obs_len
-    pred = rollout_windows(model, windows, bucket=bucket)
-    gt, v = windows.xy_m[:, obs:, 0].astype(np.float64), windows.valid[:, obs:, 0]
-    full = v.all(axis=1)
-    err = np.linalg.norm(pred - gt, axis=-1)[full]  # (B', P)
-    if len(err) == 0:
-        return {"ade_m": float("nan"), "fde_m": float("nan"), "count": 0}
-    return {"ade_m": float(err.mean()), "fde_m": float(err[:, -1].mean()), "count": int(len(err))}
+    return score_windows(windows, rollout_windows(model, windows, bucket=bucket),
+                         model.config.obs_len)

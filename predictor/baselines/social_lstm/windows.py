@@ -20,7 +20,8 @@ from predictor.baselines.social_lstm.scenes import Scene, last_frames
 from sim.types import HORIZON, VRU_TYPES, PredictionContext
 
 __all__ = ["Windows", "crop_windows", "windows_from_scene", "windows_from_scenes",
-           "windows_from_shards", "context_scene", "batch_indices"]
+           "windows_from_shards", "context_scene", "batch_indices", "score_windows",
+           "check_finite"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,3 +155,24 @@ def batch_indices(n_agents: np.ndarray, batch_size: int, *, rng: np.random.Gener
     if rng is not None:
         batches = [batches[i] for i in rng.permutation(len(batches))]
     return batches
+
+
+def score_windows(windows: Windows, pred_xy_m: np.ndarray, obs_len: int) -> dict:
+    """{ade_m, fde_m, count}: mean displacement (metres) of the (B, P, 2) predicted target
+    positions over windows whose P future frames (after obs_len) are all valid; NaN and 0
+    when there is none."""
+    gt = windows.xy_m[:, obs_len:obs_len + pred_xy_m.shape[1], 0].astype(np.float64)
+    full = windows.valid[:, obs_len:obs_len + pred_xy_m.shape[1], 0].all(axis=1)
+    err = np.linalg.norm(pred_xy_m - gt, axis=-1)[full]  # (B', P)
+    if len(err) == 0:
+        return {"ade_m": float("nan"), "fde_m": float("nan"), "count": 0}
+    return {"ade_m": float(err.mean()), "fde_m": float(err[:, -1].mean()), "count": int(len(err))}
+
+
+def check_finite(windows: Windows, what: str) -> None:
+    """Raise ValueError when a valid position of the windows is NaN or infinite (it would turn
+    the loss, the weights and every neighbour's prediction into NaN)."""
+    bad = np.flatnonzero((windows.valid & ~np.isfinite(windows.xy_m).all(axis=-1)).any(axis=(1, 2)))
+    if len(bad):
+        raise ValueError(f"{what}: {len(bad)} window(s) hold a non-finite valid position (first: "
+                         f"window {bad[0]})")
