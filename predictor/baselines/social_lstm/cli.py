@@ -160,8 +160,8 @@ def _train_and_write(args, config, settings: TrainConfig, train, val, counts: di
     (FitResult, "best" | "last", the run's settings as plain values)."""
     args.out.mkdir(parents=True, exist_ok=True)
     settings_json = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    summary = {"model": dataclasses.asdict(config), "train": settings_json,
-               "train_windows": len(train), **counts}
+    summary = {"model": dataclasses.asdict(config), "train": settings_json, **counts,
+               "train_windows": len(train)}  # the windows trained on (after --max-windows)
     (args.out / "config.json").write_text(json.dumps(summary, indent=2))
     log_path = args.out / "metrics.jsonl"
     log_path.write_text("")
