@@ -31,7 +31,8 @@ MAP_RGB = {"road": (110, 110, 110), "junction": (110, 110, 110), "walkingarea": 
            "centerlines": (120, 105, 50), "stop_lines": (200, 50, 50)}
 FUTURE_RGB = (255, 255, 0)
 TRACKED_RGB = (0, 255, 255)
-# Line radii (R_*) in UI points (negative = independent of zoom), so a 0.5 m pedestrian stays visible.
+# Line radii (R_*) in UI points (negative = independent of zoom), so that a 0.5 m pedestrian
+# stays visible.
 R_MAP, R_LANE, R_ACTOR, R_TRACK, R_PRED, R_FUTURE, R_ROUTE = (
     rr.components.Radius.ui_points(r) for r in (0.5, 0.4, 1.5, 1.0, 1.5, 0.75, 3.0))
 
