@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test test-fast bench clean models figure6
+.PHONY: venv demo test test-fast bench clean models figure6 ukf-fit
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -77,3 +77,13 @@ figure6: $(STAMP)
 	    --out $(FIG6_DATA) --workers 2
 	OMP_NUM_THREADS=1 $(PY) -m metrics.figure6 --data $(FIG6_DATA) --png docs/figures/figure6.png \
 	    --rrd docs/figures/figure6.rrd --md docs/results/figure6.md
+
+# The UKF rollout's decay time constants (docs/results/ukf_fit.md, predictor.baselines.ukf_rollout.DECAY):
+# fitted on the study's validation seed (2) of its three training scenarios, 300 s each. ~8 min on 2 cores.
+UKF_DATA := out/ukf_data
+ukf-fit: $(STAMP)
+	for s in urban_grid midblock spider; do \
+	    $(PY) -m sim.generate --scenario $$s --seeds 2 --duration 300 --out $(UKF_DATA) --workers 1 \
+	        --no-progress || exit 1; \
+	done
+	$(PY) -m predictor.baselines.ukf_fit --data $(UKF_DATA) --val-seeds 2 --stride 10 --out docs/results

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from predictor import registry
+from predictor import predictors as registry
 from predictor.baselines import (ConstantVelocityPredictor, OraclePredictor,
                                  UKFRolloutPredictor)
 from predictor.baselines.oracle import ShardFuture, bind_truth
-from predictor.baselines.ukf_rollout import PURE_MODEL, UKFRolloutConfig
-from predictor.registry import (PredictorSpecError, list_predictors, make_predictor,
+from predictor.baselines.ukf_rollout import NO_DECAY, PURE_MODEL, UKFRolloutConfig
+from predictor.predictors import (PredictorSpecError, list_predictors, make_predictor,
                                 register_predictor)
 from sim.hdmap import Centerlines, HDMap, StopLines
 from sim.types import HORIZON, ActorType, PredictionContext, SignalStates, Tracks
@@ -68,12 +68,12 @@ def test_predictors_reject_untracked_and_unknown_ids():
 
 
 @pytest.mark.parametrize("heading, speed, yaw_rate, config", [
-    (0.4, 1.3, 0.25, None),  # 1.5 rad over 6 s, within every limit: the default rolls it exactly
+    (0.4, 1.3, 0.25, NO_DECAY),  # 1.5 rad over 6 s, within every limit: rolled exactly
     (-2.9, 6.0, -0.4, PURE_MODEL)])
 def test_ukf_rollout_exact_on_constant_turn(heading, speed, yaw_rate, config):
     x0 = np.array([5.0, -7.0])
     ctx = make_context([x0], [heading], [speed], yaw_rate=[yaw_rate])
-    pred = UKFRolloutPredictor() if config is None else UKFRolloutPredictor(config)
+    pred = UKFRolloutPredictor(config)
     out = pred.predict(ctx, ["a0"])[0]
     t = (np.arange(HORIZON) + 1) * 0.1
     h = heading + yaw_rate * t
@@ -89,7 +89,7 @@ def test_ukf_rollout_constant_accel_straight_and_stop_at_zero_speed():
     pure = UKFRolloutPredictor(PURE_MODEL).predict(ctx, ["a0", "a1"])
     np.testing.assert_allclose(pure[0, :, 0], 1.0 * t + 0.1 * t ** 2, atol=1e-9)
     np.testing.assert_allclose(pure[1, :, 0], 1.0 * t - 0.25 * t ** 2, atol=1e-9)  # reverses
-    stop = UKFRolloutPredictor().predict(ctx, ["a0", "a1"])
+    stop = UKFRolloutPredictor(NO_DECAY).predict(ctx, ["a0", "a1"])
     np.testing.assert_allclose(stop[0], pure[0])  # reaches 2.2 m/s < the pedestrian top speed
     np.testing.assert_allclose(stop[1, :20, 0], pure[1, :20, 0], atol=1e-9)  # before v = 0 at 2 s
     np.testing.assert_allclose(stop[1, 20:, 0], 1.0, atol=1e-9)  # stopped where v reached 0
@@ -107,14 +107,14 @@ def test_ukf_rollout_physical_limits_per_type():
     t = (np.arange(HORIZON) + 1) * 0.1
     # accel 5 m/s^2 from 1 m/s: clipped to 1.5 m/s^2, capped at 2.5 m/s after 1 s
     ctx = make_context([[0.0, 0.0]], [0.0], [1.0], accel=[5.0])
-    out = UKFRolloutPredictor().predict(ctx, ["a0"])[0]
+    out = UKFRolloutPredictor(NO_DECAY).predict(ctx, ["a0"])[0]
     speed = np.diff(np.concatenate([[0.0], out[:, 0]])) / 0.1
     np.testing.assert_allclose(speed[:10], 1.0 + ped.max_accel_mps2 * (t[:10] - 0.05), atol=1e-9)
     assert np.all(speed[10] <= ped.max_speed_mps + ped.max_accel_mps2 * 0.1 + 1e-9)
     np.testing.assert_allclose(speed[11:], ped.max_speed_mps, atol=1e-9)  # capped in step 10
     # yaw rate 0.5 rad/s: turns until the heading is 90 deg off, then goes straight (no circle)
     ctx = make_context([[0.0, 0.0]], [0.0], [1.0], yaw_rate=[0.5])
-    out = UKFRolloutPredictor().predict(ctx, ["a0"])[0]
+    out = UKFRolloutPredictor(NO_DECAY).predict(ctx, ["a0"])[0]
     pure = UKFRolloutPredictor(PURE_MODEL).predict(ctx, ["a0"])[0]
     turn_end = int(np.ceil((np.pi / 2) / 0.5 / 0.1)) - 1  # first step at >= 90 deg
     np.testing.assert_allclose(out[: turn_end + 1], pure[: turn_end + 1], atol=1e-9)
@@ -123,6 +123,53 @@ def test_ukf_rollout_physical_limits_per_type():
                                np.tile([[np.cos(0.5 * t[turn_end]), np.sin(0.5 * t[turn_end])]],
                                        (len(step), 1)), atol=1e-9)
     assert np.abs(pure[-1, 0]) < 1.5 and out[-1, 1] > 4.0  # the pure model curls back, ours not
+
+
+def test_ukf_rollout_decay_zero_is_constant_velocity_and_inf_is_the_plain_model():
+    from predictor.baselines.ukf_rollout import TypeDecay
+
+    ctx = make_context([[1.0, 2.0]], [0.7], [1.2], accel=[0.4], yaw_rate=[0.3])
+    t = (np.arange(HORIZON) + 1) * 0.1
+    zero = UKFRolloutPredictor(UKFRolloutConfig(decay=TypeDecay(0.0, 0.0))).predict(ctx, ["a0"])
+    want = np.array([1.0, 2.0]) + 1.2 * t[:, None] * np.array([np.cos(0.7), np.sin(0.7)])
+    np.testing.assert_allclose(zero[0], want, atol=1e-9)
+    inf = UKFRolloutPredictor(UKFRolloutConfig(decay=TypeDecay(np.inf, np.inf)))
+    np.testing.assert_array_equal(inf.predict(ctx, ["a0"]),
+                                  UKFRolloutPredictor(NO_DECAY).predict(ctx, ["a0"]))
+
+
+def test_ukf_rollout_decay_fades_the_acceleration_step_by_step():
+    """Straight line: step h uses a0 exp(-(h+1) dt / tau), integrated as the CTRA model does
+    (x += v dt + a dt^2 / 2, v += a dt)."""
+    from predictor.baselines.ukf_rollout import TypeDecay
+
+    ctx = make_context([[0.0, 0.0]], [0.0], [1.0], accel=[0.8])
+    out = UKFRolloutPredictor(UKFRolloutConfig(decay=TypeDecay(1.5, np.inf))).predict(ctx, ["a0"])
+    x, v, want = 0.0, 1.0, []
+    for h in range(HORIZON):
+        a = 0.8 * np.exp(-(h + 1) * 0.1 / 1.5)
+        x, v = x + v * 0.1 + 0.5 * a * 0.01, v + a * 0.1
+        want.append(x)
+    np.testing.assert_allclose(out[0, :, 0], want, atol=1e-9)
+    np.testing.assert_allclose(out[0, :, 1], 0.0, atol=1e-12)
+    with pytest.raises(ValueError):
+        TypeDecay(-1.0, 0.0)
+    with pytest.raises(ValueError):
+        TypeDecay(float("nan"), 0.0)
+
+
+def test_ukf_decay_in_code_is_the_committed_fit():
+    """ukf_rollout.DECAY equals docs/results/ukf_fit.json, the fit on validation shards."""
+    import json
+    from pathlib import Path
+
+    from predictor.baselines.ukf_rollout import DECAY
+
+    fit = json.loads((Path(__file__).parent.parent / "docs/results/ukf_fit.json").read_text())
+    for t in (ActorType.PEDESTRIAN, ActorType.BICYCLE):
+        best = fit["fit"][t.name.lower()]["best"]
+        assert (DECAY[t].accel_tau_s, DECAY[t].yaw_rate_tau_s) == tuple(
+            float(best[k]) for k in ("accel_tau_s", "yaw_rate_tau_s"))
 
 
 class DictFuture:
@@ -231,7 +278,7 @@ def test_registry_builtins_and_errors(tmp_path):
 
 
 def test_register_predictor_rejects_duplicates(monkeypatch):
-    monkeypatch.setattr(registry, "_FACTORIES", dict(registry._FACTORIES))
+    monkeypatch.setattr(registry, "_REGISTERED", dict(registry._REGISTERED))
     register_predictor("_test_dummy")(lambda arg: ConstantVelocityPredictor())
     assert "_test_dummy" in list_predictors()
     with pytest.raises(ValueError, match="already registered"):

@@ -16,7 +16,12 @@ Physical limits (the DEFAULT preset; each is a property of the actor, none repla
   the type can do; the speed stops growing at the type's top speed (or the current speed if that
   is higher): accel is set to zero there; and the turn ends once the heading has turned
   `max_turn_rad` (90 deg) from the start: the yaw rate is set to zero (no VRU walks circles).
-`PURE_MODEL` rolls the model unmodified.
+- `decay`: per actor type (`DECAY`) the acceleration and the yaw rate fade with time constants
+  fitted on validation data (`python -m predictor.baselines.ukf_fit`, docs/results/ukf_fit.md):
+  step h (0-based) of the rollout uses a0 * exp(-(h + 1) dt / tau_a) and w0 * exp(-(h + 1) dt /
+  tau_w). tau = 0 drops the term at once (tau_a = tau_w = 0 is constant velocity along the filtered
+  heading), tau = inf keeps it (the plain CTRA rollout).
+`PURE_MODEL` rolls the model unmodified; `NO_DECAY` keeps the limits but not the decay.
 """
 
 from __future__ import annotations
@@ -27,11 +32,11 @@ import time
 import numpy as np
 
 from predictor.baselines.cv import current_columns
-from predictor.registry import register_predictor, reject_arg
+from predictor.predictors import reject_arg
 from sim.types import DT_S, HORIZON, ActorType, PredictionContext, Tracks, wrap_angle
 
-__all__ = ["UKFRolloutConfig", "TypeLimits", "LIMITS", "DEFAULT", "PURE_MODEL",
-           "UKFRolloutPredictor", "ctra_state", "rollout"]
+__all__ = ["UKFRolloutConfig", "TypeLimits", "LIMITS", "TypeDecay", "DECAY", "DEFAULT",
+           "PURE_MODEL", "NO_DECAY", "UKFRolloutPredictor", "ctra_state", "rollout"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,15 +57,40 @@ LIMITS = {ActorType.PEDESTRIAN: TypeLimits(2.5, 1.5, 1.5),
 
 
 @dataclasses.dataclass(frozen=True)
+class TypeDecay:
+    """Time constants (s, >= 0; inf: no decay) with which one actor type's tracked acceleration
+    and yaw rate fade over the rollout."""
+
+    accel_tau_s: float
+    yaw_rate_tau_s: float
+
+    def __post_init__(self):
+        if not (self.accel_tau_s >= 0 and self.yaw_rate_tau_s >= 0):  # NaN fails too
+            raise ValueError(f"TypeDecay: time constants must be >= 0 (got {self.accel_tau_s}, "
+                             f"{self.yaw_rate_tau_s})")
+
+
+# Fitted on validation shards by `python -m predictor.baselines.ukf_fit` (the data, the grid and
+# the ADE of every candidate: docs/results/ukf_fit.md; tests/test_baselines.py checks these equal
+# docs/results/ukf_fit.json). Vehicles and the ego keep the plain model (not fitted).
+DECAY = {ActorType.PEDESTRIAN: TypeDecay(0.0, 0.0),
+         ActorType.BICYCLE: TypeDecay(0.0, 0.0),
+         ActorType.VEHICLE: TypeDecay(np.inf, np.inf),
+         ActorType.EGO: TypeDecay(np.inf, np.inf)}
+
+
+@dataclasses.dataclass(frozen=True)
 class UKFRolloutConfig:
-    """horizon: predicted steps; dt_s: step in seconds; stop_at_zero_speed, limits and
-    max_turn_rad (total heading change before the turn ends): see the module doc."""
+    """horizon: predicted steps; dt_s: step in seconds; stop_at_zero_speed, limits,
+    max_turn_rad (total heading change before the turn ends) and decay (`DECAY` per type, or an
+    explicit `TypeDecay` for every row): see the module doc."""
 
     horizon: int = HORIZON
     dt_s: float = DT_S
     stop_at_zero_speed: bool = True
     limits: bool = True
     max_turn_rad: float = np.pi / 2
+    decay: bool | TypeDecay = True
 
     def __post_init__(self):
         if self.horizon < 1 or self.dt_s <= 0 or not self.max_turn_rad > 0:
@@ -69,7 +99,8 @@ class UKFRolloutConfig:
 
 
 DEFAULT = UKFRolloutConfig()
-PURE_MODEL = UKFRolloutConfig(stop_at_zero_speed=False, limits=False)
+PURE_MODEL = UKFRolloutConfig(stop_at_zero_speed=False, limits=False, decay=False)
+NO_DECAY = UKFRolloutConfig(decay=False)
 
 
 def ctra_state(tracks: Tracks, cols: np.ndarray) -> np.ndarray:
@@ -89,16 +120,33 @@ def _limit_table(actor_type: np.ndarray) -> np.ndarray:
     return table[np.asarray(actor_type, dtype=np.intp)]
 
 
+def _decay_factors(config: UKFRolloutConfig, actor_type: np.ndarray | None,
+                   k: int) -> np.ndarray | None:
+    """(K, 2) per-step factors exp(-dt / tau) for [accel, yaw rate], or None without decay."""
+    if config.decay is False:
+        return None
+    if isinstance(config.decay, TypeDecay):
+        taus = np.tile([[config.decay.accel_tau_s, config.decay.yaw_rate_tau_s]], (k, 1))
+    elif actor_type is None:
+        raise ValueError("UKF rollout: per-type decay needs the actor types")
+    else:
+        table = np.array([[DECAY[t].accel_tau_s, DECAY[t].yaw_rate_tau_s] for t in ActorType])
+        taus = table[np.asarray(actor_type, dtype=np.intp)]
+    with np.errstate(divide="ignore"):
+        return np.exp(-config.dt_s / taus)  # tau 0 -> 0, tau inf -> 1
+
+
 def rollout(state: np.ndarray, config: UKFRolloutConfig = DEFAULT,
             actor_type: np.ndarray | None = None) -> np.ndarray:
     """(K, H, 2) positions from rolling `sim.tracking.tracker.motion_model` H steps from state (K, 6).
 
-    actor_type: (K,) ActorType values for the per-type `LIMITS`; None applies the largest bound
-    of any type to every row."""
+    actor_type: (K,) ActorType values for the per-type `LIMITS` and `DECAY`; None applies the
+    largest bound of any type to every row (and raises ValueError if the decay is per type)."""
     from sim.tracking.tracker import motion_model  # the tracker's own model, imported where used
 
     x = np.array(state, dtype=np.float64)  # (K, 6)
     out = np.empty((x.shape[0], config.horizon, 2))
+    fade = _decay_factors(config, actor_type, x.shape[0])  # (K, 2) or None
     if config.limits:
         lim = (_limit_table(actor_type) if actor_type is not None else
                np.array([dataclasses.astuple(v) for v in LIMITS.values()]).max(axis=0)[None])
@@ -108,6 +156,8 @@ def rollout(state: np.ndarray, config: UKFRolloutConfig = DEFAULT,
         top = np.maximum(lim[:, 0], np.abs(x[:, 3]))
         heading0 = x[:, 2].copy()
     for h in range(config.horizon):
+        if fade is not None:
+            x[:, 4:6] *= fade
         prev_speed = x[:, 3].copy()
         x = np.asarray(motion_model(x, config.dt_s), dtype=np.float64)
         if config.stop_at_zero_speed:
@@ -147,7 +197,7 @@ class UKFRolloutPredictor:
         return out
 
 
-@register_predictor("ukf")
-def _make_ukf(arg: str | None) -> UKFRolloutPredictor:
+def make_ukf(arg: str | None) -> UKFRolloutPredictor:
+    """The "ukf" factory of `predictor.predictors` (it takes no ARG)."""
     reject_arg("ukf", arg)
     return UKFRolloutPredictor()
