@@ -1,19 +1,34 @@
-"""Shared fixtures. `tiny_dataset` runs the real generator once per test process."""
+"""Shared fixtures. `tiny_dataset` runs the real generator once per test run: the pytest-xdist
+workers share it (the first to arrive makes it under a file lock, the others wait and read it)."""
 
 import subprocess
 import sys
 
 import pytest
+from filelock import FileLock
 
 
-@pytest.fixture(scope="session")
-def tiny_dataset(tmp_path_factory):
-    """Two 40 s shards of the default scenario (seeds 0 and 1), made by `python -m sim.generate`."""
-    out = tmp_path_factory.mktemp("tiny_dataset")
+def _make_tiny_dataset(out):
     r = subprocess.run([sys.executable, "-m", "sim.generate", "--no-progress", "--scenario",
                         "urban_grid", "--seeds", "0", "1", "--duration", "40", "--out", str(out)],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory, worker_id):
+    """Two 40 s shards of the default scenario (seeds 0 and 1), made by `python -m sim.generate`,
+    once per test run (shared by the xdist workers; tests must only read it)."""
+    if worker_id == "master":  # no xdist: this process is the whole run
+        out = tmp_path_factory.mktemp("tiny_dataset")
+        _make_tiny_dataset(out)
+        return out
+    root = tmp_path_factory.getbasetemp().parent  # the run's folder, common to its workers
+    out, done = root / "tiny_dataset", root / "tiny_dataset.done"
+    with FileLock(str(root / "tiny_dataset.lock")):
+        if not done.is_file():
+            _make_tiny_dataset(out)
+            done.touch()
     return out
 
 
