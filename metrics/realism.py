@@ -183,7 +183,8 @@ def plot(rows: list[dict], reference: dict, path: Path) -> None:
                 ax.stairs(r["sources"][first]["histogram"][f], edges, ls="--", lw=1.2,
                           color=f"C{k % 10}", label=r["data"])
             ax.set_title(f"{t.label}: {_FEATURE_TITLES[f]}", fontsize=9)
-            ax.set_yscale("log") if f in ("accel", "yaw_rate") else None
+            if f in ("accel", "yaw_rate"):  # their tails matter: log scale
+                ax.set_yscale("log")
             if j == 0:
                 ax.set_ylabel("share of values")
         axes[i, 0].legend(fontsize=6)
@@ -191,6 +192,15 @@ def plot(rows: list[dict], reference: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _no_nan(value):
+    """`value` with every NaN float replaced by None (strict JSON: null where nothing counted)."""
+    if isinstance(value, dict):
+        return {k: _no_nan(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_no_nan(v) for v in value]
+    return None if isinstance(value, float) and math.isnan(value) else value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -230,7 +240,7 @@ def main(argv=None) -> int:
         (args.out / "results.md").write_text(f"# Realism of {args.data}\n\n{text}")
         doc = {"data": str(args.data), "shards": [p.name for p in shards],
                "protocol": reference["protocol"], "rows": rows}
-        (args.out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=True) + "\n")
+        (args.out / "results.json").write_text(json.dumps(_no_nan(doc), indent=1) + "\n")
         plot(rows, reference, args.out / "realism.png")
     return 0
 
