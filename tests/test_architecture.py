@@ -33,11 +33,16 @@ def test_flops_of_a_conv_count_two_per_multiply_add():
     assert flops == 2 * (3 * 9) * 8 * 10 * 10
 
 
-def test_graph_stats_counts_ops_and_output_bytes():
+def test_graph_stats_sums_the_tensor_sizes_of_all_graph_nodes():
     net = nn.Sequential(nn.Conv2d(3, 4, 1), nn.ReLU(), nn.Flatten())
-    ops, mac = graph_stats(net, torch.rand(1, 3, 5, 5))
-    assert ops == 3
-    assert mac == 3 * (4 * 5 * 5) * 4  # three float32 outputs of 100 values each
+    g = graph_stats(net, torch.rand(1, 3, 5, 5))
+    assert g.ops == 3
+    assert g.activation_bytes == 3 * (4 * 5 * 5) * 4  # three float32 outputs of 100 values each
+    assert g.input_bytes == 3 * 5 * 5 * 4 and g.weight_bytes == (4 * 3 + 4) * 4  # conv w + b
+    assert g.mac_bytes == g.input_bytes + g.weight_bytes + g.activation_bytes
+    bn = nn.Sequential(nn.Conv2d(3, 4, 1), nn.BatchNorm2d(4)).eval()  # buffers count too
+    # conv 16 + bn 8 float32 params, running mean / var 8 float32, num_batches_tracked 1 int64
+    assert graph_stats(bn, torch.rand(1, 3, 5, 5)).weight_bytes == (16 + 8 + 8) * 4 + 8
 
 
 @pytest.mark.parametrize("fusion", ["concat", "spatial"])
@@ -68,15 +73,31 @@ def test_bench_config_validates():
         BenchConfig(devices=("tpu",))
 
 
-def test_markdown_compares_fmnet_with_the_paper():
+def test_markdown_puts_the_paper_beside_ours_with_computed_verdicts():
     cfg = BenchConfig(devices=("cpu",))
     rows = [
         ArchRow("mobilenet_v2_0.5", 687_680, 361_000_000, 79.4, 159, {"cpu": (100.0, 90.0)}),
+        ArchRow("fmnet_concat", 562_200, 317_000_000, 20.0, 100, {"cpu": (30.0, 31.0)}),
         ArchRow("fmnet_spatial", 562_200, 312_600_000, 30.4, 104, {"cpu": (35.0, 30.0)}),
     ]
-    text = render_markdown(rows, cfg, "python -m metrics.architecture")
-    assert "| fmnet_spatial | 562,200 | 0 | 562,200 | 312.6 | 0.00 | 156.3 | 30.4 | 0.00 | 104 | 0 | 32.5 | 30.0 |" in text
-    assert "vs paper 558K (+0.8%)" in text and "cpu: 0.342 paired median over rounds, 0.333 of the fastest" in text
+    ade = {"fmnet_spatial": {"ade": 1.0, "ade_lo": 0.9, "ade_hi": 1.1},
+           "fmnet_concat": {"ade": 2.0, "ade_lo": 1.8, "ade_hi": 2.2},
+           "mobilenet_v2_0.5": {"ade": 1.5, "ade_lo": 1.4, "ade_hi": 1.6}}
+    text = render_markdown(rows, cfg, "python -m metrics.architecture", ade=ade, ade_source="t")
+    # paper (Table I) beside ours in every column: ADE, latency, FLOPS, params, MAC, ops
+    assert "| fmnet_spatial | 1.24 | 1.00 | 10.4 | 32.5 | 285M | 313M | 558K | 562K | 47 | 30.4 | 370 | 104 |" in text
+    assert "torch CPU channels-last" in text and "Headline: fmnet_spatial / mobilenet_v2_0.5" in text
+    assert "| MAC | 0.32 | 0.38 |" in text and "| ops | 0.24 | 0.65 |" in text
+    assert "10.4 / 21.3 = 0.49" in text and "this project's own goal, not the paper's" in text
+    assert "does not define" not in text and "sum of the tensor sizes of all graph nodes" in text
+    assert "one rule for every architecture" in text
+    # computed orderings: ours is slower for spatial than concat here (the paper: faster)
+    assert "- fmnet_spatial vs fmnet_concat, latency: paper lower, ours 32.5 vs 30.5: **disagrees**" in text
+    assert "- fmnet_spatial vs fmnet_concat, ade: paper lower, ours 1 vs 2: **agrees**" in text
+    assert "- mac_mb lowest: paper fmnet_spatial, ours fmnet_concat: **disagrees**" in text
+    assert "vs paper 558K (+0.8%)" in text and "cpu (torch CPU channels-last): 0.342 paired median" in text
+    nchw = render_markdown(rows, BenchConfig(devices=("cpu",), layout="nchw"), "x")
+    assert "torch CPU NCHW" in nchw and "ADE ours: not given" in nchw
 
 
 def test_cli_writes_table_and_csv(tmp_path, capsys):
@@ -113,9 +134,33 @@ def test_cli_bad_value_in_a_subprocess_has_no_traceback():
     assert bad.stderr.strip().count("\n") == 0
 
 
-def test_cases_cover_the_six_rows():
-    assert [c.label for c in arch_mod.CASES] == [
-        "alexnet", "resnet18", "mobilenet_v2_0.5", "mnasnet_0.5", "fmnet_concat", "fmnet_spatial"]
+def test_cases_are_the_papers_table_i_rows_and_build_what_they_name():
+    """Each case is a Table I row (same order as the paper's record) and builds the named
+    backbone and fusion; params follow one rule for every case: input adapter + backbone."""
+    from metrics.study.paper_record import TABLE1
+    from predictor.models.backbones import TorchvisionBackbone
+
+    assert [c.label for c in arch_mod.CASES] == list(TABLE1)
+    tv = {"alexnet": "AlexNet", "resnet18": "ResNet", "mobilenet_v2_0.5": "MobileNetV2",
+          "mnasnet_0.5": "MNASNet"}
+    for case in arch_mod.CASES:
+        model = build_model(case.arch, fusion=case.fusion, state_dim=6, input_size=64)
+        assert (model.spatial is not None) == (case.fusion == "spatial"), case.label
+        if case.arch in tv:
+            assert isinstance(model.backbone, TorchvisionBackbone)
+            assert type(model.backbone.net).__name__ == tv[case.arch], case.label
+            assert not any(isinstance(m, nn.Linear) for m in model.backbone.modules())
+        rule = sum(p.numel() for m in (model.input_adapter, model.backbone) for p in m.parameters())
+        assert params_excluding_fusion(model) == rule, case.label
+    assert len({c.label for c in arch_mod.CASES}) == len(arch_mod.CASES)
+
+
+def test_default_layout_is_the_projects_channels_last_on_cpu():
+    cfg = BenchConfig()
+    assert cfg.layout == "project" and cfg.channels_last("cpu") and not cfg.channels_last("cuda")
+    assert BenchConfig(layout="nchw").layout_name("cpu") == "NCHW"
+    with pytest.raises(ValueError, match="layout"):
+        BenchConfig(layout="nhwc")
 
 
 def test_cli_onnx_column_beside_torch(tmp_path):
@@ -126,14 +171,14 @@ def test_cli_onnx_column_beside_torch(tmp_path):
     assert main(argv) == 0
     md = (tmp_path / "architecture.md").read_text()
     assert "onnx b2 median (ms)" in md and "cpu b2 median (ms)" in md
-    assert "- onnx: " in md and "- cpu: " in md
+    assert "- onnx (onnxruntime CPU): " in md and "- cpu (torch CPU channels-last): " in md
     with (tmp_path / "architecture.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert all(float(r["latency_onnx_median_ms"]) > 0 and float(r["latency_cpu_median_ms"]) > 0
                for r in rows)
     assert main(argv + ["--no-onnx"]) == 0
     md = (tmp_path / "architecture.md").read_text()
-    assert "onnx b2 median" not in md and "- onnx: " not in md
+    assert "onnx b2 median" not in md and "- onnx (" not in md
 
 
 @pytest.mark.parametrize("head_form", ["paper", "legacy"])
