@@ -91,6 +91,12 @@ class StudyConfig:
             raise ValueError("iterations and batch must be >= 1")
         if not self.model_seeds or len(set(self.model_seeds)) != len(self.model_seeds):
             raise ValueError(f"model_seeds must be distinct and non-empty: {self.model_seeds}")
+        from sim.common.seeds import MAX_SEED
+
+        for name in ("train_seeds", "val_seeds", "test_seeds", "model_seeds"):
+            bad = [s for s in getattr(self, name) if not 0 <= s <= MAX_SEED]
+            if bad:
+                raise ValueError(f"{name}: seeds must be in 0..{MAX_SEED}, got {bad[0]}")
 
 
 PRESETS = {
@@ -449,7 +455,9 @@ def main(argv=None) -> int:
     p.add_argument("--results", type=Path, default=Path("docs/results"),
                    help="where the tables and plots go")
     p.add_argument("--iterations", type=int, default=None, help="override the preset's")
-    p.add_argument("--model-seeds", type=int, nargs="+", default=None,
+    from sim.common.seeds import SeedsAction
+
+    p.add_argument("--model-seeds", action=SeedsAction, nargs="+", default=None,
                    help="training seeds of every VRU RasterNet row (override the preset's)")
     p.add_argument("--prefix", default="study",
                    help="output file names in --results: PREFIX.md, PREFIX_verdicts.md, ...")
