@@ -1,6 +1,7 @@
 """Network building (netgenerate / netconvert, cache) and seeded demand (randomTrips, libsumo)."""
 
 import dataclasses
+import re
 import subprocess
 import warnings
 
@@ -23,6 +24,7 @@ from sim.scenario.spec import (
     NodeSpec,
     PlainSpec,
     Scenario,
+    ScenarioError,
     load_scenario,
     scenario_for_net,
 )
@@ -67,10 +69,53 @@ def test_cache_key_depends_on_parameters():
 
 def test_tool_failure_reports_stderr_tail(tmp_path):
     bad = dataclasses.replace(SMALL, network=dataclasses.replace(
-        SMALL_GRID, extra_args=("--no-such-option",)))
-    with pytest.raises(NetBuildError, match="(?s)netgenerate .* failed.*no-such-option"):
+        SMALL_GRID, extra_args=("--tls.guess.threshold", "forty")))
+    with pytest.raises(NetBuildError, match="(?s)netgenerate .* failed.*forty"):
         build_network(bad, cache_dir=tmp_path)
     assert not list(tmp_path.glob("*.net.xml"))
+
+
+def _help_options(tool: str) -> dict[str, tuple[str, str]]:
+    """{'--name': (section, value type)} from `tool --help` of the installed SUMO."""
+    out = subprocess.run([str(netbuild.sumo_tool(tool)), "--help"], capture_output=True,
+                         text=True, check=True).stdout
+    options, section = {}, ""
+    for line in out.splitlines():
+        if line.endswith(" Options:") and not line.startswith(" "):
+            section = line.removesuffix(" Options:")
+        elif m := re.match(r"^  (?:-\S, )?(--\S+)(?: ([A-Z]+))?", line):
+            options[m.group(1)] = (section, m.group(2) or "BOOL")
+    return options
+
+
+@pytest.mark.parametrize("tool", ["netgenerate", "netconvert", "sumo"])
+def test_extra_args_allow_list_matches_the_installed_tools(tool):
+    """Every allowed option exists in the tool, takes no FILE and is in no section that writes
+    or reads files; its value-or-flag kind is the tool's."""
+    from sim.scenario.extra_args import NETCONVERT_OPTIONS, NETGENERATE_OPTIONS, SUMO_OPTIONS
+
+    allowed = {"netgenerate": NETGENERATE_OPTIONS, "netconvert": NETCONVERT_OPTIONS,
+               "sumo": SUMO_OPTIONS}[tool]
+    help_options = _help_options(tool)
+    assert "--fcd-output" in help_options or tool != "sumo"  # the parse found the sections
+    for name, takes_value in allowed.items():
+        section, kind = help_options[name]
+        assert kind != "FILE" and section not in ("Output", "Input", "Configuration"), name
+        assert takes_value == (kind != "BOOL"), name
+        assert "output" not in name and "save" not in name and "file" not in name, name
+    writers = [n for n, (sec, kind) in help_options.items() if sec == "Output" or kind == "FILE"]
+    assert writers and not set(writers) & set(allowed)
+
+
+def test_output_options_never_reach_the_tools(tmp_path):
+    """A scenario cannot make netgenerate or SUMO write outside the harness's own folders:
+    the output options are refused when the spec is built, before any tool runs."""
+    evil = tmp_path / "evil"
+    with pytest.raises(ScenarioError, match=r"extra_args\[0\]: '--plain-output-prefix'"):
+        dataclasses.replace(SMALL_GRID, extra_args=("--plain-output-prefix", str(evil)))
+    with pytest.raises(ScenarioError, match=r"extra_args\[0\]: '--fcd-output'"):
+        dataclasses.replace(SMALL.sumo, extra_args=("--fcd-output", str(evil)))
+    assert not list(tmp_path.iterdir())
 
 
 def test_plain_netconvert_midblock_crossing(tmp_path):

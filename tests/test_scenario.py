@@ -284,3 +284,99 @@ def test_scenario_for_net_name_drops_every_suffix(tmp_path):
     for name in ("bad_hersfeld.net.xml.gz", "bad_hersfeld.net.xml", "bad_hersfeld.xml"):
         (tmp_path / name).write_text("<net/>")
         assert scenario_for_net(tmp_path / name).name == "bad_hersfeld"
+
+
+# ----------------------------------------------------------------------------- issue 25
+
+@pytest.mark.parametrize("text", ["", "\n\n", "# only a comment\n"])
+def test_empty_file_is_refused_naming_it(tmp_path, text):
+    path = _write(tmp_path, text, name="empty_file.toml")
+    assert _error_line(path).startswith(f"{path}: empty scenario file")
+
+
+def test_binary_file_is_refused_naming_it(tmp_path):
+    path = tmp_path / "bin.toml"
+    path.write_bytes(b"name = 'x'\n\x7fELF\x02\x01\x01\x00\xf0\x9f\xff\x00")
+    line = _error_line(path)
+    assert line.startswith(f"{path}: not a TOML text file: byte 19 is not UTF-8")
+    assert "codec" not in line
+
+
+@pytest.mark.parametrize("table, args, field, needle", [
+    ("sumo", ["--fcd-output", "/tmp/evil.xml"], "sumo.extra_args[0]", "'--fcd-output' is not"),
+    ("sumo", ["--fcd-output=/tmp/evil.xml"], "sumo.extra_args[0]", "'--fcd-output' is not"),
+    ("sumo", ["--no-warnings", "--output-prefix", "x"], "sumo.extra_args[1]", "--output-prefix"),
+    ("sumo", ["-c", "evil.sumocfg"], "sumo.extra_args[0]", "'-c' is not"),
+    ("sumo", ["--save-configuration", "a.cfg"], "sumo.extra_args[0]", "--save-configuration"),
+    ("sumo", ["--log", "a.log"], "sumo.extra_args[0]", "'--log' is not"),
+    ("sumo", ["--seed", "3"], "sumo.extra_args[0]", "set the command's --seeds instead"),
+    ("sumo", ["--lateral-resolution", "0.5"], "sumo.extra_args[0]",
+     "set sumo.lateral_resolution_m instead"),
+    ("sumo", ["--scale"], "sumo.extra_args[0]", "needs a value"),
+    ("sumo", ["--no-warnings", "evil.xml"], "sumo.extra_args[1]", "takes true or false"),
+    ("sumo", ["evil.xml"], "sumo.extra_args[0]", "expected an option"),
+    ("network", ["--plain-output-prefix", "/tmp/evil"], "network.extra_args[0]",
+     "'--plain-output-prefix' is not an allowed netgenerate option"),
+    ("network", ["-o", "/tmp/evil.net.xml"], "network.extra_args[0]", "'-o' is not"),
+    ("network", ["--output-file", "/tmp/e.net.xml"], "network.extra_args[0]", "--output-file"),
+    ("network", ["--tls.guess.threshold", "40", "--junctions.join-output", "j.xml"],
+     "network.extra_args[2]", "--junctions.join-output"),
+    ("network", ["--default.lanenumber", "3"], "network.extra_args[0]", "set network.lanes"),
+    ("network", ["--ramps.guess"], "network.extra_args[0]", "not an allowed netgenerate"),
+])
+def test_extra_args_allow_list_refuses_with_file_and_field(tmp_path, table, args, field, needle):
+    quoted = ", ".join(f'"{a}"' for a in args)
+    gen = 'generator = "grid"\n' if table == "network" else ""
+    path = _write(tmp_path, f"[{table}]\n{gen}extra_args = [{quoted}]\n")
+    line = _error_line(path)
+    assert line.startswith(f"{path}: {field}: ") and needle in line, line
+
+
+def test_extra_args_allow_list_accepts_the_documented_options(tmp_path):
+    for table, args in [("sumo", ["--no-warnings", "true"]), ("sumo", ["--no-warnings"]),
+                        ("sumo", ["--time-to-teleport.highways=-1", "--scale", "-1"]),
+                        ("network", ["--tls.guess.threshold", "40"]),
+                        ("network", ["--default.junctions.type", "right_before_left"])]:
+        quoted = ", ".join(f'"{a}"' for a in args)
+        gen = 'generator = "grid"\n' if table == "network" else ""
+        scenario = sc.load_scenario_file(_write(tmp_path, f"[{table}]\n{gen}extra_args = "
+                                                          f"[{quoted}]\n"))
+        assert getattr(scenario, table).extra_args == tuple(args)
+    # netconvert's own options pass with generator = "netconvert", not with netgenerate
+    with pytest.raises(ScenarioError, match="'--ramps.guess' is not an allowed netgenerate"):
+        NetworkSpec(generator="grid", extra_args=("--ramps.guess",))
+    with pytest.raises(ScenarioError, match=r"^extra_args\[0\]: '--fcd-output' is not"):
+        sc.SumoSpec(extra_args=("--fcd-output", "x.xml"))
+
+
+def _range_text(checks: dict) -> str:
+    """A field's bounds as docs/scenarios.md writes them: '[0, 10]', '(0, 1]', '[0, pi]'."""
+    import math
+
+    def num(x):
+        return "pi" if x == math.pi else f"{x:g}"
+
+    lo = f"[{num(checks['ge'])}" if "ge" in checks else f"({num(checks['gt'])}"
+    hi = f"{num(checks['le'])}]" if "le" in checks else f"{num(checks['lt'])})"
+    return f"{lo}, {hi}"
+
+
+def test_docs_tracker_table_shows_every_bound():
+    """Every TrackerConfig field is in the [tracker] table of docs/scenarios.md with the range
+    the code checks."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    section = doc.split("## `[tracker]`")[1].split("\n## ")[0]
+    documented = {}
+    for keys, ranges in re.findall(r"^\| (`[^|]+) \| ([^|]+) \| [^|]+ \| [^|]+ \|$", section, re.M):
+        names = []
+        for key in re.findall(r"`([^`]+)`", keys):
+            m = re.fullmatch(r"\{ped,bike,veh\}_(\w+)", key)
+            names += [f"{p}_{m.group(1)}" for p in ("ped", "bike", "veh")] if m else [key]
+        parts = re.findall(r"[\[(][^\])]*[\])]", ranges)
+        for i, name in enumerate(names):
+            documented[name] = parts[i] if len(parts) == len(names) else parts[0]
+    fields = {f.name: _range_text(f.metadata) for f in dataclasses.fields(TrackerConfig)}
+    assert documented == fields

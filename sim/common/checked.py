@@ -83,11 +83,11 @@ _BOUNDS = {"ge": (">=", lambda a, b: a >= b), "gt": (">", lambda a, b: a > b),
 def _check_value(value, checks: dict, shown) -> None:
     """Raise CheckedError (no field) if `value` violates a check of `spec`; the message quotes
     `shown` (the value as the user wrote it)."""
+    if checks.get("finite") and value is not None and not math.isfinite(value):
+        raise CheckedError(f"must be finite, got {shown!r}")
     for key, (sym, ok) in _BOUNDS.items():
         if key in checks and value is not None and not ok(value, checks[key]):
             raise CheckedError(f"must be {sym} {checks[key]}, got {shown!r}")
-    if checks.get("finite") and value is not None and not math.isfinite(value):
-        raise CheckedError(f"must be finite, got {shown!r}")
     if "choices" in checks and value not in checks["choices"]:
         valid = ", ".join(repr(c) for c in checks["choices"])
         raise CheckedError(f"must be one of {valid}, got {shown!r}")
@@ -157,11 +157,15 @@ def _convert(value, tp, where: str, base_dir: Path):
 
 
 def read_toml(path: Path) -> dict:
-    """The parsed TOML file; raises CheckedError (source = path) if unreadable or invalid."""
+    """The parsed TOML file; raises CheckedError (source = path) if unreadable, not UTF-8 text
+    (a binary file) or invalid TOML."""
     try:
         with path.open("rb") as f:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise CheckedError(f"invalid TOML: {e}", source=str(path)) from None
+    except UnicodeDecodeError as e:
+        raise CheckedError(f"not a TOML text file: byte {e.start} is not UTF-8 "
+                           f"({e.object[e.start:e.start + 1]!r})", source=str(path)) from None
     except OSError as e:
         raise CheckedError(f"cannot read: {e.strerror}", source=str(path)) from None

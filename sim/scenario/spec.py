@@ -15,8 +15,8 @@ one line naming the file and the dotted field, e.g.
 Built-in scenarios live in scenarios/*.toml and are looked up by file stem (`load_scenario`,
 `list_scenarios`); `scenario_for_net` wraps any user network with the default demand.
 
-Length: a little over 400 lines, because one module holds every table of the format, in the
-order of docs/scenarios.md, plus its loader and `python -m sim.scenario`.
+The plain-XML tables live in sim.scenario.plain and the allow-list of `extra_args` in
+sim.scenario.extra_args; both are re-exported here.
 """
 
 import contextlib
@@ -27,6 +27,8 @@ import sys
 from pathlib import Path
 
 from sim.common.checked import Checked, CheckedError, from_table, read_toml, spec
+from sim.scenario.extra_args import check_extra_args
+from sim.scenario.plain import ConnectionSpec, CrossingSpec, EdgeSpec, NodeSpec, PlainSpec
 from sim.tracking.config import TRACKER_DEFAULT, TrackerConfig
 
 __all__ = [
@@ -105,103 +107,6 @@ class RandSpec(Checked):
 
 
 @dataclasses.dataclass(frozen=True)
-class NodeSpec(Checked):
-    """A plain-XML node (netconvert) at (x_m, y_m). `type` is a SUMO node type; "" takes the
-    network default (traffic_light when network.traffic_lights = "all", else netconvert's)."""
-
-    id: str
-    x_m: float = spec(finite=True)
-    y_m: float = spec(finite=True)
-    type: str = spec("", choices=(
-        "", "priority", "traffic_light", "right_before_left", "allway_stop", "priority_stop",
-        "traffic_light_right_on_red", "dead_end", "unregulated"))
-
-
-@dataclasses.dataclass(frozen=True)
-class EdgeSpec(Checked):
-    """A plain-XML edge from node `from_node` to `to_node`; lanes=0 means network.lanes."""
-
-    id: str
-    from_node: str
-    to_node: str
-    lanes: int = spec(0, ge=0, le=8)
-    speed_mps: float = spec(0.0, ge=0, le=70)  # 0 = network.speed_mps
-
-
-@dataclasses.dataclass(frozen=True)
-class CrossingSpec(Checked):
-    """A pedestrian crossing at `node` across `edges`; priority=True makes an unsignalised
-    crossing a zebra (vehicles yield)."""
-
-    node: str
-    edges: tuple[str, ...]
-    priority: bool = False
-    width_m: float = spec(4.0, gt=0, le=20)
-
-
-@dataclasses.dataclass(frozen=True)
-class ConnectionSpec(Checked):
-    """An explicit lane-to-lane connection (optional; netconvert guesses the rest)."""
-
-    from_edge: str
-    to_edge: str
-    from_lane: int = spec(0, ge=0, le=16)
-    to_lane: int = spec(0, ge=0, le=16)
-
-
-def _check_options(args: tuple[str, ...], field: str = "extra_args") -> None:
-    """Extra command-line args: each is an option ('-x', '--x') or the value after one."""
-    for i, arg in enumerate(args):
-        if not arg.startswith("-") and (i == 0 or not args[i - 1].startswith("-")):
-            raise ScenarioError(f"expected an option or its value, got {arg!r}",
-                                field=f"{field}[{i}]")
-
-
-def _unique_ids(ids: list[str], field: str) -> set[str]:
-    seen: set[str] = set()
-    for i, x in enumerate(ids):
-        if x in seen:
-            raise ScenarioError(f"duplicate id {x!r}", field=f"{field}[{i}].id")
-        seen.add(x)
-    return seen
-
-
-@dataclasses.dataclass(frozen=True)
-class PlainSpec(Checked):
-    """Plain-XML input for generator = "netconvert": nodes, edges, crossings, connections."""
-
-    nodes: tuple[NodeSpec, ...] = ()
-    edges: tuple[EdgeSpec, ...] = ()
-    crossings: tuple[CrossingSpec, ...] = ()
-    connections: tuple[ConnectionSpec, ...] = ()
-
-    @property
-    def empty(self) -> bool:
-        return not (self.nodes or self.edges or self.crossings or self.connections)
-
-    def _cross_check(self):
-        node_ids = _unique_ids([n.id for n in self.nodes], "nodes")
-        edge_ids = _unique_ids([e.id for e in self.edges], "edges")
-        for i, e in enumerate(self.edges):
-            _known(node_ids, "node", e.from_node, f"edges[{i}].from_node")
-            _known(node_ids, "node", e.to_node, f"edges[{i}].to_node")
-        for i, c in enumerate(self.crossings):
-            _known(node_ids, "node", c.node, f"crossings[{i}].node")
-            if not c.edges:
-                raise ScenarioError("must name at least one edge", field=f"crossings[{i}].edges")
-            for e in c.edges:
-                _known(edge_ids, "edge", e, f"crossings[{i}].edges")
-        for i, c in enumerate(self.connections):
-            _known(edge_ids, "edge", c.from_edge, f"connections[{i}].from_edge")
-            _known(edge_ids, "edge", c.to_edge, f"connections[{i}].to_edge")
-
-
-def _known(ids: set[str], kind: str, value: str, field: str) -> None:
-    if value not in ids:
-        raise ScenarioError(f"unknown {kind} {value!r}", field=field)
-
-
-@dataclasses.dataclass(frozen=True)
 class NetworkSpec(Checked):
     """Where the road network comes from: `net_file`, or `generator` with its parameters plus the
     realism options passed to netgenerate/netconvert (sidewalks, crossings, bike lanes, TLS).
@@ -237,7 +142,8 @@ class NetworkSpec(Checked):
             raise ScenarioError("set exactly one of net_file or generator", field="generator")
         if self.net_file is not None and not self.net_file.is_file():
             raise ScenarioError(f"file not found: {self.net_file}", field="net_file")
-        _check_options(self.extra_args)
+        check_extra_args(self.extra_args, "netconvert" if self.generator == "netconvert"
+                         else "netgenerate" if self.generator else "network")
         if self.generator == "netconvert" and (not self.plain.nodes or not self.plain.edges):
             raise ScenarioError("generator 'netconvert' needs plain.nodes and plain.edges",
                                 field="plain")
@@ -299,7 +205,7 @@ class SumoSpec(Checked):
     extra_args: tuple[str, ...] = ()
 
     def _cross_check(self):
-        _check_options(self.extra_args)
+        check_extra_args(self.extra_args, "SUMO")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -363,10 +269,14 @@ def _check_generator_tables(network) -> None:
 def load_scenario_file(path: Path | str) -> Scenario:
     """Load and validate one scenario TOML; `name` defaults to the file stem.
 
-    Raises ScenarioError (one line, naming the file and dotted field).
+    Raises ScenarioError (one line, naming the file and dotted field), also for a file with no
+    keys at all and for one that is not UTF-8 text.
     """
     path = Path(path)
     data = read_toml(path)
+    if not data:  # a wrong or truncated file must not silently become the default scenario
+        raise ScenarioError("empty scenario file: no keys (give at least `name` or a table; "
+                            "docs/scenarios.md)", source=_display(path))
     data.setdefault("name", path.stem)
     try:
         _check_generator_tables(data.get("network"))
