@@ -16,15 +16,12 @@ Every `TrainConfig` field is one option (derived from the dataclass; help in fie
 each run), and options given as well override it. The config and its options live in
 predictor/train_config.py, the torchrun plumbing in predictor/distributed.py.
 
-Length: a little over 400 lines, because the loop and its exact resume (what a checkpoint holds,
-how the sampler and RNGs continue, how a resumed run is checked against its run.json) are one
-piece of logic and read best together.
+The run folder, its checkpoints and the checks of an exact resume live in predictor/train_run.py.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -37,24 +34,19 @@ from torch.utils.data import DataLoader
 from predictor.data import (STATE_DIM, RasterSampleDataset, ResumableBatchSampler,
                             batch_to_device, constant_velocity_actor)
 from predictor.distributed import Dist, mean_over_ranks, setup_distributed
-from predictor.models.checkpoint import CheckpointError, git_revision
+from predictor.models.checkpoint import CheckpointError
 from predictor.models.losses import ade_loss, mtp_loss
 from predictor.train_config import (TrainConfig, TrainError, config_from_args, config_parser,
                                     load_config)
 from sim.dataset import ShardError, Splits, split_shards
-from sim.common.outputs import OutputError, check_run_dir, write_text_atomic
+from predictor.train_run import (TrainRun, check_resume, claim_run_dir, init_weights,
+                                 load_run_checkpoint, save_run, truncate_metrics, unwrap,
+                                 write_run_json)
+from sim.common.outputs import OutputError
 from sim.types import HORIZON, ActorType
 
 __all__ = ["TrainConfig", "TrainError", "Dist", "build_parser", "config_from_args", "load_config",
            "train", "evaluate", "main"]
-
-
-# Fields that must agree between a run and its --resume (iterations may grow, workers may change).
-_RESUME_KEYS = ("actor_type", "arch", "fusion", "raster", "raster_size", "raster_min_box_px",
-                "raster_min_tl_px", "batch", "lr", "lr_decay",
-                "lr_decay_every", "val_seeds", "test_seeds", "test_scenarios", "seed", "max_samples",
-                "val_max_samples", "val_every", "stride", "init", "modes", "spread",
-                "mode_loss_weight", "mode_relax", "head_form")
 
 
 def raster_config_for(cfg: TrainConfig):
@@ -69,8 +61,9 @@ def raster_config_for(cfg: TrainConfig):
 
 
 def make_splits(cfg: TrainConfig) -> Splits:
-    """Seed / scenario splits of the shards under cfg.data_dir; raises TrainError if unusable."""
-    from sim.dataset import list_shards
+    """Seed / scenario splits of the shards under cfg.data_dir; raises TrainError if unusable,
+    also when a --val-seeds seed has no shard (outside the test split)."""
+    from sim.dataset import list_shards, shard_meta
 
     if not Path(cfg.data_dir).is_dir():
         raise TrainError(f"--data: {cfg.data_dir} is not a directory")
@@ -78,9 +71,17 @@ def make_splits(cfg: TrainConfig) -> Splits:
     if not shards:
         raise TrainError(f"--data: no shards under {cfg.data_dir}")
     try:
-        return split_shards(shards, cfg.val_seeds, cfg.test_seeds, cfg.test_scenarios)
+        splits = split_shards(shards, cfg.val_seeds, cfg.test_seeds, cfg.test_scenarios)
     except ValueError as e:
         raise TrainError(f"--data {cfg.data_dir}: {e}") from None
+    found = {int(shard_meta(p)["seed"]) for p in splits.val}
+    missing = sorted(set(cfg.val_seeds) - found)
+    if missing:  # a typo must not silently train without validation
+        seeds = sorted({int(shard_meta(p)["seed"]) for p in shards})
+        raise TrainError(f"--val-seeds: no shard under {cfg.data_dir} outside the test split has "
+                         f"seed {', '.join(map(str, missing))} (shard seeds: "
+                         f"{', '.join(map(str, seeds))})")
+    return splits
 
 
 def build_run_model(cfg: TrainConfig, raster_cfg, size_px: int) -> torch.nn.Module:
@@ -98,7 +99,7 @@ def build_run_model(cfg: TrainConfig, raster_cfg, size_px: int) -> torch.nn.Modu
 
 
 def _is_modal(model) -> bool:
-    return _unwrap(model).is_modal
+    return unwrap(model).is_modal
 
 
 @torch.no_grad()
@@ -115,7 +116,7 @@ def evaluate(model: torch.nn.Module, loader, device, *, amp: bool = False) -> di
         b = batch_to_device(batch, device)
         with torch.autocast(device_type=torch.device(device).type, enabled=amp):
             if modal:
-                out = _unwrap(model).forward_modes(b.raster, b.state)
+                out = unwrap(model).forward_modes(b.raster, b.state)
                 xy = out.xy.float()  # (B, M, 60, 2)
                 pred = xy[torch.arange(xy.shape[0], device=xy.device), out.logits.argmax(dim=1)]
             else:
@@ -166,102 +167,7 @@ def plot_loss_curve(metrics_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
-# ----------------------------------------------------------------------------- checkpoints
-
-def _save(path: Path, run: "_Run", cfg: TrainConfig) -> None:
-    from predictor.models.checkpoint import save_checkpoint
-
-    save_checkpoint(path, _unwrap(run.model), optimizer=run.opt,
-                    extra={"train_state": run.state(), "config": cfg.as_json()})
-
-
-def _load(path: Path, what: str):
-    """LoadedCheckpoint of `path`; CheckpointError becomes a TrainError naming the option."""
-    from predictor.models.checkpoint import CheckpointError, load_checkpoint
-
-    try:
-        return load_checkpoint(path)
-    except CheckpointError as e:
-        raise TrainError(f"{what}: {e}") from None
-
-
-def _unwrap(model):
-    return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
-
-
-def _init_weights(model, cfg: TrainConfig) -> None:
-    """--init: copy a checkpoint's weights into `model`; the arch (and shapes) must match."""
-    path = Path(cfg.init)
-    if not path.is_file():
-        raise TrainError(f"--init: {path} not found")
-    ckpt = _load(path, "--init")
-    arch = ckpt.config.get("arch")
-    if arch != cfg.arch:
-        raise TrainError(f"--init {path}: checkpoint arch {arch!r} differs from --arch {cfg.arch!r}")
-    if ckpt.config.get("head_form") != cfg.head_form:
-        raise TrainError(f"--init {path}: checkpoint head_form {ckpt.config.get('head_form')!r} "
-                         f"differs from --head-form {cfg.head_form!r}")
-    try:
-        model.load_state_dict(ckpt.model.state_dict())
-    except RuntimeError as e:
-        first = str(e).strip().splitlines()[0]
-        raise TrainError(f"--init {path}: weights do not fit this model ({first}); "
-                         f"checkpoint config {ckpt.config}") from None
-
-
-def _check_resume(run_json: Path, cfg: TrainConfig) -> None:
-    try:
-        old = json.loads(run_json.read_text())["config"]
-    except (OSError, json.JSONDecodeError, KeyError, TypeError) as e:
-        raise TrainError(f"--resume: {run_json} is not a readable run.json "
-                         f"({type(e).__name__}: {e})") from None
-    new = cfg.as_json()
-    # the head options are missing from a run.json written before them: they had the defaults,
-    # and the head form was the legacy one (the paper form came later and is the new default)
-    head_defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)
-                     if f.name in ("modes", "spread", "mode_loss_weight", "mode_relax",
-                                   "raster_min_box_px", "raster_min_tl_px")}
-    head_defaults["head_form"] = "legacy"
-    if isinstance(old, dict):
-        old = head_defaults | old
-    diff = [k for k in _RESUME_KEYS if old.get(k) != new.get(k)]
-    if diff:
-        k = diff[0]
-        raise TrainError(f"--resume: {k} was {old.get(k)!r} in {run_json}, now {new.get(k)!r}")
-
-
 # ----------------------------------------------------------------------------- training
-
-@dataclasses.dataclass
-class _Run:
-    """The mutable pieces of one training process."""
-
-    model: torch.nn.Module
-    opt: torch.optim.Optimizer
-    sched: torch.optim.lr_scheduler.StepLR
-    scaler: torch.amp.GradScaler
-    iteration: int = 0
-    best_val_ade: float = math.inf
-    elapsed_s: float = 0.0
-
-    def state(self) -> dict:
-        rng = {"torch": torch.get_rng_state()}
-        if torch.cuda.is_available():
-            rng["cuda"] = torch.cuda.get_rng_state_all()
-        return {"scheduler": self.sched.state_dict(),
-                "scaler": self.scaler.state_dict(), "iteration": self.iteration,
-                "best_val_ade": self.best_val_ade, "elapsed_s": self.elapsed_s, "rng": rng}
-
-    def restore(self, st: dict, optimizer_state: dict) -> None:
-        self.opt.load_state_dict(optimizer_state)
-        self.sched.load_state_dict(st["scheduler"])
-        self.scaler.load_state_dict(st["scaler"])
-        self.iteration, self.best_val_ade = int(st["iteration"]), float(st["best_val_ade"])
-        self.elapsed_s = float(st["elapsed_s"])
-        torch.set_rng_state(st["rng"]["torch"])
-        if "cuda" in st["rng"] and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(st["rng"]["cuda"])
-
 
 def _datasets(cfg: TrainConfig, splits: Splits, raster_cfg, progress: bool = True):
     """Train / val datasets: rasterized on the fly, or read from --raster-cache (built first
@@ -289,40 +195,6 @@ def _datasets(cfg: TrainConfig, splits: Splits, raster_cfg, progress: bool = Tru
     return train_ds, val_ds
 
 
-def _write_run_json(out: Path, cfg: TrainConfig, splits: Splits, raster_cfg, size_px: int,
-                    model, dist: Dist) -> None:
-    doc = {"config": cfg.as_json(), "splits": splits.as_json(), "git_revision": git_revision(),
-           "data_dir": str(Path(cfg.data_dir).resolve()), "raster_size_px": size_px,
-           "model_config": _unwrap(model).config(), "world_size": dist.world_size,
-           "raster_config": _jsonable(raster_cfg), "command": sys.argv}
-    write_text_atomic(out / "run.json", json.dumps(doc, indent=2, default=str) + "\n")
-
-
-def _jsonable(obj):
-    if dataclasses.is_dataclass(obj):
-        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj if isinstance(obj, (int, float, str, bool, type(None))) else str(obj)
-
-
-def _truncate_metrics(path: Path, iteration: int) -> None:
-    """Drop log rows past `iteration` (written after the last checkpoint of a stopped run)."""
-    if path.exists():
-        rows = [r for r in map(_json_row, path.read_text().splitlines())
-                if r is not None and r.get("iteration", math.inf) <= iteration]
-        write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
-
-
-def _json_row(line: str) -> dict | None:
-    """One metrics.jsonl row, or None for a blank line or one cut short by a kill."""
-    try:
-        row = json.loads(line)
-    except json.JSONDecodeError:
-        return None
-    return row if isinstance(row, dict) else None
-
-
 def _setup(cfg: TrainConfig, dist: Dist, resume: bool, progress: bool = True):
     out = Path(cfg.out_dir)
     if resume and not (out / "last.pt").is_file():
@@ -330,7 +202,7 @@ def _setup(cfg: TrainConfig, dist: Dist, resume: bool, progress: bool = True):
     if not resume and (out / "last.pt").exists():
         raise TrainError(f"--out: {out} already holds a run (use --resume or a new --out)")
     if resume:
-        _check_resume(out / "run.json", cfg)
+        check_resume(out / "run.json", cfg)
     splits = make_splits(cfg)
     raster_cfg = raster_config_for(cfg)
     train_ds, val_ds = _datasets(cfg, splits, raster_cfg, progress and dist.is_main)
@@ -338,7 +210,7 @@ def _setup(cfg: TrainConfig, dist: Dist, resume: bool, progress: bool = True):
     torch.manual_seed(cfg.seed)
     model = build_run_model(cfg, raster_cfg, size_px).to(dist.device)
     if cfg.init and not resume:
-        _init_weights(model, cfg)
+        init_weights(model, cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
     use_amp = cfg.amp and dist.device.startswith("cuda")
@@ -347,9 +219,9 @@ def _setup(cfg: TrainConfig, dist: Dist, resume: bool, progress: bool = True):
     if dist.is_main and val_ds is None:
         print("predictor.train: note: no val shards (--val-seeds): no validation, best.pt = last.pt",
               file=sys.stderr)
-    run = _Run(model, opt, sched, torch.amp.GradScaler("cuda", enabled=use_amp))
+    run = TrainRun(model, opt, sched, torch.amp.GradScaler("cuda", enabled=use_amp))
     if resume:
-        ckpt = _load(out / "last.pt", "--resume")
+        ckpt = load_run_checkpoint(out / "last.pt", "--resume")
         model.load_state_dict(ckpt.model.state_dict())
         run.restore(ckpt.extra["train_state"], ckpt.optimizer_state)
     if dist.world_size > 1:
@@ -357,12 +229,12 @@ def _setup(cfg: TrainConfig, dist: Dist, resume: bool, progress: bool = True):
             model, device_ids=[int(dist.device.split(":")[1])] if dist.device.startswith("cuda") else None)
     if dist.is_main:
         out.mkdir(parents=True, exist_ok=True)
-        _truncate_metrics(out / "metrics.jsonl", run.iteration)  # a fresh run starts a fresh log
-        _write_run_json(out, cfg, splits, raster_cfg, size_px, run.model, dist)
+        truncate_metrics(out / "metrics.jsonl", run.iteration)  # a fresh run starts a fresh log
+        write_run_json(out, cfg, splits, raster_cfg, size_px, run.model, dist)
     return out, run, train_ds, val_ds, use_amp
 
 
-def _loaders(cfg: TrainConfig, dist: Dist, run: _Run, train_ds, val_ds):
+def _loaders(cfg: TrainConfig, dist: Dist, run: TrainRun, train_ds, val_ds):
     try:
         sampler = ResumableBatchSampler(len(train_ds), cfg.batch, rank=dist.rank,
                                         world_size=dist.world_size, seed=cfg.seed,
@@ -382,7 +254,7 @@ def _loaders(cfg: TrainConfig, dist: Dist, run: _Run, train_ds, val_ds):
     return train_dl, val_dl
 
 
-def _loss(run: _Run, b, cfg: TrainConfig, use_amp: bool, device: str) -> torch.Tensor:
+def _loss(run: TrainRun, b, cfg: TrainConfig, use_amp: bool, device: str) -> torch.Tensor:
     """The paper's masked ADE, or for an MTP / spread head `mtp_loss` (best-matching mode's
     ADE or NLL + mode_loss_weight x its classification)."""
     with torch.autocast(device_type=torch.device(device).type, enabled=use_amp):
@@ -398,7 +270,7 @@ def _loss(run: _Run, b, cfg: TrainConfig, use_amp: bool, device: str) -> torch.T
                     class_weight=cfg.mode_loss_weight, relax=cfg.mode_relax)["loss"]
 
 
-def _step(run: _Run, batch, device: str, use_amp: bool, cfg: TrainConfig) -> torch.Tensor:
+def _step(run: TrainRun, batch, device: str, use_amp: bool, cfg: TrainConfig) -> torch.Tensor:
     b = batch_to_device(batch, device)
     loss = _loss(run, b, cfg, use_amp, device)
     run.opt.zero_grad(set_to_none=True)
@@ -451,24 +323,24 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str | None = None,
     del batches
     if dist.world_size > 1:
         torch.distributed.barrier()
-    state = {k: v.detach().cpu().clone() for k, v in _unwrap(run.model).state_dict().items()}
+    state = {k: v.detach().cpu().clone() for k, v in unwrap(run.model).state_dict().items()}
     return {"state_dict": state, "metrics": row}
 
 
-def _validate_and_save(cfg: TrainConfig, dist: Dist, out: Path, run: _Run, val_dl, use_amp) -> dict:
+def _validate_and_save(cfg: TrainConfig, dist: Dist, out: Path, run: TrainRun, val_dl, use_amp) -> dict:
     """Rank 0: validate, write last.pt and (on a new best val ADE, or without val) best.pt."""
     if not dist.is_main:
         return {}
     metrics = {}
     if val_dl is not None:
-        metrics = evaluate(_unwrap(run.model), val_dl, dist.device, amp=use_amp)
+        metrics = evaluate(unwrap(run.model), val_dl, dist.device, amp=use_amp)
     ade = metrics.get("val_ade", math.inf)
     improved = val_dl is None or ade < run.best_val_ade
     if val_dl is not None and improved:
         run.best_val_ade = ade
-    _save(out / "last.pt", run, cfg)
+    save_run(out / "last.pt", run, cfg)
     if improved:
-        _save(out / "best.pt", run, cfg)
+        save_run(out / "best.pt", run, cfg)
     return metrics
 
 
@@ -496,23 +368,11 @@ def _parse(argv) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     return parser, parser.parse_args(argv)
 
 
-RUN_FILES = ("last.pt", "best.pt", "run.json", "metrics.jsonl", "loss_curve.png")
-
-
-def _claim_run_dir(out: Path, *, resume: bool, overwrite: bool) -> None:
-    """No silent overwrite: an existing run in `out` needs --resume or --overwrite (which
-    removes its files first); the folder must be writable. Raises OutputError (one line)."""
-    check_run_dir(out, resume=resume, overwrite=overwrite, markers=RUN_FILES + ("model.pt",))
-    if overwrite:
-        for name in RUN_FILES:
-            (out / name).unlink(missing_ok=True)
-
-
 def main(argv=None) -> int:
     parser, a = _parse(argv)
     try:
         cfg = config_from_args(a)
-        _claim_run_dir(Path(cfg.out_dir), resume=a.resume, overwrite=a.overwrite)
+        claim_run_dir(Path(cfg.out_dir), resume=a.resume, overwrite=a.overwrite)
         result = train(cfg, resume=a.resume, device=a.device, progress=not a.no_progress)
     except (TrainError, ShardError, CheckpointError, OutputError, OSError) as e:
         parser.exit(2, f"predictor.train: error: {e}\n")

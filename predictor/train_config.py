@@ -10,13 +10,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import typing
 from pathlib import Path
 
-from sim.common.seeds import SeedsAction
+from sim.common.seeds import MAX_SEED, SeedsAction
 from sim.types import ActorType
 
-__all__ = ["TrainConfig", "TrainError", "config_parser", "config_from_args", "load_config"]
+__all__ = ["RANGES", "Range", "TrainConfig", "TrainError", "config_parser", "config_from_args",
+           "load_config"]
 
 
 class TrainError(ValueError):
@@ -30,6 +32,48 @@ def _cli(help: str, **argparse_kw) -> dict:
 
 
 _field = dataclasses.field
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """Allowed values of a numeric TrainConfig field: lo..hi, either end open; str() reads like
+    '[1, 65536]' or '(0, 1]'."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def __str__(self) -> str:
+        lo, hi = (str(x) if isinstance(x, int) else f"{x:g}" for x in (self.lo, self.hi))
+        return f"{'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}"
+
+    def check(self, name: str, value, tp) -> None:
+        """Raise TrainError (one line naming `name` and the range) unless `value` is a number of
+        the field's type `tp` (int, float, or either or None) inside the range."""
+        if value is None and type(None) in typing.get_args(tp):
+            return
+        want = int if int in (tp, *typing.get_args(tp)) else float
+        if isinstance(value, bool) or not isinstance(value, (int, float) if want is float else int):
+            raise TrainError(f"{name}: must be {want.__name__} in {self}, got {value!r}")
+        inside = ((self.lo < value if self.lo_open else self.lo <= value)
+                  and (value < self.hi if self.hi_open else value <= self.hi))
+        if not (math.isfinite(value) and inside):
+            raise TrainError(f"{name}: must be in {self}, got {value!r}")
+
+
+MAX_COUNT = 10**9  # iterations, samples, intervals: more is a typo
+# The numeric fields' ranges; `predictor.train --help` shows each (docs/predictors.md too).
+RANGES = {
+    "raster_size": Range(32, 1024), "raster_min_box_px": Range(0, 50),
+    "raster_min_tl_px": Range(0, 50), "iterations": Range(1, MAX_COUNT),
+    "batch": Range(1, 65536), "lr": Range(0, 1, lo_open=True),
+    "lr_decay": Range(0, 1, lo_open=True), "lr_decay_every": Range(1, MAX_COUNT),
+    "workers": Range(0, 256), "seed": Range(0, MAX_SEED), "max_samples": Range(1, MAX_COUNT),
+    "val_max_samples": Range(1, MAX_COUNT), "val_every": Range(1, MAX_COUNT),
+    "log_every": Range(1, MAX_COUNT), "stride": Range(1, 1000), "modes": Range(1, 64),
+    "mode_loss_weight": Range(0, 100), "mode_relax": Range(0, 1, hi_open=True),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +91,8 @@ class TrainConfig:
                                                           choices=["spatial", "concat"]))
     raster: str = _field(default="paper", metadata=_cli("raster preset (predictor.raster)"))
     raster_size: int | None = _field(default=None, metadata=_cli(
-        "raster side in px (60 m view kept); None: the preset's size (300 px)"))
+        "raster side in px (the preset's view in metres kept); not given: the preset's size "
+        "(300 px)"))
     raster_min_box_px: float = _field(default=0.0, metadata=_cli(
         "actor boxes drawn at least this many px long and wide (0: true size)"))
     raster_min_tl_px: float = _field(default=0.0, metadata=_cli(
@@ -99,25 +144,13 @@ class TrainConfig:
             raise TrainError(f"actor_type: {e}") from None
         if self.fusion not in ("spatial", "concat"):
             raise TrainError(f"fusion: {self.fusion!r} (valid: spatial, concat)")
-        for name in ("iterations", "batch", "lr_decay_every", "val_every", "log_every", "stride",
-                     "val_max_samples"):
-            if getattr(self, name) < 1:
-                raise TrainError(f"{name}: must be >= 1, got {getattr(self, name)}")
-        if not (self.lr > 0 and 0 < self.lr_decay <= 1):
-            raise TrainError(f"lr {self.lr} must be > 0 and lr_decay {self.lr_decay} in (0, 1]")
-        if self.workers < 0 or (self.max_samples is not None and self.max_samples < 1):
-            raise TrainError("workers must be >= 0 and max_samples >= 1")
-        if self.raster_min_box_px < 0 or self.raster_min_tl_px < 0:
-            raise TrainError("raster_min_box_px and raster_min_tl_px must be >= 0")
-        if self.modes < 1 or self.spread not in ("none", "laplace", "gaussian"):
-            raise TrainError(f"modes {self.modes} must be >= 1 and spread {self.spread!r} one of "
-                             f"none, laplace, gaussian")
+        hints = typing.get_type_hints(type(self))
+        for name, bounds in RANGES.items():
+            bounds.check(name, getattr(self, name), hints[name])
+        if self.spread not in ("none", "laplace", "gaussian"):
+            raise TrainError(f"spread: {self.spread!r} (valid: none, laplace, gaussian)")
         if self.head_form not in ("paper", "legacy"):
             raise TrainError(f"head_form: {self.head_form!r} (valid: paper, legacy)")
-        if not self.mode_loss_weight >= 0:
-            raise TrainError(f"mode_loss_weight: must be >= 0, got {self.mode_loss_weight}")
-        if not 0 <= self.mode_relax < 1:
-            raise TrainError(f"mode_relax: must be in [0, 1), got {self.mode_relax}")
 
     def as_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
@@ -161,7 +194,8 @@ def _field_option(p: argparse.ArgumentParser, f: dataclasses.Field, typ, base) -
         kw.update(nargs="*", type=args[0])
     else:
         kw["type"] = next((a for a in args if a is not type(None)), typ)
-    p.add_argument(flag, dest=f.name, help=f.metadata["help"], **kw)
+    bounds = f", in {RANGES[f.name]}" if f.name in RANGES else ""
+    p.add_argument(flag, dest=f.name, help=f.metadata["help"] + bounds, **kw)
 
 
 def config_parser(base: TrainConfig | None = None, *, prog: str = "python -m predictor.train",

@@ -261,3 +261,59 @@ def test_head_form_defaults_to_paper_is_recorded_and_guards_resume_and_init(data
     train(_cfg(data_dir, legacy, iterations=3, val_every=2, head_form="legacy"), resume=True,
           progress=False)
     assert load_checkpoint(legacy / "last.pt").config["head_form"] == "legacy"
+
+
+@pytest.mark.parametrize("flag, value, needle", [
+    ("--lr", "inf", "lr: must be in (0, 1], got inf"), ("--lr", "nan", "lr: must be in (0, 1]"),
+    ("--lr", "0", "lr: must be in (0, 1], got 0.0"), ("--lr", "-1e-3", "lr: must be in (0, 1]"),
+    ("--lr", "2", "lr: must be in (0, 1], got 2.0"),
+    ("--raster-size", "0", "raster_size: must be in [32, 1024], got 0"),
+    ("--raster-size", "100000", "raster_size: must be in [32, 1024]"),
+    ("--batch", "0", "batch: must be in [1, 65536]"),
+    ("--mode-loss-weight", "inf", "mode_loss_weight: must be in [0, 100]"),
+    ("--seed", "-1", "seed: must be in [0, 2147483647]"),
+])
+def test_numeric_options_refused_with_their_bound(data_dir, tmp_path, capsys, flag, value, needle):
+    args = _args(_cfg(data_dir, tmp_path / "run"))
+    i = args.index(flag) if flag in args else len(args)
+    args[i:i + 2] = [f"{flag}={value}"]  # '=': argparse reads '-1e-3' as an option otherwise
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and needle in err, err
+    assert not (tmp_path / "run" / "run.json").exists()
+
+
+def test_help_shows_every_numeric_bound(capsys):
+    from predictor.train_config import RANGES
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name, bounds in RANGES.items():
+        assert f"in {bounds}" in text, name
+
+
+def test_val_seed_without_a_shard_is_an_error_not_a_run_without_validation(data_dir, tmp_path,
+                                                                            capsys):
+    args = _args(_cfg(data_dir, tmp_path / "run"))
+    args[args.index("--val-seeds") + 1] = "7"
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1, err
+    assert "--val-seeds: no shard under" in err and "has seed 7 (shard seeds: 0, 1, 2)" in err
+    assert not (tmp_path / "run" / "last.pt").exists()
+
+
+def test_docs_table_shows_every_numeric_bound():
+    """docs/predictors.md lists every numeric option with the range the code enforces."""
+    import re
+    from pathlib import Path
+
+    from predictor.train_config import RANGES
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "predictors.md").read_text()
+    rows = dict(re.findall(r"^\| `--([a-z-]+)` \| ([\[(][^|]*[\])]) \|", doc, re.M))
+    assert {name: str(bounds) for name, bounds in RANGES.items()} == \
+        {n.replace("-", "_"): r for n, r in rows.items()}
