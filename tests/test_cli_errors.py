@@ -47,7 +47,8 @@ _FIELDS = {
     "network": ["lanes", "speed_mps", "tls_cycle_s", "sidewalk_width_m", "generator"],
     "network.grid": ["number", "length_m", "attach_length_m"],
     "sumo": ["time_to_teleport_s", "lateral_resolution_m", "collision_action"],
-    "tracker": ["dropout_prob", "sensor_range_m"],
+    "tracker": ["dropout_prob", "sensor_range_m", "ped_pos_noise_m", "veh_heading_noise_rad",
+                "bike_jerk_std_mps3", "max_missed_ticks", "reset_nis", "ukf_alpha", "ukf_kappa"],
 }
 
 _PAIRS = [(t, k) for t in sorted(_FIELDS) for k in _FIELDS[t]]
@@ -299,3 +300,143 @@ def test_one_random_field(tmp_path_factory, pair, value):
     assert scenario.sumo.time_to_teleport_s <= MAX_DURATION_S
     for rate in ("pedestrians_per_hour", "bicycles_per_hour", "vehicles_per_hour"):
         assert 0 <= getattr(scenario.demand, rate) <= MAX_RATE_PER_HOUR
+    _assert_within_bounds(scenario.tracker)
+
+
+def _assert_within_bounds(config) -> None:
+    """Every field of an accepted config lies within its documented upper bound."""
+    import dataclasses
+
+    for f in dataclasses.fields(config):
+        assert "le" in f.metadata or "lt" in f.metadata, f"{f.name} has no upper bound"
+        value = getattr(config, f.name)
+        assert value <= f.metadata.get("le", math.inf) and value < f.metadata.get("lt", math.inf)
+
+
+# ----------------------------------------------------------------------------- issue 25
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--seeds", "0,,1"], "empty item in '0,,1'"), (["--seeds", "0,"], "empty item"),
+    (["--seeds", "3..1"], "needs A <= B"), (["--seeds", "0..999999999"], "at most 10000 seeds"),
+    (["--seeds", "0..2147483648"], "2147483647"), (["--seeds", "1.5"], "not an integer"),
+])
+def test_generate_seed_lists(tmp_path, monkeypatch, argv, needle):
+    import time
+
+    t0 = time.perf_counter()
+    code, stderr, calls = _run_main(argv + ["--out", str(tmp_path / "o")], monkeypatch)
+    assert time.perf_counter() - t0 < 2.0  # checked before a range is expanded
+    _assert_clear(code, stderr)
+    assert needle in stderr and not calls
+
+
+_SEED_TOKENS = st.one_of(
+    st.text(alphabet="0123456789,.-+ x", max_size=12),
+    st.tuples(st.integers(-5, 10**10), st.integers(-5, 10**10)).map(lambda ab: f"{ab[0]}..{ab[1]}"),
+    st.integers(-10, 10**12).map(str))
+
+
+@FAST
+@given(tokens=st.lists(_SEED_TOKENS, max_size=4))
+def test_seed_parser_is_bounded_and_agrees_with_a_plain_reading(tokens):
+    """Any seed list parses to distinct seeds in 0..MAX_SEED, at most MAX_SEEDS of them, in
+    well under a second, or is one line naming the flag."""
+    import time
+
+    from sim.common.seeds import MAX_SEED, MAX_SEEDS, SeedListError, parse_seeds
+
+    t0 = time.perf_counter()
+    try:
+        seeds = parse_seeds(tokens, flag="--x")
+    except SeedListError as e:
+        assert str(e).startswith("--x: ") and "\n" not in str(e)
+        return
+    finally:
+        assert time.perf_counter() - t0 < 0.5
+    assert seeds and len(seeds) == len(set(seeds)) <= MAX_SEEDS
+    assert all(0 <= s <= MAX_SEED for s in seeds)
+    plain = []  # the same list read the simple (quadratic) way, on what was accepted
+    for piece in " ".join(tokens).replace(",", " ").split():
+        a, _, b = piece.partition("..")
+        plain += [s for s in range(int(a), int(b or a) + 1) if s not in plain]
+    assert seeds == plain
+
+
+@pytest.mark.parametrize("module, flag", [
+    ("sim.generate", "--seeds"), ("metrics.demo", "--seeds"), ("metrics.evaluate", "--val-seeds"),
+    ("metrics.pedestrian_models", "--seeds"), ("metrics.tracker_consistency", "--seeds"),
+    ("predictor.train", "--test-seeds"), ("metrics.study.run", "--model-seeds"),
+])
+@pytest.mark.parametrize("value", ["0..999999999", "0,,1", "-1"])
+def test_every_seed_option_refuses_at_once(module, flag, value, capsys):
+    """Every command's seed option goes through sim.common.seeds: refused before any work,
+    with exit status 2 and a line naming the option (`metrics.study --model-seeds -1` too)."""
+    import importlib
+    import time
+
+    main = importlib.import_module(module).main
+    t0 = time.perf_counter()
+    with pytest.raises(SystemExit) as e:
+        main([f"{flag}={value}"])
+    assert e.value.code == 2 and time.perf_counter() - t0 < 2.0
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{flag}: " in last and "Traceback" not in last
+
+
+def test_batch_seed_list_refused_at_once(tmp_path, capsys):
+    from metrics.closed_loop.batch import main
+
+    assert main(["--seeds", "0..999999999", "--out", str(tmp_path / "o")]) == 2
+    assert "at most 10000 seeds" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_study_config_refuses_negative_seeds():
+    from metrics.study.run import StudyConfig
+
+    with pytest.raises(ValueError, match="model_seeds: seeds must be in 0..2147483647, got -1"):
+        StudyConfig(model_seeds=(-1,))
+
+
+@pytest.mark.parametrize("key, value, bound", [
+    ("ped_pos_noise_m", "1e12", "<= 10.0"), ("veh_heading_noise_rad", "1e9", "<= 3.14159"),
+    ("sensor_range_m", "1e9", "<= 10000.0"), ("max_missed_ticks", "10000000", "<= 600"),
+    ("bike_jerk_std_mps3", "1e6", "<= 100.0"), ("ukf_alpha", "2.0", "<= 1"),
+])
+def test_generate_refuses_tracker_settings_above_their_bound(tmp_path, monkeypatch, key, value,
+                                                             bound):
+    path = tmp_path / "noisy.toml"
+    path.write_text(f"[tracker]\n{key} = {value}\n")
+    code, stderr, calls = _run_main(["--scenario", str(path), "--out", str(tmp_path / "o")],
+                                    monkeypatch)
+    _assert_clear(code, stderr)
+    assert f"noisy.toml: tracker.{key}: must be {bound}" in stderr and not calls
+
+
+@pytest.mark.parametrize("content", [b"", b"# nothing here\n", b"\x7fELF\x02\x01\x01\xff\xfe"])
+def test_generate_refuses_an_empty_or_binary_scenario_naming_it(tmp_path, monkeypatch, content):
+    path = tmp_path / "empty_file.toml"
+    path.write_bytes(content)
+    code, stderr, calls = _run_main(["--scenario", str(path), "--out", str(tmp_path / "o")],
+                                    monkeypatch)
+    _assert_clear(code, stderr)
+    assert "empty_file.toml: " in stderr and "codec" not in stderr and not calls
+    assert not (tmp_path / "o").exists()  # no empty_file_s000
+
+
+def test_scenario_cannot_make_sumo_or_netgenerate_write_outside_out(tmp_path):
+    """`sumo.extra_args = ["--fcd-output", ...]` and `network.extra_args =
+    ["--plain-output-prefix", ...]` are refused before anything runs (the real command, in a
+    subprocess): exit 2, one line naming the file and the field, and no file appears."""
+    target = tmp_path / "elsewhere"
+    target.mkdir()
+    for table, option in [("sumo", "--fcd-output"), ("network", "--plain-output-prefix")]:
+        path = tmp_path / f"{table}.toml"
+        gen = 'generator = "grid"\n' if table == "network" else ""
+        path.write_text(f'[{table}]\n{gen}extra_args = ["{option}", "{target / "evil"}"]\n')
+        r = _py("sim.generate", "--scenario", path, "--out", tmp_path / "out", "--duration", 5,
+                "--no-progress", timeout=300)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr
+        assert f"{table}.toml: {table}.extra_args[0]: '{option}' is not an allowed" in lines[0]
+    assert not list(target.iterdir()) and not (tmp_path / "out").exists()
