@@ -1,61 +1,52 @@
 """`python -m sim.generate`: run (scenario, seed) simulations, track them, write Parquet shards.
 
 Each (scenario, seed) runs in its own process (libsumo is one simulation per process) and writes
-one shard folder atomically. A job holds its shard's lock (sim.dataset.lock) while it works, makes
-the shard in a staging folder of its own, stamps the shard identity and file checksums into
-meta.json (sim.dataset.identity) and renames it into place. A shard already on disk is reused
-only when its content key matches and its checksums verify; one made with other settings is an
-error naming what differs (`--overwrite` replaces it); a damaged one is reported and remade. So
-re-running a killed command completes only what is missing. Workers die with the main process
-(PR_SET_PDEATHSIG on Linux, a parent watchdog elsewhere). See docs/dataset.md.
-
-Length: the shard job (identity, lock, staging, publish) and its command line (checks before
-any process starts, the process pool or Ray, the summary) are one concept; the CLI part alone
-would import all of the rest.
+one shard folder atomically. What a job simulates is resolved once (`sim.plan`: the scenario TOML,
+a user net or a highway-env id -> world plan, shard identity); the jobs run on the one job runner
+(`sim.common.jobs`: a process pool or Ray, workers that die with the main process and use one
+BLAS thread). A job holds its shard's lock (sim.dataset.lock) while it works, makes the shard in
+a staging folder of its own, stamps the shard identity and file checksums into meta.json
+(sim.dataset.identity) and renames it into place. A shard already on disk is reused only when its
+content key matches and its checksums verify; one made with other settings is an error naming
+what differs (`--overwrite` replaces it); a damaged one is reported and remade. So re-running a
+killed command completes only what is missing. See docs/dataset.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.metadata
 import math
-import multiprocessing
-import os
 import shutil
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
-
+from sim.common.errors import one_line
+from sim.common.jobs import run_jobs as run_on_workers
+from sim.common.outputs import OutputError, check_out_dir
 from sim.common.seeds import SeedsAction
+from sim.common.workers import JobError
 from sim.dataset import ShardWriter, is_complete
 from sim.dataset.counts import ShardCounts
-from sim.dataset.identity import check_shard, file_sha256, shard_identity, stamp_shard
+from sim.dataset.identity import check_shard, stamp_shard
 from sim.dataset.lock import clean_stale, publish, shard_lock, stage_dir
-from sim.common.outputs import OutputError, check_out_dir
-from sim.types import DT_S, World
-from sim.common.workers import ONE_THREAD_ENV, JobError, die_with_parent
+from sim.plan import ShardPlan, plan_shard, plan_world, shard_name
+from sim.types import DT_S
 
-if TYPE_CHECKING:  # pragma: no cover
-    from sim.hdmap import HDMap
-    from sim.tracking.tracker import TrackerConfig
-
-__all__ = ["JobError", "ShardJob", "ShardSummary", "generate_shard", "job_identity", "main",
-           "run_job", "run_jobs", "shard_name"]
-
-MAX_DURATION_S = 86400.0   # one simulated day per shard
-MAX_SEED = 2**31 - 1       # SUMO's --seed is a C int
-MAX_WORKERS = 256
+__all__ = ["JobError", "ShardJob", "ShardSummary", "build_parser", "generate_shard",
+           "job_identity", "job_shard_name", "main", "plan_job", "run_job", "run_jobs",
+           "shard_name"]
 
 
 @dataclasses.dataclass(frozen=True)
 class ShardJob:
-    """One (scenario, seed) to simulate. `scenario` is a built-in name or a TOML path; `net`, when
-    given, replaces the scenario's network with a user .net.xml and default demand."""
+    """One (scenario, seed) to simulate and where to write it. `scenario` is a built-in name or
+    a TOML path (a highway-env id with backend "highway-env"); `net`, when given, replaces the
+    scenario's network with a user .net.xml and default demand; duration_s None: the
+    scenario's (or backend's) duration."""
 
     scenario: str
     seed: int
@@ -71,6 +62,9 @@ class ShardJob:
 
 @dataclasses.dataclass(frozen=True)
 class ShardSummary:
+    """One job's result: shard name, skipped (already present), actors / samples per type,
+    ticks simulated, wall seconds."""
+
     name: str
     skipped: bool
     actors: dict
@@ -79,84 +73,22 @@ class ShardSummary:
     wall_s: float
 
 
-def shard_name(scenario_name: str, seed: int) -> str:
-    return f"{scenario_name}_s{int(seed):03d}"
-
-
-def _versions() -> dict:
-    def v(pkg):
-        try:
-            return importlib.metadata.version(pkg)
-        except importlib.metadata.PackageNotFoundError:
-            return ""
-    return {"sumo": v("eclipse-sumo"), "libsumo": v("libsumo"), "package": v("vru-harness"),
-            "numpy": v("numpy"), "pyarrow": v("pyarrow"), "highway-env": v("highway-env")}
-
-
-def _scenario(job: ShardJob):
-    """The job's Scenario (SUMO backend) or None (highway-env)."""
-    if job.backend != "sumo":
-        return None
-    from sim.scenario.net_demand import scenario_for_user_net
-    from sim.scenario.spec import load_scenario
-
-    return scenario_for_user_net(job.net) if job.net else load_scenario(job.scenario)
-
-
-def job_scenario_name(job: ShardJob) -> str:
-    """The scenario name a job's shard carries (known before any simulation starts)."""
-    scenario = _scenario(job)
-    if scenario is None:
-        from sim.world.highway import scenario_name
-
-        return scenario_name(job.scenario)
-    return scenario.name
+def plan_job(job: ShardJob) -> ShardPlan:
+    """The job's shard plan (`sim.plan`), reading its scenario once. Raises ScenarioError,
+    NetBuildError, ValueError."""
+    world = plan_world(job.scenario, net=job.net, backend=job.backend)
+    return plan_shard(world, seed=job.seed, duration_s=job.duration_s)
 
 
 def job_shard_name(job: ShardJob) -> str:
-    """The shard folder name a job writes."""
-    return shard_name(job_scenario_name(job), job.seed)
+    """The shard folder name a job writes (known before any simulation starts)."""
+    return plan_job(job).name
 
 
 def job_identity(job: ShardJob) -> dict:
     """The shard identity (sim.dataset.identity) the job's shard will carry: scenario spec after
     defaults, net file sha256, seed, duration, tracker settings, versions."""
-    from sim.tracking.tracker import TrackerConfig
-
-    scenario = _scenario(job)
-    if scenario is None:
-        return shard_identity(backend=job.backend, seed=job.seed, duration_s=job.duration_s,
-                              dt_s=DT_S, versions=_versions(), env_id=job.scenario,
-                              tracker=dataclasses.asdict(TrackerConfig()))
-    net = scenario.network.net_file
-    return shard_identity(
-        backend=job.backend, seed=job.seed, duration_s=float(job.duration_s or scenario.duration_s),
-        dt_s=DT_S, versions=_versions(), scenario=scenario.to_dict(),
-        net_sha256=file_sha256(net) if net is not None else "",
-        tracker=dataclasses.asdict(scenario.tracker))
-
-
-def _open_world(job: ShardJob, workdir: Path,
-                duration_s: float | None) -> tuple[World, "HDMap", "TrackerConfig", float]:
-    """(world, hdmap, tracker config, default duration) for the job's backend."""
-    from sim.world.sumo_map import load_hdmap
-    from sim.tracking.tracker import TrackerConfig
-
-    scenario = _scenario(job)
-    if scenario is None:
-        from sim.world.highway import HighwayWorld
-
-        world = HighwayWorld(job.scenario, seed=job.seed)
-        return world, world.hdmap, TrackerConfig(), world.default_duration_s
-    from sim.scenario.demand import build_demand
-    from sim.scenario.netbuild import build_network
-    from sim.world.sumo import SumoWorld
-
-    net_file = build_network(scenario)
-    inputs = build_demand(scenario, net_file, seed=job.seed, workdir=workdir,
-                          end_s=duration_s or scenario.duration_s)
-    hdmap = load_hdmap(net_file)
-    return SumoWorld(inputs, seed=job.seed), hdmap, scenario.tracker, scenario.duration_s
+    return plan_job(job).identity
 
 
 def generate_shard(job: ShardJob, *, on_tick: Callable[[int], None] | None = None) -> ShardSummary:
@@ -164,26 +96,26 @@ def generate_shard(job: ShardJob, *, on_tick: Callable[[int], None] | None = Non
     a row group every ROW_GROUP_TICKS ticks into a staging folder renamed at the end and removed
     on any failure), so memory stays flat whatever the duration. Runs in a child process.
     `on_tick(ticks_done)`, when given, is called after every tick (benchmarks/memory.py)."""
+    return _generate(job, plan_job(job), on_tick)
+
+
+def _generate(job: ShardJob, plan: ShardPlan, on_tick=None) -> ShardSummary:
     from tqdm import tqdm
 
     from sim.tracking.tracker import Tracker
 
     start = time.perf_counter()
-    name = job_scenario_name(job)
-    out_name = shard_name(name, job.seed)
-    if is_complete(job.out_dir / out_name):
-        return ShardSummary(out_name, True, {}, {}, 0, 0.0)
+    if is_complete(job.out_dir / plan.name):
+        return ShardSummary(plan.name, True, {}, {}, 0, 0.0)
     with tempfile.TemporaryDirectory(prefix="vru-gen-") as workdir:
-        world, hdmap, tracker_cfg, default_duration = _open_world(job, Path(workdir),
-                                                                  job.duration_s)
-        duration = float(job.duration_s or default_duration)
-        ticks = int(round(duration / DT_S))
-        tracker = Tracker(tracker_cfg, seed=job.seed)
+        world, hdmap = plan.world.open(seed=plan.seed, workdir=Path(workdir),
+                                       end_s=plan.duration_s)
+        tracker = Tracker(plan.world.tracker, seed=plan.seed)
         counts = ShardCounts()
-        with ShardWriter.stream(job.out_dir, out_name, on_flush=counts.add) as writer:
-            with world, tqdm(total=ticks, desc=out_name, position=job.position, leave=True,
+        with ShardWriter.stream(job.out_dir, plan.name, on_flush=counts.add) as writer:
+            with world, tqdm(total=plan.ticks, desc=plan.name, position=job.position, leave=True,
                              disable=not job.progress, unit="tick", dynamic_ncols=True) as bar:
-                for k in range(ticks):
+                for k in range(plan.ticks):
                     tick = world.step()
                     trk = tracker.step(tick.t_s, tick.actors)
                     writer.add_tick(tick.frame, tick.t_s, tick.actors, trk, tick.signals)
@@ -195,14 +127,10 @@ def generate_shard(job: ShardJob, *, on_tick: Callable[[int], None] | None = Non
                 teleports, collisions = world.teleports, world.collisions
             writer.flush()
             counts.close()
-            meta = {"scenario": name, "seed": int(job.seed), "backend": job.backend,
-                    "duration_s": duration, "ticks": ticks, "dt_s": DT_S,
-                    "versions": _versions(), "net": str(job.net) if job.net else "", "counts": {
-                        "actors": counts.actors, "rows": writer.rows, "teleports": int(teleports),
-                        "collisions": int(collisions)},
-                    "tracker": dataclasses.asdict(tracker_cfg)}
-            writer.finish(hdmap, meta)
-    return ShardSummary(out_name, False, counts.actors, counts.samples, ticks,
+            writer.finish(hdmap, plan.meta(counts={
+                "actors": counts.actors, "rows": writer.rows, "teleports": int(teleports),
+                "collisions": int(collisions)}))
+    return ShardSummary(plan.name, False, counts.actors, counts.samples, plan.ticks,
                         time.perf_counter() - start)
 
 
@@ -211,44 +139,78 @@ def run_job(job: ShardJob) -> ShardSummary:
     settings (unless job.overwrite), remake a damaged one; else simulate into a private staging
     folder and publish atomically. Every failure is raised as a one-line JobError."""
     try:
-        return _run_job(job)
+        return _run_planned((job, plan_job(job)))
     except Exception as e:  # noqa: BLE001 - one picklable line for the main process
         if isinstance(e, JobError):
             raise
         raise JobError(f"{type(e).__name__}: {e}") from None
 
 
-def _run_job(job: ShardJob) -> ShardSummary:
-    name = job_shard_name(job)
-    identity = job_identity(job)
+def run_planned(task: tuple[ShardJob, ShardPlan]) -> ShardSummary:
+    """`run_job` of a job whose plan is already resolved (the worker entry point)."""
+    try:
+        return _run_planned(task)
+    except Exception as e:  # noqa: BLE001 - one picklable line for the main process
+        if isinstance(e, JobError):
+            raise
+        raise JobError(f"{type(e).__name__}: {e}") from None
+
+
+def _run_planned(task: tuple[ShardJob, ShardPlan]) -> ShardSummary:
+    job, plan = task
     out_dir = Path(job.out_dir)
-    final = out_dir / name
-    with shard_lock(out_dir, name, wait=job.wait):
-        clean_stale(out_dir, name)
-        check = check_shard(final, identity)
+    final = out_dir / plan.name
+    with shard_lock(out_dir, plan.name, wait=job.wait):
+        clean_stale(out_dir, plan.name)
+        check = check_shard(final, plan.identity)
         if check.state == "present":
-            return ShardSummary(name, True, {}, {}, 0, 0.0)
+            return ShardSummary(plan.name, True, {}, {}, 0, 0.0)
         if check.state in ("different", "unkeyed") and not job.overwrite:
             raise JobError(f"{check.detail}; --overwrite replaces it", 2)
         if check.state == "corrupt":
             print(f"sim.generate: {check.detail}; remaking it", file=sys.stderr, flush=True)
-        stage = stage_dir(out_dir, name)
+        stage = stage_dir(out_dir, plan.name)
         try:
-            summary = generate_shard(dataclasses.replace(job, out_dir=stage))
-            stamp_shard(stage / name, identity)
-            publish(stage / name, final)
+            summary = _generate(dataclasses.replace(job, out_dir=stage), plan)
+            stamp_shard(stage / plan.name, plan.identity)
+            publish(stage / plan.name, final)
         finally:
             shutil.rmtree(stage, ignore_errors=True)
     return summary
 
 
-def run_jobs(jobs: list[ShardJob], workers: int = 1) -> list[ShardSummary]:
-    """Run every job (`run_job`), each in a fresh process, `workers` at a time."""
-    os.environ.update(ONE_THREAD_ENV)  # spawned children inherit it
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, max_tasks_per_child=1,
-                             initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-        return list(pool.map(run_job, jobs))
+def _first_error(outcomes, tasks) -> list[ShardSummary]:
+    """The summaries, or the first failed job's JobError (in job order) naming its shard."""
+    for o, (_, plan) in zip(outcomes, tasks):
+        if not o.ok:
+            message = str(o.error)
+            raise JobError(message if plan.name in message else f"shard {plan.name}: {message}",
+                           o.error.code)
+    return [o.value for o in outcomes]
+
+
+def run_jobs(jobs: list[ShardJob], workers: int = 1, *, plans: list[ShardPlan] | None = None,
+             ray: bool = False, ray_address: str | None = None,
+             progress: bool = True) -> list[ShardSummary]:
+    """Run every job (`run_job`) on the job runner (`sim.common.jobs`): each in a fresh process,
+    `workers` at a time, or as Ray tasks (a local Ray with `workers` CPUs, or the cluster at
+    `ray_address`). `plans`: the jobs' plans when already resolved. Raises the first failed
+    job's JobError (in job order) after every job has ended."""
+    plans = plans if plans is not None else [plan_job(j) for j in jobs]
+    if ray or ray_address:  # per-shard bars would come from many nodes at once: one bar
+        jobs = [dataclasses.replace(j, out_dir=Path(j.out_dir).resolve(), progress=False)
+                for j in jobs]
+    tasks = list(zip(jobs, plans))
+    outcomes = run_on_workers(run_planned, tasks, workers=workers, ray=ray,
+                              ray_address=ray_address,
+                              progress="shards (ray)" if (ray or ray_address) and progress
+                              else None)
+    return _first_error(outcomes, tasks)
+
+
+MAX_DURATION_S = 86400.0   # one simulated day per shard
+MAX_SEED = 2**31 - 1       # SUMO's --seed is a C int
+MAX_WORKERS = 256
 
 
 def _print_summary(summaries: list[ShardSummary], wall_s: float) -> None:
@@ -272,7 +234,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse with its errors as one line (no usage block), exit status 2."""
 
     def error(self, message):
-        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see --help)\n")
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -333,12 +295,11 @@ def _check_args(args) -> str:
     return ""
 
 
-def _precheck(jobs: list[ShardJob]) -> str:
+def _precheck(jobs: list[ShardJob], plans: list[ShardPlan]) -> str:
     """'' or the first shard in the way: made with other settings (without --overwrite)."""
     clash = []
-    for job in jobs:
-        check = check_shard(Path(job.out_dir) / job_shard_name(job), job_identity(job),
-                            verify=False)
+    for job, plan in zip(jobs, plans):
+        check = check_shard(Path(job.out_dir) / plan.name, plan.identity, verify=False)
         if check.state in ("different", "unkeyed") and not job.overwrite:
             clash.append(check.detail)
     if not clash:
@@ -348,8 +309,8 @@ def _precheck(jobs: list[ShardJob]) -> str:
 
 
 def main(argv=None) -> int:
-    from sim.scenario.netbuild import NetBuildError, check_net_file
-    from sim.scenario.spec import DEFAULT_SCENARIO, ScenarioError, list_scenarios, load_scenario
+    from sim.scenario.netbuild import NetBuildError
+    from sim.scenario.spec import DEFAULT_SCENARIO, ScenarioError, list_scenarios
 
     args = build_parser().parse_args(argv)
     if args.list:
@@ -358,7 +319,7 @@ def main(argv=None) -> int:
         return 0
 
     def fail(message: str, code: int = 2) -> int:
-        print(f"sim.generate: {' '.join(message.split())}", file=sys.stderr)
+        print(f"sim.generate: {one_line(message)}", file=sys.stderr)
         return code
 
     if problem := _check_args(args):
@@ -370,39 +331,27 @@ def main(argv=None) -> int:
                      overwrite=args.overwrite, wait=not args.no_wait)
             for i, s in enumerate(seeds)]
     try:
-        if args.backend == "sumo" and args.net is None:
-            spec = load_scenario(scenario)  # validate before any process starts
-            if spec.network.net_file is not None:
-                check_net_file(spec.network.net_file)
-        if args.net is not None:
-            if not args.net.is_file():
-                raise ScenarioError(f"--net: file not found: {args.net}")
-            check_net_file(args.net)
-        if args.backend == "highway-env":
-            from sim.world.highway import check_env_id
-
-            check_env_id(scenario)
+        world = plan_world(scenario, net=args.net, backend=args.backend)  # read once, checked
+        plans = [plan_shard(world, seed=j.seed, duration_s=j.duration_s) for j in jobs]
         if args.ray_address:
-            from sim.common.ray_jobs import check_ray_address
+            from sim.common.jobs import check_ray_address
 
             check_ray_address(args.ray_address)
         check_out_dir(args.out)
-        if problem := _precheck(jobs):
+        if problem := _precheck(jobs, plans):
             return fail(problem)
     except (ScenarioError, NetBuildError, OutputError, ValueError, OSError, JobError) as e:
         return fail(str(e))
     start = time.perf_counter()
     try:
         if args.ray or args.ray_address:
-            from sim.common.ray_jobs import run_jobs_ray
-
-            summaries = run_jobs_ray(run_job, jobs, args.workers, args.ray_address,
-                                     progress=not args.no_progress)
+            summaries = run_jobs(jobs, args.workers, plans=plans, ray=True,
+                                 ray_address=args.ray_address, progress=not args.no_progress)
         else:
-            summaries = run_jobs(jobs, args.workers)
+            summaries = run_jobs(jobs, args.workers, plans=plans)
     except JobError as e:
         return fail(str(e), e.code)
-    except Exception as e:  # a worker killed (BrokenProcessPool) or the pool failing
+    except Exception as e:  # the runner itself failing (e.g. no process could be started)
         return fail(f"{type(e).__name__}: {e}", 1)
     _print_summary(summaries, time.perf_counter() - start)
     return 0

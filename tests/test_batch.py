@@ -94,9 +94,10 @@ def test_an_out_that_cannot_be_written_exits_2_before_any_run(tmp_path, capsys):
     blocker.write_text("x")
     rc = main(["--out", str(blocker / "o"), "--predictors", "cv"])
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and err.startswith("metrics.batch: --out:") and "\n" not in err
+    assert rc == 2 and err == f"metrics.batch: --out {blocker / 'o'}: {blocker} is a file, not a folder"
     rc = main(["--out", str(blocker), "--predictors", "cv"])
-    assert rc == 2 and "not a folder" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err == f"metrics.batch: --out {blocker}: {blocker} is a file, not a folder"
 
 
 def test_cli_help_and_no_traceback():
@@ -118,32 +119,29 @@ def test_end_to_end_tiny_batch(tmp_path):
     runs = pq.read_table(out / "runs.parquet").to_pydict()
     assert runs["predictor"] == ["cv", "ukf"] and runs["predict_hz"] == [10.0, 10.0]
     assert runs["run_id"] == ["urban_grid_s000_cv", "urban_grid_s000_ukf"]
-    assert all(r > 0 for r in runs["rtf"]) and all(t == 80 for t in runs["ticks"])
+    assert runs["ticks"] == [80, 80] and runs["sim_s"] == [8.0, 8.0]
+    # urban_grid seed 0, 8 s after a 5 s warm-up: the ego drives 56.7 m, meets no VRU, brakes
+    # never; both predictors give the same drive (nothing to react to), the same values
+    for k, want in (("vru_collisions", 0), ("other_collisions", 0), ("conflicts", 0),
+                    ("hard_brakes", 0), ("conflict_ticks", 0), ("vru_encounters", 0),
+                    ("predict_calls", 21), ("n_scored_all", 0), ("n_scored_pedestrian", 0),
+                    ("completed", False), ("timed_out", 1), ("status", "ok"), ("error", "")):
+        assert runs[k] == [want, want], k
+    for k, want in (("min_vru_gap_m", 14.449281529910838), ("max_decel_mps2", 0.0),
+                    ("progress", 0.09817292193297107), ("pdm_score", 0.6242387174720713),
+                    ("distance_m", 56.740674047470094), ("mean_speed_mps", 7.092584255933762),
+                    ("travel_time_s", 8.0)):
+        assert runs[k] == pytest.approx([want, want], rel=1e-9), k
     for i in range(2):
-        assert runs["sim_s"][i] == pytest.approx(8.0, abs=0.05)
-        for k in ("vru_collisions", "other_collisions", "conflicts", "hard_brakes"):
-            assert isinstance(runs[k][i], int) and runs[k][i] >= 0, k
-        assert runs["conflict_ticks"][i] >= (runs["conflicts"][i] > 0)
-        assert runs["min_vru_gap_m"][i] > 0 and runs["max_decel_mps2"][i] >= 0
-        assert runs["completed"][i] is False and runs["timed_out"][i] == 1
-        assert runs["travel_time_s"][i] == 8.0 and 0 <= runs["progress"][i] < 1
-        assert runs["status"][i] == "ok" and runs["error"][i] == ""
-        assert 0 <= runs["pdm_score"][i] <= 1 and runs["vru_encounters"][i] >= 0
         assert runs["distance_m"][i] == pytest.approx(runs["mean_speed_mps"][i] * runs["sim_s"][i])
+        assert runs["rtf"][i] > 0
         assert 0 < runs["latency_median_ms"][i] <= runs["latency_p99_ms"][i] < 1000
-        assert runs["predict_calls"][i] == len(runs["latencies_s"][i]) <= 80
-        assert math.isnan(runs["oracle_fill_frac"][i])
-    preds = pq.read_table(out / "predictions.parquet").to_pydict()
-    for i, run_id in enumerate(runs["run_id"]):
-        mine = [k for k, r in enumerate(preds["run_id"]) if r == run_id]
-        assert runs["n_scored_all"][i] == len(mine)
-        assert all(preds["predictor"][k] == runs["predictor"][i] for k in mine)
-        assert all(0 <= preds["frame"][k] for k in mine)
-        assert all(0 <= preds["ade_m"][k] < 50 and 0 <= preds["fde_m"][k] < 100 for k in mine)
-        ped = [preds["ade_m"][k] for k in mine if preds["actor_type"][k] == "pedestrian"]
-        want = sum(ped) / len(ped) if ped else float("nan")
-        assert runs["n_scored_pedestrian"][i] == len(ped)
-        assert runs["ade_pedestrian_m"][i] == pytest.approx(want, nan_ok=True)
+        assert len(runs["latencies_s"][i]) == 21
+        assert math.isnan(runs["oracle_fill_frac"][i]) and math.isnan(runs["ade_pedestrian_m"][i])
+    preds = pq.read_table(out / "predictions.parquet")
+    assert preds.num_rows == 0  # no 6 s future complete within 8 s for these VRUs
+    assert preds.column_names == ["run_id", "predictor", "frame", "actor_id", "actor_type",
+                                  "ade_m", "fde_m"]
     md = (out / "summary.md").read_text()
     for i, name in enumerate(runs["predictor"]):
         row = next(ln for ln in md.splitlines() if ln.startswith(f"| {name} |"))
@@ -207,31 +205,3 @@ def test_a_run_past_the_time_limit_is_killed_and_recorded(tmp_path):
     summary = execute([spec], tmp_path, run_timeout_s=1.0, progress=False)
     assert (summary.ran, summary.failed) == (0, 1)
     assert load_failure(tmp_path, spec).startswith("TimeoutError: run exceeded the per-run limit")
-
-
-_TIMING = {"wall_s", "rtf", "latency_median_ms", "latency_p99_ms"}
-
-
-@pytest.mark.sumo
-@pytest.mark.slow
-def test_ray_gives_the_same_run_rows_as_the_process_pool(tmp_path):
-    ray = pytest.importorskip("ray")
-    from metrics.closed_loop.batch_exec import execute, load_result
-
-    spec = RunSpec("zebra", 2, "cv", **TINY)
-    try:
-        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
-    except Exception as e:  # noqa: BLE001 - no local Ray here: skip, do not fail
-        pytest.skip(f"ray cannot start: {e}")
-    try:
-        execute([spec], tmp_path / "ray", use_ray=True, progress=False)
-    finally:
-        ray.shutdown()
-    execute([spec], tmp_path / "pool", progress=False)
-    a, b = load_result(tmp_path / "ray", spec), load_result(tmp_path / "pool", spec)
-    assert a is not None and b is not None
-    strip = lambda m: json.dumps({k: v for k, v in m.items() if k not in _TIMING},  # noqa: E731
-                                 sort_keys=True)  # NaN / inf compare as text
-    assert strip(a.metrics) == strip(b.metrics)
-    for k in a.predictions:
-        assert np.array_equal(a.predictions[k], b.predictions[k])

@@ -105,7 +105,7 @@ def _assert_finite(spec, where="") -> None:
 
 def _run_main(argv, monkeypatch) -> tuple[int, str, list]:
     calls = []
-    monkeypatch.setattr(gen, "run_jobs", lambda jobs, workers=1: calls.append(jobs) or [])
+    monkeypatch.setattr(gen, "run_jobs", lambda jobs, workers=1, **_: calls.append(jobs) or [])
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         try:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sim.dataset import Shard, ShardWriter
-from sim.closed_loop.env import QUICK_ENV, EnvConfig, VRUHarnessEnv, check_env_determinism
+from sim.closed_loop.env import QUICK_ENV, EnvConfig, VRUHarnessEnv
+from tests.determinism import check_env_determinism
 from sim.closed_loop.safety import vru_safety
 from sim.geometry import to_world_frame
 from sim.types import HISTORY, ActorStates, ActorType, Tracks
@@ -39,7 +40,7 @@ def test_route_passes_signalised_crossings(env):
     assert r.length_m > 200 and np.all(np.diff(r.s_m) > 0)
     from sim.closed_loop.ego import pick_ego_route
 
-    assert pick_ego_route(env.source.net_file).edges == r.edges  # deterministic
+    assert pick_ego_route(env.net_file).edges == r.edges  # deterministic
 
 
 def test_step_moves_ego_and_exposes_context(env):
@@ -167,8 +168,27 @@ def test_vru_safety_gap_and_ttc():
 
 
 def test_config_validation():
-    with pytest.raises(ValueError):
+    from sim.closed_loop.env import MAX_K_NEAREST
+
+    with pytest.raises(ValueError, match="accel_min_mps2 < 0"):
         EnvConfig(accel_min_mps2=1.0)
+    for k in (10**9, 0, True, 2.5):  # 10**9 used to be a 29.8 GiB MemoryError at reset
+        with pytest.raises(ValueError, match=f"k_nearest must be in 1..{MAX_K_NEAREST}"):
+            EnvConfig(k_nearest=k)
+    assert EnvConfig(k_nearest=MAX_K_NEAREST).k_nearest == 1024
+
+
+def test_reset_refuses_a_seed_outside_sumos_range_before_sumo(env):
+    env.reset(seed=4)
+    frame = env.frame
+    for bad, needle in ((2**70, r"0\.\.2147483647 \(SUMO's seed range\), got 1180591620717411303424"),
+                        (-1, "SUMO's seed range"), (2**31, "got 2147483648"),
+                        (1.5, "must be an integer"), (True, "must be an integer")):
+        with pytest.raises(ValueError, match=needle):
+            env.reset(seed=bad)
+    assert env.frame == frame  # refused before SUMO: the episode goes on
+    env.step(np.array([0.0], np.float32))
+    assert env.frame == frame + 1
 
 
 def test_step_refuses_bad_actions_and_keeps_the_episode(env):
@@ -176,7 +196,9 @@ def test_step_refuses_bad_actions_and_keeps_the_episode(env):
     frame = env.frame
     for bad, needle in (([np.nan], "finite"), (np.array([np.inf], np.float32), "finite"),
                         (np.zeros(2, np.float32), "shape"), (np.zeros((1, 1)), "shape"),
-                        ("fast", "number")):
+                        ("fast", "real number"), (np.array([1 + 2j]), "not complex128"),
+                        (1 + 2j, "not complex128"), (True, "not bool"),
+                        (np.array([True]), "not bool"), ([None], "not object")):
         with pytest.raises(ValueError, match=needle):
             env.step(bad)
     assert env.frame == frame  # nothing advanced

@@ -17,7 +17,7 @@ MAX_TOP_MODULES = 8
 # Rooms inside a package, lowest first: a room imports only from rooms at its level or below.
 ROOM_LEVEL = {
     "sim": {"common": 0, "geometry": 1, "types": 2, "hdmap": 3, "tracking": 4, "scenario": 5,
-            "world": 6, "dataset": 7, "closed_loop": 8, "rerun": 8, "generate": 9, "demand": 9,
+            "world": 6, "dataset": 7, "plan": 8, "closed_loop": 8, "rerun": 8, "generate": 9, "demand": 9,
             "import_tracks": 9},
     "metrics": {"scoring": 0, "closed_loop": 1, "figure6": 1, "evaluate": 1, "study": 2,
                 "batch": 2, "replay": 2, "architecture": 2, "tracker_consistency": 2,

@@ -11,9 +11,9 @@ from sim.scenario import netbuild
 from sim.scenario.demand import (
     DemandWarning,
     build_demand,
-    check_demand_deterministic,
     sumo_args,
 )
+from tests.determinism import check_demand_deterministic
 from sim.scenario.netbuild import NetBuildError, build_network, network_key, summarize_net
 from sim.scenario.spec import (
     CrossingSpec,

@@ -15,6 +15,7 @@ from sim.tracking import perception as P
 from sim.tracking import tracker as T
 from sim.tracking import ukf as U
 from sim.types import ActorStates, ActorType, sumo_angle_to_heading, wrap_angle
+from tests.determinism import check_tracker_determinism
 
 PED, BIKE, VEH, EGO = (int(t) for t in ActorType)
 
@@ -243,7 +244,7 @@ def _frames(ticks=60, seed=5):
 
 def test_same_seed_same_outputs_other_seed_differs():
     frames = _frames()
-    T.check_tracker_determinism(frames, T.TRACKER_DEFAULT, seed=7)
+    check_tracker_determinism(frames, T.TRACKER_DEFAULT, seed=7)
     a = [T.Tracker(seed=7).step(t, s) for t, s in frames[:3]]
     b = [T.Tracker(seed=8).step(t, s) for t, s in frames[:3]]
     assert not np.array_equal(a[-1].det_xy_m, b[-1].det_xy_m)

@@ -9,21 +9,24 @@ is recorded as failed with its error while the others finish; re-running the sam
 the finished runs. Results in --out: runs.parquet (one row per run, failed ones with `status`
 "failed" and `error`), predictions.parquet (one row per scored prediction), summary.md
 (per-predictor table, the ran / failed / skipped counts) and plots (ade_by_type.png, safety.png,
-latency.png). Exit status 1 when a run failed, else 0.
+latency.png), each written atomically. Exit status 1 when a run failed, 2 when the inputs are
+refused or the final tables cannot be written (one line; the per-run results in --out/runs/ are
+kept and a re-run writes the tables), else 0.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from metrics.closed_loop.run import RunResult, RunSpec
+from sim.common.errors import one_line
+from sim.common.outputs import atomic_path, write_text_atomic
 
-__all__ = ["parse_seeds", "validate", "write_results", "summarize_runs", "check_out_dir", "main"]
+__all__ = ["RESULT_FILES", "parse_seeds", "validate", "write_results", "summarize_runs", "main"]
 
 
 class BatchInputError(ValueError):
@@ -41,10 +44,10 @@ def parse_seeds(items: list[str]) -> list[int]:
 
 
 def validate(scenarios: list[str], predictors: list[str]) -> None:
-    """Load every scenario and build every predictor once (`predictor.registry.make_predictors`:
+    """Load every scenario and build every predictor once (`predictor.predictors.make_predictors`:
     a label given twice is refused, runs, tables and .rrd files being keyed by it); raise
     BatchInputError (one line)."""
-    from predictor.registry import PredictorSpecError, make_predictors
+    from predictor.predictors import PredictorSpecError, make_predictors
     from sim.scenario.spec import ScenarioError, load_scenario
 
     for s in scenarios:
@@ -126,7 +129,8 @@ def _save(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     return path
 
@@ -178,7 +182,7 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
     runs = {k: [r.metrics.get(k) for r in results] for k in keys}
     runs["latencies_s"] = [r.latencies_s.tolist() for r in results]
     runs["status"], runs["error"] = ["ok"] * len(results), [""] * len(results)
-    from predictor.registry import spec_label
+    from predictor.predictors import spec_label
 
     for spec, error in failures:
         row = {"run_id": spec.run_id, "scenario": spec.scenario, "seed": spec.seed,
@@ -188,9 +192,10 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
         runs["latencies_s"].append([])
         runs["status"].append("failed")
         runs["error"].append(error)
-    pq.write_table(pa.table(runs), out / "runs.parquet")
+    with atomic_path(out / "runs.parquet") as tmp:
+        pq.write_table(pa.table(runs), tmp)
     if not results:
-        (out / "summary.md").write_text(f"# Closed-loop batch\n\n{counts}\n\nNo run finished.\n")
+        write_text_atomic(out / "summary.md", f"# Closed-loop batch\n\n{counts}\n\nNo run finished.\n")
         return {"runs": out / "runs.parquet", "summary": out / "summary.md", "plots": []}
     cols = ("frame", "actor_id", "actor_type", "ade_m", "fde_m")
     preds = {"run_id": np.concatenate([[r.spec.run_id] * len(r.predictions["ade_m"])
@@ -201,13 +206,14 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
         preds[c] = np.concatenate([np.asarray(r.predictions[c]) for r in results])
     preds["actor_id"] = preds["actor_id"].astype(str)
     preds["actor_type"] = preds["actor_type"].astype(str)
-    pq.write_table(pa.table(preds), out / "predictions.parquet")
+    with atomic_path(out / "predictions.parquet") as tmp:
+        pq.write_table(pa.table(preds), tmp)
     rows = summarize_runs(results)
     md = out / "summary.md"
     quiet = sum(r.metrics.get("vru_encounters", 0) == 0 for r in results)
     counts = (counts + "; " if counts else "") + f"runs without a VRU encounter: {quiet} of " \
         f"{len(results)}"
-    md.write_text("# Closed-loop batch\n\n" + counts + "\n\n" +
+    write_text_atomic(md, "# Closed-loop batch\n\n" + counts + "\n\n" +
                   markdown_table(rows) + "\n\nADE/FDE: online, each "
                   "prediction scored once its 6 s future happened. RTF: simulated s / wall s of the "
                   "whole loop. Travel: time to the route's end, the episode length for a run "
@@ -256,73 +262,84 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def check_out_dir(out: Path) -> None:
-    """Raise BatchInputError unless --out is (or can be created as) a writable folder; creates
-    nothing (the nearest existing ancestor must be a writable folder)."""
-    p = out.resolve()
-    while not p.exists():
-        p = p.parent
-    if p == out.resolve() and not p.is_dir():
-        raise BatchInputError(f"--out: {out} exists and is not a folder")
-    if not p.is_dir() or not os.access(p, os.W_OK | os.X_OK):
-        raise BatchInputError(f"--out: cannot write {out} ({p} is not a writable folder)")
+RESULT_FILES = ("runs.parquet", "predictions.parquet", "summary.md")
+
+
+def _check_inputs(args) -> list[int]:
+    """The seeds, once every input is checked (module docstring); raises BatchInputError."""
+    from sim.common.outputs import OutputError, check_out_dir, check_out_file
+    from sim.common.workers import JobError
+
+    seeds = parse_seeds(args.seeds)
+    if args.workers < 1:
+        raise BatchInputError(f"--workers: must be >= 1, got {args.workers}")
+    if not args.duration > 0 or not args.warmup >= 1:
+        raise BatchInputError("--duration must be > 0 and --warmup >= 1")
+    if args.run_timeout is not None and not args.run_timeout > 0:
+        raise BatchInputError(f"--run-timeout: must be > 0, got {args.run_timeout}")
+    if args.predict_hz is not None and not (0 < args.predict_hz <= 10 and
+                                            abs(10 / args.predict_hz - round(10 / args.predict_hz)) < 1e-9):
+        raise BatchInputError(f"--predict-hz: must divide 10 Hz, got {args.predict_hz}")
+    if args.ray or args.ray_address is not None:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise BatchInputError("--ray: Ray is not installed (pip install '.[ray]')") from None
+        if args.ray_address is not None:
+            from sim.common.jobs import check_ray_address
+
+            try:
+                check_ray_address(args.ray_address)
+            except JobError as e:
+                raise BatchInputError(str(e)) from None
+    if args.rrd_dir is not None:
+        try:
+            import rerun  # noqa: F401
+        except ImportError:
+            raise BatchInputError("--rrd-dir: rerun-sdk is not installed") from None
+    validate(args.scenarios, args.predictors)
+    try:  # last: nothing is created for an input refused above
+        check_out_dir(args.out)
+        for name in RESULT_FILES:
+            check_out_file(args.out / name)
+        if args.rrd_dir is not None:
+            check_out_dir(args.rrd_dir, "--rrd-dir")
+    except OutputError as e:
+        raise BatchInputError(str(e)) from None
+    return seeds
 
 
 def main(argv=None) -> int:
     from metrics.closed_loop.batch_exec import execute, load_failure, load_result
+    from sim.common.workers import JobError
 
     args = build_parser().parse_args(argv)
     try:
-        check_out_dir(args.out)
-        seeds = parse_seeds(args.seeds)
-        if args.workers < 1:
-            raise BatchInputError(f"--workers: must be >= 1, got {args.workers}")
-        if not args.duration > 0 or not args.warmup >= 1:
-            raise BatchInputError("--duration must be > 0 and --warmup >= 1")
-        if args.run_timeout is not None and not args.run_timeout > 0:
-            raise BatchInputError(f"--run-timeout: must be > 0, got {args.run_timeout}")
-        if args.predict_hz is not None and not (0 < args.predict_hz <= 10 and
-                                                abs(10 / args.predict_hz - round(10 / args.predict_hz)) < 1e-9):
-            raise BatchInputError(f"--predict-hz: must divide 10 Hz, got {args.predict_hz}")
-        use_ray = args.ray or args.ray_address is not None
-        if use_ray:
-            try:
-                import ray  # noqa: F401
-            except ImportError:
-                raise BatchInputError("--ray: Ray is not installed (pip install '.[ray]')") from None
-            if args.ray_address is not None:
-                from sim.common.ray_jobs import check_ray_address
-                from sim.common.workers import JobError
-
-                try:
-                    check_ray_address(args.ray_address)
-                except JobError as e:
-                    raise BatchInputError(str(e)) from None
-        if args.rrd_dir is not None:
-            try:
-                import rerun  # noqa: F401
-            except ImportError:
-                raise BatchInputError("--rrd-dir: rerun-sdk is not installed") from None
-        validate(args.scenarios, args.predictors)
+        seeds = _check_inputs(args)
     except (BatchInputError, ImportError) as e:
-        print(f"metrics.batch: {e}", file=sys.stderr)
+        print(f"metrics.batch: {one_line(e)}", file=sys.stderr)
         return 2
     specs = [RunSpec(sc, sd, p, args.duration, args.warmup, args.predict_hz,
                      str(args.rrd_dir / f"{RunSpec(sc, sd, p).run_id}.rrd") if args.rrd_dir else None)
              for sc in args.scenarios for sd in seeds for p in args.predictors]
     try:
-        args.out.mkdir(parents=True, exist_ok=True)
-        if args.rrd_dir is not None:
-            args.rrd_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        print(f"metrics.batch: --out: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    summary = execute(specs, args.out, workers=args.workers, use_ray=use_ray,
-                      run_timeout_s=args.run_timeout, ray_address=args.ray_address)
+        summary = execute(specs, args.out, workers=args.workers,
+                          use_ray=args.ray or args.ray_address is not None,
+                          run_timeout_s=args.run_timeout, ray_address=args.ray_address)
+    except JobError as e:
+        print(f"metrics.batch: {e}", file=sys.stderr)
+        return e.code
     results = [r for r in (load_result(args.out, s) for s in specs) if r is not None]
     failures = [(s, load_failure(args.out, s) or "no result") for s in specs
                 if load_result(args.out, s) is None]
-    paths = write_results(results, args.out, failures=failures, counts=summary.line())
+    try:
+        paths = write_results(results, args.out, failures=failures, counts=summary.line())
+    except OSError as e:  # the file named last is the result (the first, its temporary file)
+        where = e.filename2 or e.filename or args.out
+        print(f"metrics.batch: cannot write {where}: {e.strerror or e}; the per-run results are "
+              f"kept in {args.out / 'runs'} (re-running the command writes the tables)",
+              file=sys.stderr)
+        return 2
     if results:
         print(markdown_table(summarize_runs(results)))
     for spec, error in failures:

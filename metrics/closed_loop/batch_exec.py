@@ -7,25 +7,23 @@ that raises, dies (e.g. a SUMO segfault) or exceeds `run_timeout_s` is written a
 ``<run_id>.failed.json`` with its error, and the others go on. Re-running the same batch skips
 every run whose result file holds the same spec (resume); failed runs are tried again.
 
-The process pool is spawn-context processes started and watched here (so an over-time run can
-be killed); Ray runs one task per run (`max_calls=1`: a fresh worker each, like the pool) and
-cancels a task past its limit (`ray.cancel(force=True)`). Both write the same files, so runs.parquet
-rows do not depend on the engine.
+Runs go through the one job runner (`sim.common.jobs.run_jobs`, as `sim.generate`'s shards do):
+a fresh spawn-context process per run or a Ray task per run (`max_calls=1`), each worker with one
+BLAS thread and dying with the command, an over-time run killed (Ray: cancelled), a local Ray on
+127.0.0.1 shut down at the end. The results come back to this process, which writes the files,
+so runs.parquet rows do not depend on the engine (tests/test_batch_engines.py).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import multiprocessing
-import os
-import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 
 from metrics.closed_loop.run import RunResult, RunSpec
+from sim.common.outputs import write_text_atomic
 
 __all__ = ["ExecSummary", "execute", "load_result", "result_path", "failure_path",
            "load_failure"]
@@ -53,9 +51,7 @@ def failure_path(out_dir: Path, spec: RunSpec) -> Path:
 
 def _atomic_write(path: Path, payload: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(payload, default=_jsonable))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(payload, default=_jsonable))
 
 
 def _jsonable(x):
@@ -108,10 +104,6 @@ def load_failure(out_dir: Path, spec: RunSpec) -> str | None:
     return data.get("error") if data.get("spec") == json.loads(json.dumps(_spec_dict(spec))) else None
 
 
-def _one_line(e: BaseException) -> str:
-    return f"{type(e).__name__}: {' '.join(str(e).split())}"
-
-
 def _run_one(spec: RunSpec) -> RunResult:
     """One run (in a child process or a Ray worker); writes spec.rrd_path when set."""
     from metrics.closed_loop.run import run_closed_loop
@@ -119,107 +111,31 @@ def _run_one(spec: RunSpec) -> RunResult:
     recorder = None
     if spec.rrd_path:
         from metrics.closed_loop.run import RerunRecorder
-        from predictor.registry import spec_label
+        from predictor.predictors import spec_label
 
         recorder = RerunRecorder(spec.rrd_path, label=spec_label(spec.predictor))
     return run_closed_loop(spec, recorder=recorder)
 
 
-def _child(spec: RunSpec, out_dir: str) -> None:
-    """Process entry point: run, write the result or the error (the exit code says which)."""
-    try:
-        _write_result(Path(out_dir), _run_one(spec))
-    except BaseException as e:  # noqa: BLE001 - every failure is recorded, then the exit code
-        _write_failure(Path(out_dir), spec, _one_line(e) + " | " +
-                       traceback.format_exc(limit=3).strip().splitlines()[-1])
-        raise SystemExit(1) from None
-
-
-def _ray_task(spec: RunSpec) -> RunResult:
-    return _run_one(spec)
-
-
 def execute(specs: list[RunSpec], out_dir: Path, *, workers: int = 1, use_ray: bool = False,
             run_timeout_s: float | None = None, ray_address: str | None = None,
             progress: bool = True) -> ExecSummary:
-    """Run the specs not finished yet in `out_dir` (module docstring); returns the counts."""
-    from tqdm import tqdm
+    """Run the specs not finished yet in `out_dir` (module docstring); returns the counts.
+    Raises JobError (code 2) when Ray is asked for and cannot start."""
+    from sim.common.jobs import run_jobs
 
     todo = [s for s in specs if load_result(out_dir, s) is None]
     skipped = len(specs) - len(todo)
     (out_dir / "runs").mkdir(parents=True, exist_ok=True)
-    bar = tqdm(total=len(todo), desc="runs", unit="run", disable=not progress)
-    run = _run_ray if use_ray else _run_processes
-    try:
-        failed = run(todo, out_dir, max(1, workers), run_timeout_s, ray_address, bar)
-    finally:
-        bar.close()
+
+    def done(i: int, outcome) -> None:  # written the moment a run ends
+        if outcome.ok:
+            _write_result(out_dir, outcome.value)
+        else:
+            _write_failure(out_dir, todo[i], str(outcome.error))
+
+    outcomes = run_jobs(_run_one, todo, workers=workers, ray=use_ray, ray_address=ray_address,
+                        timeout_s=run_timeout_s, on_done=done,
+                        progress="runs" if progress else None)
+    failed = sum(not o.ok for o in outcomes)
     return ExecSummary(ran=len(todo) - failed, failed=failed, skipped=skipped)
-
-
-def _run_processes(todo, out_dir, workers, timeout_s, _address, bar) -> int:
-    ctx = multiprocessing.get_context("spawn")
-    queue, running, failed = list(todo), {}, 0
-    while queue or running:
-        while queue and len(running) < workers:
-            spec = queue.pop(0)
-            proc = ctx.Process(target=_child, args=(spec, str(out_dir)), daemon=False)
-            proc.start()
-            running[proc] = (spec, time.monotonic())
-        time.sleep(0.05)
-        for proc, (spec, t0) in list(running.items()):
-            over = timeout_s is not None and time.monotonic() - t0 > timeout_s
-            if proc.is_alive() and not over:
-                continue
-            if proc.is_alive():
-                proc.kill()
-                proc.join()
-                _write_failure(out_dir, spec, f"TimeoutError: run exceeded the per-run limit of "
-                                              f"{timeout_s:g} s")
-            else:
-                proc.join()
-            if proc.exitcode != 0 and load_failure(out_dir, spec) is None:
-                _write_failure(out_dir, spec, f"ChildProcessError: run process died with exit "
-                                              f"code {proc.exitcode}")
-            failed += load_result(out_dir, spec) is None
-            del running[proc]
-            bar.update(1)
-    return failed
-
-
-def _run_ray(todo, out_dir, workers, timeout_s, address, bar) -> int:
-    import ray
-
-    if address:
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-        slots = max(1, int(ray.cluster_resources().get("CPU", workers)))
-    else:
-        ray.init(ignore_reinit_error=True, num_cpus=workers, log_to_driver=False,
-                 include_dashboard=False)
-        slots = workers
-    remote = ray.remote(max_calls=1, num_cpus=1, max_retries=0)(_ray_task)
-    queue, running, failed = list(todo), {}, 0  # at most `slots` submitted: submitted = started
-    while queue or running:
-        while queue and len(running) < slots:
-            spec = queue.pop(0)
-            running[remote.remote(spec)] = (spec, time.monotonic())
-        done, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
-        for ref in done:
-            spec, _ = running.pop(ref)
-            try:
-                _write_result(out_dir, ray.get(ref))
-            except Exception as e:  # noqa: BLE001 - a task's error is the run's failure
-                cause = getattr(e, "cause", None) or e
-                _write_failure(out_dir, spec, _one_line(cause))
-                failed += 1
-            bar.update(1)
-        if timeout_s is not None:
-            for ref, (spec, t0) in list(running.items()):
-                if time.monotonic() - t0 > timeout_s:
-                    ray.cancel(ref, force=True)
-                    _write_failure(out_dir, spec, f"TimeoutError: run exceeded the per-run "
-                                                  f"limit of {timeout_s:g} s")
-                    del running[ref]
-                    failed += 1
-                    bar.update(1)
-    return failed

@@ -21,7 +21,6 @@ import dataclasses
 import os
 import pickle
 import subprocess
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -29,6 +28,7 @@ import torch
 from torch import nn
 
 from predictor.models.registry import build_model
+from sim.common.outputs import atomic_path
 
 __all__ = ["FORMAT", "CheckpointError", "LoadedCheckpoint", "git_revision", "save_checkpoint",
            "load_checkpoint", "head_of", "head_form_of", "LEGACY_HEAD_FORM"]
@@ -121,16 +121,8 @@ def save_checkpoint(
     }
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(payload, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(path) as tmp:  # synced, renamed, mode as the umask gives
+            torch.save(payload, tmp)
     except OSError as e:
         raise CheckpointError(f"{path}: cannot write checkpoint ({e.strerror or e})") from e
     return path
@@ -185,8 +177,6 @@ def load_checkpoint(
 def export_checkpoint(src, dst) -> Path:
     """Copy checkpoint `src` to `dst` without optimizer and resume state (for shipping): the
     model config, weights and git revision stay. Raises CheckpointError for a bad `src`."""
-    import os
-
     src, dst = Path(src), Path(dst)
     try:
         ckpt = torch.load(src, map_location="cpu", weights_only=True)
@@ -195,7 +185,6 @@ def export_checkpoint(src, dst) -> Path:
     extra = ckpt.get("extra") or {}
     ckpt["optimizer"] = None
     ckpt["extra"] = {"config": extra.get("config"), "exported_from": src.name}
-    tmp = dst.with_suffix(dst.suffix + ".tmp")
-    torch.save(ckpt, tmp)
-    os.replace(tmp, dst)
+    with atomic_path(dst) as tmp:
+        torch.save(ckpt, tmp)
     return dst

@@ -17,11 +17,10 @@ metrics: t_s, frame, ego_s_m, ego_speed_mps, ego_accel_mps2, min_vru_gap_m and m
 other_collisions, collision_events (ego speed and the other's position along the ego's heading at
 each ego collision: what at-fault scoring needs), route_length_m. Planners read `prediction_context()` (map, last HISTORY+1
 tracked ticks, signals), `ego` and `route`. `reset(seed=None)` follows
-Gymnasium (see `reset`). `step` refuses NaN / wrong-shape actions (ValueError) and a step
-before reset, after the episode ended or after close (RuntimeError), as Gymnasium's envs do.
-
-Length: a little over 400 lines: lifecycle, stepping with its input checks, collision events and
-the observation views are one gymnasium class.
+Gymnasium (see `reset`; a seed outside SUMO's 0..2**31-1 is refused). `step` refuses NaN,
+complex, boolean and wrong-shape actions (ValueError) and a step before reset, after the episode
+ended or after close (RuntimeError), as Gymnasium's envs do. The scenario is resolved once
+(`sim.plan.plan_world`), as `sim.generate` does.
 """
 
 from __future__ import annotations
@@ -37,8 +36,10 @@ import gymnasium as gym
 import numpy as np
 
 from sim.closed_loop.ego import EgoRoute, pick_ego_route, route_from_edges
+from sim.closed_loop.env_config import DEFAULT_ENV, MAX_K_NEAREST, QUICK_ENV, EnvConfig
 from sim.geometry import rotate_to_actor, to_actor_frame
 from sim.closed_loop.safety import vru_safety
+from sim.plan import SumoPlan, plan_world
 from sim.tracking.track_window import TrackRows, tracks_window
 from sim.types import DT_S, HISTORY, ActorType, PredictionContext, SignalStates, VRU_TYPES
 
@@ -46,45 +47,14 @@ if TYPE_CHECKING:  # pragma: no cover
     from sim.tracking.tracker import Tracker, TrackedFrame
     from sim.world.sumo import SumoWorld, WorldTick
 
-__all__ = ["ENV_ID", "EnvConfig", "DEFAULT_ENV", "QUICK_ENV", "EgoState", "VRUHarnessEnv",
-           "ScenarioSource", "check_env_determinism"]
+__all__ = ["ENV_ID", "EnvConfig", "DEFAULT_ENV", "QUICK_ENV", "EgoState", "MAX_K_NEAREST",
+           "MAX_SIM_SEED", "VRUHarnessEnv"]
 
 ENV_ID = "VRUHarness-v0"
+MAX_SIM_SEED = 2**31 - 1  # SUMO's --seed is a C int
 EGO_ID = "ego"
 _EGO_TYPE = "DEFAULT_VEHTYPE"  # SUMO's passenger car: 5 m x 1.8 m
 _FEATURES = 8
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """Env settings. Times in s, distances in m, accelerations in m/s^2.
-
-    warmup_s: SUMO runs this long before the ego is inserted (VRUs populate the network).
-    episode_s: ego driving time before truncation. conflict_dist_m / conflict_ttc_s: a VRU
-    within this distance of the ego's box, or with a time to collision under this, is a conflict.
-    """
-
-    scenario: str = "urban_grid"
-    episode_s: float = 120.0
-    warmup_s: float = 30.0
-    k_nearest: int = 16
-    obs_radius_m: float = 50.0
-    accel_min_mps2: float = -6.0
-    accel_max_mps2: float = 3.0
-    max_speed_mps: float = 25.0
-    conflict_dist_m: float = 1.5
-    conflict_ttc_s: float = 1.0
-    insert_timeout_s: float = 30.0
-
-    def __post_init__(self):
-        if not (self.episode_s > 0 and self.warmup_s >= 1.0 and self.k_nearest >= 1):
-            raise ValueError("EnvConfig: episode_s > 0, warmup_s >= 1 and k_nearest >= 1 required")
-        if not self.accel_min_mps2 < 0 < self.accel_max_mps2:
-            raise ValueError("EnvConfig: accel_min_mps2 < 0 < accel_max_mps2 required")
-
-
-DEFAULT_ENV = EnvConfig()
-QUICK_ENV = EnvConfig(episode_s=20.0, warmup_s=5.0, k_nearest=8)  # tests and smoke runs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,56 +71,34 @@ class EgoState:
     width_m: float
 
 
-class ScenarioSource:
-    """Builds SUMO inputs for a built-in scenario (or TOML path) through sim.scenario.spec /
-    sim.scenario.netbuild / sim.scenario.demand; demand spans warmup + episode + 10 s. Raises ScenarioError."""
-
-    def __init__(self, name: str, duration_s: float):
-        from sim.scenario.netbuild import build_network
-        from sim.scenario.spec import load_scenario
-
-        self.scenario = dataclasses.replace(load_scenario(name), duration_s=float(duration_s))
-        self.net_file = build_network(self.scenario)
-        self.tracker_config = self.scenario.tracker
-        self.ego_edges = self.scenario.ego.edges  # () = automatic route
-
-    def inputs(self, seed: int, workdir: Path):
-        from sim.scenario.demand import build_demand
-
-        return build_demand(self.scenario, self.net_file, seed=seed, workdir=workdir)
-
-
-def _with_collision_args(inputs):
-    """The inputs with --collision.check-junctions true and --collision.action warn forced."""
-    args, skip = [], False
-    for a in inputs.sumo_args:
-        if skip:
-            skip = False
-            continue
-        if a in ("--collision.check-junctions", "--collision.action"):
-            skip = True
-            continue
-        args.append(a)
-    args += ["--collision.check-junctions", "true", "--collision.action", "warn"]
-    return dataclasses.replace(inputs, sumo_args=tuple(args))
+def _check_seed(seed) -> None:
+    """ValueError unless `seed` is None or an integer in 0..MAX_SIM_SEED (SUMO's --seed)."""
+    if seed is None:
+        return
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"VRUHarnessEnv.reset: seed must be an integer, got {seed!r}")
+    if not 0 <= int(seed) <= MAX_SIM_SEED:
+        raise ValueError(f"VRUHarnessEnv.reset: seed must be in 0..{MAX_SIM_SEED} (SUMO's seed "
+                         f"range), got {seed}")
 
 
 class VRUHarnessEnv(gym.Env):
-    """See the module docstring. `source` (optional) replaces the scenario pipeline: an object
-    with `net_file`, `tracker_config` and `inputs(seed, workdir) -> SumoInputs`."""
+    """See the module docstring. `plan` (optional): the SUMO world plan (`sim.plan.SumoPlan`)
+    to drive, instead of `config.scenario` resolved by `sim.plan.plan_world`. Raises
+    ScenarioError, NetBuildError, ValueError (a plan that is not a SUMO world)."""
 
     metadata = {"render_modes": [], "render_fps": 10}
 
-    def __init__(self, config: EnvConfig = DEFAULT_ENV, *, source=None):
-        from sim.world.sumo_map import load_hdmap
-
+    def __init__(self, config: EnvConfig = DEFAULT_ENV, *, plan: SumoPlan | None = None):
         self.config = config
-        self.source = source or ScenarioSource(config.scenario,
-                                               config.warmup_s + config.episode_s + 10.0)
-        self.hdmap = load_hdmap(self.source.net_file)
-        edges = tuple(getattr(self.source, "ego_edges", ()) or ())
-        self.route: EgoRoute = (route_from_edges(self.source.net_file, edges) if edges
-                                else pick_ego_route(self.source.net_file))
+        self.plan = plan if plan is not None else plan_world(config.scenario)
+        if not isinstance(self.plan, SumoPlan):
+            raise ValueError(f"VRUHarnessEnv needs a SUMO world, got {type(self.plan).__name__}")
+        self.net_file = self.plan.build_net()
+        self.hdmap = self.plan.load_map(self.net_file)
+        edges = self.plan.ego_edges
+        self.route: EgoRoute = (route_from_edges(self.net_file, edges) if edges
+                                else pick_ego_route(self.net_file))
         k = config.k_nearest
         self.action_space = gym.spaces.Box(config.accel_min_mps2, config.accel_max_mps2, (1,),
                                            np.float32)
@@ -182,21 +130,24 @@ class VRUHarnessEnv(gym.Env):
         seed: the simulation seed (SUMO and the tracker); it also seeds `np_random`, as in
         Gymnasium. None draws the simulation seed from `np_random`: a fresh random one on the
         first reset, the continuation of the stream on later ones (never the same seed again by
-        construction). Raises WorldError on SUMO failures."""
+        construction). Raises ValueError for a seed that is not an integer in 0..MAX_SIM_SEED
+        (SUMO's range), WorldError on SUMO failures."""
         if self._state == "closed":
             raise RuntimeError("VRUHarnessEnv.reset: the env is closed")
+        _check_seed(seed)
         self._state = "new"  # until this reset succeeds
         super().reset(seed=seed)
         from sim.tracking.tracker import Tracker
         from sim.world.sumo import SumoWorld, WorldError
 
-        self._seed = int(seed) if seed is not None else int(self.np_random.integers(2 ** 31 - 1))
+        self._seed = int(seed) if seed is not None else int(self.np_random.integers(MAX_SIM_SEED))
         self.close_world()
         if self._seed not in self._inputs:
-            work = Path(self._tmp.name) / f"seed{self._seed}"
-            self._inputs[self._seed] = _with_collision_args(self.source.inputs(self._seed, work))
+            self._inputs[self._seed] = self.plan.demand(
+                self.net_file, seed=self._seed, workdir=Path(self._tmp.name) / f"seed{self._seed}",
+                end_s=self.config.warmup_s + self.config.episode_s + 10.0, ego_collisions=True)
         self.world = SumoWorld(self._inputs[self._seed], seed=self._seed, ego_id=EGO_ID)
-        self.tracker = Tracker(self.source.tracker_config, seed=self._seed)
+        self.tracker = Tracker(self.plan.tracker, seed=self._seed)
         self._frames.clear()
         self.vru_collided = set()
         self._last_ego = None
@@ -263,11 +214,10 @@ class VRUHarnessEnv(gym.Env):
             why = {"new": "before reset()", "ended": "after the episode ended (terminated or "
                    "truncated); call reset()", "closed": "after close()"}[self._state]
             raise RuntimeError(f"VRUHarnessEnv.step: called {why}")
-        try:
-            arr = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"VRUHarnessEnv.step: action must be a number or shape (1,) array "
-                             f"of m/s^2, got {action!r}") from None
+        arr = np.asarray(action)
+        if arr.dtype.kind not in "iuf":
+            raise ValueError(f"VRUHarnessEnv.step: action must be a real number or shape (1,) "
+                             f"array of m/s^2 (not {arr.dtype.name}), got {action!r}")
         if arr.shape not in ((), (1,)):
             raise ValueError(f"VRUHarnessEnv.step: action must have shape (1,) (acceleration "
                              f"m/s^2), got shape {arr.shape}")
@@ -407,24 +357,6 @@ class VRUHarnessEnv(gym.Env):
                 "vru_collisions": list(vru_hits), "other_collisions": list(other_hits),
                 "collision_events": list(self.collision_events),
                 "route_length_m": self.route.length_m}
-
-
-def check_env_determinism(env: VRUHarnessEnv, *, seed: int, steps: int = 20) -> None:
-    """Reset twice with `seed`, drive `steps` ticks with a fixed action sequence and raise
-    AssertionError naming the step and key where the observations differ."""
-    actions = np.random.default_rng(seed).uniform(-2.0, 2.0, size=(steps, 1)).astype(np.float32)
-    runs = []
-    for _ in range(2):
-        obs, _ = env.reset(seed=seed)
-        seq = [obs]
-        for a in actions:
-            obs, *_ = env.step(a)
-            seq.append(obs)
-        runs.append(seq)
-    for k, (a, b) in enumerate(zip(*runs)):
-        for key in a:
-            if not np.array_equal(a[key], b[key]):
-                raise AssertionError(f"step {k}: observation {key!r} differs between resets")
 
 
 if ENV_ID not in gym.envs.registry:

@@ -4,18 +4,21 @@ Every command calls these before it starts its work, so a wrong `--out` costs a 
 results of a long run: `check_out_dir` (a folder that is created if needed and must be writable),
 `check_out_file` (a file whose folder must be writable and which must not be a folder),
 `check_run_dir` (a training run folder: an existing run needs `--resume` or `--overwrite`).
-Each raises `OutputError`, whose str() is one line naming the flag and the path.
+Each raises `OutputError`, whose str() is one line naming the flag and the path. And the one
+atomic write (`atomic_path`, `write_text_atomic`, `write_bytes_atomic`): a file appears whole or
+not at all, with the mode the umask gives (0644 under umask 022), as an ordinary file would.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ["OutputError", "check_out_dir", "check_out_file", "check_run_dir", "write_text_atomic",
-           "atomic_path"]
+__all__ = ["OutputError", "atomic_path", "check_out_dir", "check_out_file", "check_run_dir",
+           "write_bytes_atomic", "write_text_atomic"]
 
 
 class OutputError(ValueError):
@@ -81,16 +84,44 @@ def check_run_dir(path: str | Path, *, resume: bool, overwrite: bool, flag: str 
     return check_out_dir(path, flag)
 
 
+def _umask() -> int:
+    """The process umask, read without changing it where Linux tells it (/proc), else set and
+    restored at once."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _final_mode(path: Path) -> int:
+    """The mode an ordinary write would leave: an existing file's own, else 0666 less the umask."""
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except OSError:
+        return 0o666 & ~_umask()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path):
     """Yield a temporary path beside `path`; when the block ends without an error the file
-    written there replaces `path` in one rename (a reader never sees half a file), else it is
-    removed."""
+    written there is synced to disk, given the mode an ordinary write would give it (an
+    existing file's mode, else 0666 less the umask: the temporary file's 0600 does not survive)
+    and replaces `path` in one rename (a reader never sees half a file); else it is removed.
+    The one atomic write of the project: every command's result files go through it. Raises
+    OSError when the folder cannot be written or `path` is a folder."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
         yield Path(tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.chmod(tmp, _final_mode(path))
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -101,3 +132,9 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     """Write `text` to `path` through `atomic_path`."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """Write `data` to `path` through `atomic_path`."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)

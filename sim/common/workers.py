@@ -3,7 +3,8 @@
 `die_with_parent(parent_pid)` is a process-pool initializer: the worker is killed when the main
 process dies, so no orphan keeps writing after a kill -9 of the command (Linux: PR_SET_PDEATHSIG
 through ctypes; elsewhere a daemon thread that polls os.getppid()). `JobError` is an exception
-that always pickles (a message and an exit status), for errors raised in a worker.
+that always pickles (a message and an exit status), for errors raised in a worker. The job
+runner (`sim.common.jobs`) applies these guards to every worker it starts, process or Ray task.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import signal
 import sys
 import threading
 import time
+
+from sim.common.errors import one_line
 
 __all__ = ["ONE_THREAD_ENV", "JobError", "die_with_parent"]
 
@@ -32,7 +35,7 @@ class JobError(RuntimeError):
         super().__init__(message, code)
 
     def __str__(self) -> str:
-        return " ".join(str(self.args[0]).split())
+        return one_line(self.args[0])
 
     @property
     def code(self) -> int:

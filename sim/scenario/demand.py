@@ -34,7 +34,6 @@ __all__ = [
     "SumoInputs",
     "build_demand",
     "ProbeRow",
-    "check_demand_deterministic",
     "probe_counts",
     "sumo_args",
     "write_vtypes",
@@ -263,24 +262,6 @@ def build_demand(scenario: Scenario, net_file: Path, *, seed: int, workdir: Path
         routes.append(path)
     return SumoInputs(net_file=net_file, route_files=tuple(routes), additional_files=(vtypes,),
                       sumo_args=sumo_args(scenario, seed=seed))
-
-
-def check_demand_deterministic(scenario: Scenario, net_file: Path, *, seed: int,
-                               workdir: Path) -> SumoInputs:
-    """Build the demand twice with one seed (in workdir/a and workdir/b) and raise
-    AssertionError unless every written file has the same bytes. Returns the first inputs."""
-    first = build_demand(scenario, net_file, seed=seed, workdir=Path(workdir) / "a")
-    second = build_demand(scenario, net_file, seed=seed, workdir=Path(workdir) / "b")
-    files_a = first.route_files + first.additional_files
-    files_b = second.route_files + second.additional_files
-    if [p.name for p in files_a] != [p.name for p in files_b]:
-        raise AssertionError(f"demand files differ: {files_a} vs {files_b}")
-    for a, b in zip(files_a, files_b):
-        if a.read_bytes() != b.read_bytes():
-            raise AssertionError(f"demand not deterministic for seed {seed}: {a.name} differs")
-    if first.sumo_args != second.sumo_args:
-        raise AssertionError("sumo_args differ between two builds with one seed")
-    return first
 
 
 @dataclasses.dataclass(frozen=True)

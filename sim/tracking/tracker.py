@@ -26,7 +26,6 @@ __all__ = [
     "motion_model",
     "TrackedFrame",
     "Tracker",
-    "check_tracker_determinism",
 ]
 
 MIN_MEAS_STD = 1e-3  # floor on the filter's measurement std (noise-free perception stays solvable)
@@ -260,17 +259,3 @@ class Tracker:
                 out[j, 5] = float(wrap_angle(th - th0)) / (t_s - t0)
             self._ego_prev[aid] = (t_s, v, th)
         return out
-
-
-def check_tracker_determinism(frames, config: TrackerConfig = TRACKER_DEFAULT, *,
-                              seed: int = 0) -> None:
-    """Run two Trackers with one seed over `frames` (iterable of (t_s, ActorStates)) and compare
-    every output array byte for byte; raises AssertionError naming the tick and field."""
-    frames = list(frames)
-    a, b = Tracker(config, seed=seed), Tracker(config, seed=seed)
-    for k, (t_s, states) in enumerate(frames):
-        fa, fb = a.step(t_s, states), b.step(t_s, states)
-        for f in dataclasses.fields(TrackedFrame):
-            va, vb = getattr(fa, f.name), getattr(fb, f.name)
-            if va.dtype != vb.dtype or va.shape != vb.shape or va.tobytes() != vb.tobytes():
-                raise AssertionError(f"tick {k}: TrackedFrame.{f.name} differs between runs")
