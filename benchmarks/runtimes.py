@@ -32,12 +32,12 @@ def main(argv=None) -> int:
         return 2
     import torch
 
-    from predictor.fmnet_predictor import FMNetPredictor
+    from predictor.fmnet_predictor import RasterNetPredictor
     from predictor.models.onnx_export import OnnxModel
     from predictor.data import STATE_DIM
 
     torch.set_num_threads(args.threads)
-    pred = FMNetPredictor(args.run)
+    pred = RasterNetPredictor(args.run)
     model, size = pred.model, pred.raster_config.size_px
     cl = copy.deepcopy(model).to(memory_format=torch.channels_last)
     onnx = OnnxModel(model, threads=args.threads)

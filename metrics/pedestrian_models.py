@@ -30,7 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.scoring.displacement import cluster_bootstrap_ci, interval_reading, two_sample_cluster_ci
+from metrics.scoring.bootstrap import (actor_keys, cluster_bootstrap_ci, interval_reading,
+                                       two_sample_cluster_ci)
+from sim.common.errors import one_line
 from sim.common.seeds import SeedsAction
 from sim.common.outputs import OutputError, check_out_file, write_text_atomic
 from sim.types import wrap_angle
@@ -203,10 +205,10 @@ def main(argv=None) -> int:
                                   (*STATS, "actor")} for t in _TYPES}
             for t in _TYPES:  # actor ids repeat across seeds: make them distinct clusters
                 samples[model][t]["actor"] = np.concatenate(
-                    [np.char.add(f"s{i}:", pt[t]["actor"].astype(str))
+                    [actor_keys([f"s{i}"] * len(pt[t]["actor"]), pt[t]["actor"].astype(str))
                      for i, pt in enumerate(parts)])
     except (RuntimeError, OSError, ValueError) as e:
-        print(f"metrics.pedestrian_models: {' '.join(str(e).split())}", file=sys.stderr)
+        print(f"metrics.pedestrian_models: {one_line(e)}", file=sys.stderr)
         return 1
     scale = (f"scenarios `{args.striping}` / `{args.jupedsim}`, seeds "
              f"{', '.join(map(str, args.seeds))}, {args.duration:g} s each")

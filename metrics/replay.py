@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from sim.common.errors import describe, one_line
 from sim.common.outputs import OutputError, atomic_path, check_out_file
 from sim.types import ActorStates, ActorType
 
@@ -54,6 +56,9 @@ class ReplayConfig:
     def __post_init__(self):
         if self.every < 1:
             raise ReplayError(f"--every: {self.every} < 1")
+        if not math.isfinite(self.radius_m):
+            raise ReplayError(f"--radius must be a finite number of metres (<= 0: every VRU), "
+                              f"got {self.radius_m}")
         if self.frames is not None and self.frames < 1:
             raise ReplayError(f"--frames: {self.frames} < 1")
         if self.max_rasters < 0:
@@ -65,10 +70,10 @@ class ReplayConfig:
 # ----------------------------------------------------------------------------- input checks
 
 def _make_predictors(specs) -> dict:
-    """{entity name: predictor} (`predictor.registry.make_predictors`: the name is the spec's
+    """{entity name: predictor} (`predictor.predictors.make_predictors`: the name is the spec's
     label, its NAME or LABEL of "LABEL@SPEC", a label given twice is refused); raises
     ReplayError (one line)."""
-    from predictor.registry import PredictorSpecError, make_predictors
+    from predictor.predictors import PredictorSpecError, make_predictors
 
     try:
         return make_predictors(specs)
@@ -111,8 +116,12 @@ def _check_inputs(cfg: ReplayConfig):
         check_out_file(cfg.rrd, "--rrd")  # a folder in the way, an unwritable place
     except OutputError as e:
         raise ReplayError(str(e)) from None
-    predictors = _make_predictors(cfg.predictors)
+    from predictor.predictors import bind_truth
+    from predictor.baselines.oracle import ShardFuture
+
+    predictors = _make_predictors(cfg.predictors)  # every spec checked before the shard is read
     shard = _open_shard(cfg)
+    predictors = bind_truth(predictors, ShardFuture(shard))  # an oracle answers from its truth
     frames = _frame_range(cfg, shard)
     return predictors, shard, frames, Rasterizer(shard.hdmap, preset)
 
@@ -152,20 +161,28 @@ def _score(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, 
     return float(e_ade[full].mean()), float(e_fde[full].mean()), int(full.sum())
 
 
+def _predict(name: str, predictor, ctx, ids: list):
+    """`predict_modes` of one predictor; its failure becomes a ReplayError naming its label."""
+    from sim.types import predict_modes
+
+    try:
+        return predict_modes(predictor, ctx, ids)  # M = 1 for a unimodal predictor
+    except Exception as e:  # a user's predictor may raise anything
+        raise ReplayError(f"predictor {name!r} failed in predict: {describe(e)}") from e
+
+
 def _predict_tick(rec, t_s, frame, ctx, shard, predictors, ids, stats) -> None:
     from metrics.scoring.palette import predictor_rgb
-    from predictor.baselines.oracle import ShardFuture, bind_truth
     import sim.rerun as rp
-    from sim.types import predict_modes
 
     cols = ctx.tracks.index_of(ids)
     now_xy = ctx.tracks.xy_m[-1, cols]  # (K, 2)
     gt, valid = shard.future(frame, ids)  # (K, 60, 2), (K, 60)
     rp.log_future(rec, t_s, ids, np.concatenate([now_xy[:, None], gt], 1),
                   np.concatenate([np.ones((len(ids), 1), bool), valid], 1))
-    for name, p in bind_truth(predictors, ShardFuture(shard, frame)).items():
+    for name, p in predictors.items():
         t0 = time.perf_counter()
-        modes = predict_modes(p, ctx, ids)  # M = 1 for a unimodal predictor
+        modes = _predict(name, p, ctx, ids)
         latency_s = time.perf_counter() - t0
         pred = modes.most_likely_xy_m  # (K, 60, 2): the scores below are the paper's
         if modes.num_modes > 1 or modes.spread_m is not None:
@@ -280,7 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=None, help="frames to log (default: all)")
     p.add_argument("--every", type=int, default=10, help="predict every K-th logged frame")
     p.add_argument("--radius", type=float, default=50.0,
-                   help="predict VRUs within this many metres of the focus (<= 0: all)")
+                   help="predict VRUs within this many metres of the focus (a finite number; "
+                        "<= 0: all)")
     p.add_argument("--raster-preset", default="paper", help="predictor.raster preset name")
     p.add_argument("--max-rasters", type=int, default=6, help="rasters per prediction tick")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -296,7 +314,7 @@ def main(argv=None) -> int:
                            raster_preset=args.raster_preset, max_rasters=args.max_rasters)
         out = replay(cfg, progress=not args.no_progress)
     except ReplayError as e:
-        print(f"metrics.replay: {e}", file=sys.stderr)
+        print(f"metrics.replay: {one_line(e)}", file=sys.stderr)
         return 2
     except OSError as e:  # the disk filled up or the place vanished while recording
         print(f"metrics.replay: --rrd {args.rrd}: cannot write ({e.strerror or e})", file=sys.stderr)

@@ -2,7 +2,7 @@
 the baselines (UKF rollout, constant velocity, Social-LSTM, oracle) and the registry that builds
 any of them from a spec such as "cv" or "fmnet=RUN_DIR".
 
-Submodules load on use (torch is heavy): `from predictor.registry import make_predictor`.
+Submodules load on use (torch is heavy): `from predictor.predictors import make_predictor`.
 """
 
 __all__ = [

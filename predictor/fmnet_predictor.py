@@ -1,4 +1,6 @@
-"""The raster-CNN `Predictor`: FMNet, or any other raster model a `predictor.train` run produced.
+"""The raster-CNN `Predictor` (`RasterNetPredictor`): FMNet, or any other raster model a
+`predictor.train` run produced. Its spec name stays `fmnet=` (the paper's model; it serves every
+raster CNN, the architecture is read from the checkpoint):
 
     make_predictor("fmnet=runs/ped_fmnet")           # the run's best.pt
     make_predictor("fmnet=runs/ped_fmnet/last.pt")   # a given checkpoint of the run
@@ -32,11 +34,13 @@ import torch
 
 from predictor.by_type import ByTypePredictor
 from predictor.data import state_features
+from sim.common.errors import one_line
 from sim.geometry import to_world_frame
-from predictor.registry import PredictorSpecError, register_predictor, require_path
+from predictor.predictors import PredictorSpecError, require_path
 from sim.types import HORIZON, ActorType, MultiModal, PredictionContext
 
-__all__ = ["FMNetPredictor", "find_runs", "load_run_config"]
+__all__ = ["RasterNetPredictor", "make_raster_net", "make_raster_net_onnx", "find_runs",
+           "load_run_config"]
 
 _MAX_CACHED_MAPS = 4
 
@@ -44,8 +48,8 @@ _MAX_CACHED_MAPS = 4
 def load_run_config(run_dir_or_ckpt) -> tuple[Path, dict]:
     """(checkpoint path, run.json dict) for a run directory (-> best.pt) or a .pt inside one.
 
-    Raises FileNotFoundError naming the missing checkpoint or run.json, ValueError if run.json
-    lacks its "config" field (and predictor.models.CheckpointError for a bad checkpoint).
+    Raises FileNotFoundError naming the missing checkpoint or run.json, ValueError naming
+    run.json if it is not JSON or lacks its "config" field (and predictor.models.CheckpointError for a bad checkpoint).
     """
     path = Path(run_dir_or_ckpt)
     ckpt = path / "best.pt" if path.is_dir() else path
@@ -53,8 +57,11 @@ def load_run_config(run_dir_or_ckpt) -> tuple[Path, dict]:
     for f in (ckpt, run_json):
         if not f.is_file():
             raise FileNotFoundError(f"{f}: not found (expected a predictor.train run directory)")
-    run = json.loads(run_json.read_text())
-    if "config" not in run:
+    try:
+        run = json.loads(run_json.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{run_json}: not a JSON run record ({one_line(e)})") from None
+    if not isinstance(run, dict) or not isinstance(run.get("config"), dict):
         raise ValueError(f"{run_json}: field 'config' missing")
     return ckpt, run
 
@@ -96,7 +103,7 @@ def _raster_config(cfg: dict):
                            min_tl_px=cfg.get("raster_min_tl_px", 0.0))
 
 
-class FMNetPredictor:
+class RasterNetPredictor:
     """Raster-model predictor loaded from a training run.
 
     run_dir_or_ckpt: run directory (loads best.pt) or a checkpoint file next to its run.json.
@@ -147,20 +154,52 @@ class FMNetPredictor:
         kind = str(self.model.spread)
         return "" if kind == "none" else kind
 
-    @torch.inference_mode()
-    def _forward_modes(self, images: np.ndarray, state: np.ndarray):
-        """(K, M, 60, 2) actor-frame modes, (K, M) probabilities, (K, M, 60) spreads or None."""
-        xy, prob, spread = [], [], []
+    def _chunks(self, images: np.ndarray, state: np.ndarray):
+        """(raster (b, C, n, n) float in [0, 1], state (b, D)) tensors on the device, b <=
+        batch_size."""
         for a in range(0, len(images), self.batch_size):
             raster = torch.from_numpy(images[a:a + self.batch_size]).to(self.device).float().div_(255.0)
-            st = torch.from_numpy(state[a:a + self.batch_size]).to(self.device)
+            yield raster, torch.from_numpy(state[a:a + self.batch_size]).to(self.device)
+
+    def _run(self, context: PredictionContext, actor_ids, forward, empty):
+        """`forward(images, state, xy_m (K, 2), heading_rad (K,))` on the K actors' rasters (one
+        `Rasterizer.render` call), `empty` for K = 0; times it into last_latency_s."""
+        t0 = time.perf_counter()
+        ids = list(actor_ids)
+        out = empty
+        if ids:
+            tracks = context.tracks
+            cols = tracks.index_of(ids)
+            images = self._rasterizer(context.hdmap).render(tracks, context.signals, ids).images
+            out = forward(images, state_features(tracks, cols), tracks.xy_m[-1, cols],
+                          tracks.heading_rad[-1, cols])
+        self.last_latency_s = time.perf_counter() - t0
+        return out
+
+    @torch.inference_mode()
+    def _trajectories(self, images, state, xy_m, heading_rad) -> np.ndarray:
+        """(K, 60, 2) world-frame trajectories (the most likely mode of a multimodal head)."""
+        pred = np.concatenate([self.model(r, s).float().cpu().numpy()  # (b, 60, 2) actor frame
+                               for r, s in self._chunks(images, state)]).astype(np.float64)
+        return to_world_frame(pred, xy_m, heading_rad)
+
+    @torch.inference_mode()
+    def _modes(self, images, state, xy_m, heading_rad) -> MultiModal:
+        """Every mode of the K actors in the world frame, probabilities and spreads."""
+        xy, prob, spread = [], [], []
+        for raster, st in self._chunks(images, state):
             out = self.model.forward_modes(raster, st)
             xy.append(out.xy.float().cpu().numpy())
             prob.append(torch.softmax(out.logits.double(), dim=1).cpu().numpy())
             if out.spread is not None:
                 spread.append(out.spread.float().cpu().numpy())
-        return (np.concatenate(xy).astype(np.float64), np.concatenate(prob),
-                np.concatenate(spread).astype(np.float64) if spread else None)
+        xy, prob = np.concatenate(xy).astype(np.float64), np.concatenate(prob)
+        k, m = prob.shape
+        world = to_world_frame(xy.reshape(k * m, HORIZON, 2), np.repeat(xy_m, m, axis=0),
+                               np.repeat(heading_rad, m)).reshape(k, m, HORIZON, 2)
+        return MultiModal(world, prob / prob.sum(axis=1, keepdims=True),
+                          np.concatenate(spread).astype(np.float64) if spread else None,
+                          self.spread_kind)
 
     def predict_modes(self, context: PredictionContext, actor_ids) -> MultiModal:
         """`sim.types.MultiModal` of the K actors: (K, M, 60, 2) world-frame modes, (K, M)
@@ -168,51 +207,17 @@ class FMNetPredictor:
         probability 1 for the paper's head. Raises as `predict`."""
         if self.modes == 1 and not self.spread_kind:
             return MultiModal.unimodal(self.predict(context, actor_ids))
-        t0 = time.perf_counter()
-        ids = list(actor_ids)
-        if not ids:
-            self.last_latency_s = time.perf_counter() - t0
-            return MultiModal(np.zeros((0, self.modes, HORIZON, 2)), np.zeros((0, self.modes)),
-                              np.zeros((0, self.modes, HORIZON)) if self.spread_kind else None,
-                              self.spread_kind)
-        tracks = context.tracks
-        cols = tracks.index_of(ids)
-        images = self._rasterizer(context.hdmap).render(tracks, context.signals, ids).images
-        xy, prob, spread = self._forward_modes(images, state_features(tracks, cols))
-        k, m = prob.shape
-        world = to_world_frame(xy.reshape(k * m, HORIZON, 2),
-                               np.repeat(tracks.xy_m[-1, cols], m, axis=0),
-                               np.repeat(tracks.heading_rad[-1, cols], m)).reshape(k, m, HORIZON, 2)
-        prob = prob / prob.sum(axis=1, keepdims=True)
-        self.last_latency_s = time.perf_counter() - t0
-        return MultiModal(world, prob, spread, self.spread_kind)
-
-    @torch.inference_mode()
-    def _forward(self, images: np.ndarray, state: np.ndarray) -> np.ndarray:
-        out = []
-        for a in range(0, len(images), self.batch_size):
-            raster = torch.from_numpy(images[a:a + self.batch_size]).to(self.device).float().div_(255.0)
-            st = torch.from_numpy(state[a:a + self.batch_size]).to(self.device)
-            out.append(self.model(raster, st).float().cpu().numpy())  # (b, 60, 2)
-        return np.concatenate(out).astype(np.float64)
+        empty = MultiModal(np.zeros((0, self.modes, HORIZON, 2)), np.zeros((0, self.modes)),
+                           np.zeros((0, self.modes, HORIZON)) if self.spread_kind else None,
+                           self.spread_kind)
+        return self._run(context, actor_ids, self._modes, empty)
 
     def predict(self, context: PredictionContext, actor_ids) -> np.ndarray:
         """(K, HORIZON, 2) float64 world-frame centroids at t+0.1 s .. t+6 s for `actor_ids`.
 
         Raises KeyError for an id not in context.tracks, ValueError for one not tracked now.
         """
-        t0 = time.perf_counter()
-        ids = list(actor_ids)
-        if not ids:
-            self.last_latency_s = time.perf_counter() - t0
-            return np.zeros((0, HORIZON, 2))
-        tracks = context.tracks
-        cols = tracks.index_of(ids)
-        images = self._rasterizer(context.hdmap).render(tracks, context.signals, ids).images
-        pred = self._forward(images, state_features(tracks, cols))  # (K, 60, 2) actor frame
-        out = to_world_frame(pred, tracks.xy_m[-1, cols], tracks.heading_rad[-1, cols])
-        self.last_latency_s = time.perf_counter() - t0
-        return out
+        return self._run(context, actor_ids, self._trajectories, np.zeros((0, HORIZON, 2)))
 
 
 def _is_folder_of_runs(path: Path) -> bool:
@@ -220,13 +225,13 @@ def _is_folder_of_runs(path: Path) -> bool:
 
 
 def _load(name: str, arg: str | None, *, device: str, prepare):
-    """One FMNetPredictor for a run / checkpoint PATH, a ByTypePredictor for a folder of runs;
+    """One RasterNetPredictor for a run / checkpoint PATH, a ByTypePredictor for a folder of runs;
     `prepare(predictor)` adapts each loaded model (channels-last, ONNX)."""
     path = require_path(name, arg)
     if not _is_folder_of_runs(path):
-        return prepare(FMNetPredictor(path, device=device))
+        return prepare(RasterNetPredictor(path, device=device))
     runs = find_runs(path)
-    models = {label: prepare(FMNetPredictor(run, device=device)) for label, run in runs.items()}
+    models = {label: prepare(RasterNetPredictor(run, device=device)) for label, run in runs.items()}
     for first, p in zip(models.values(), list(models.values())[1:]):
         if p.raster_config == first.raster_config:
             p._rasterizers = first._rasterizers  # one Rasterizer per map for models that share it
@@ -236,15 +241,14 @@ def _load(name: str, arg: str | None, *, device: str, prepare):
         raise PredictorSpecError(f"{name}={arg}: {e}") from None
 
 
-@register_predictor("fmnet")
-def _fmnet_factory(arg: str | None):
+def make_raster_net(arg: str | None):
     """`fmnet=RUN_DIR` or `fmnet=CKPT.pt`: any raster model trained by predictor.train, run by
     torch (CUDA when available); `fmnet=FOLDER` of runs: one model per actor type. On the CPU the
     weights are kept channels-last, which measured 1.6-2.2x faster for the shipped model at batch
     5-32 (benchmarks/runtimes.py)."""
     device = "cuda" if torch.cuda.is_available() else "cpu"
 
-    def prepare(predictor: FMNetPredictor) -> FMNetPredictor:
+    def prepare(predictor: RasterNetPredictor) -> RasterNetPredictor:
         if device == "cpu":
             predictor.model = predictor.model.to(memory_format=torch.channels_last)
         return predictor
@@ -252,8 +256,7 @@ def _fmnet_factory(arg: str | None):
     return _load("fmnet", arg, device=device, prepare=prepare)
 
 
-@register_predictor("fmnet_onnx")
-def _fmnet_onnx_factory(arg: str | None):
+def make_raster_net_onnx(arg: str | None):
     """`fmnet_onnx=RUN_DIR`, `fmnet_onnx=CKPT.pt` or `fmnet_onnx=FOLDER` of runs: the same
     predictor with its network(s) exported to ONNX and run by onnxruntime on the CPU
     (`predictor.models.onnx_export.OnnxModel`, exported at the first prediction; as many threads
@@ -265,7 +268,7 @@ def _fmnet_onnx_factory(arg: str | None):
     except ImportError:
         raise PredictorSpecError("predictor 'fmnet_onnx' needs onnxruntime: pip install .[onnx]") from None
 
-    def prepare(predictor: FMNetPredictor) -> FMNetPredictor:
+    def prepare(predictor: RasterNetPredictor) -> RasterNetPredictor:
         predictor.model = OnnxModel(predictor.model)
         return predictor
 

@@ -14,10 +14,10 @@ import torch
 
 from predictor.by_type import ByTypePredictor
 from predictor.data import STATE_DIM
-from predictor.fmnet_predictor import FMNetPredictor, find_runs
+from predictor.fmnet_predictor import RasterNetPredictor, find_runs
 from predictor.models import build_model, save_checkpoint
 from predictor.raster import get_preset, num_channels, scaled
-from predictor.registry import PredictorSpecError, make_predictor, make_predictors
+from predictor.predictors import PredictorSpecError, make_predictor, make_predictors
 from sim.types import HORIZON, predict_modes
 from tests.test_predictors import context
 
@@ -94,7 +94,7 @@ def test_multimodal_per_type_models_route_modes_and_spreads(tmp_path):
 
 def test_a_single_run_keeps_meaning_one_model_for_every_actor(folder):
     p = make_predictor(f"fmnet={folder / 'fmnet_pedestrian'}")
-    assert isinstance(p, FMNetPredictor)
+    assert isinstance(p, RasterNetPredictor)
     assert p.predict(context(), ["ped_a", "bike_b", "car_c"]).shape == (3, HORIZON, 2)
 
 

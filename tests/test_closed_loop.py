@@ -13,7 +13,7 @@ import pytest
 from metrics.closed_loop.run import (HARD_BRAKE_MPS2, OnlineScorer, RecordedFuture, RunSpec, _Tally,
                                  run_closed_loop)
 from predictor.baselines import ConstantVelocityPredictor, OraclePredictor
-from predictor.registry import PredictorSpecError
+from predictor.predictors import PredictorSpecError
 from sim.types import (HISTORY, HORIZON, ActorStates, ActorType, PredictionContext, SignalStates,
                        Tracks)
 
@@ -176,9 +176,9 @@ class FiveHz(ConstantVelocityPredictor):
 @pytest.mark.sumo
 @pytest.mark.slow
 def test_run_loop_calls_the_recorder_and_uses_the_predictors_rate(monkeypatch):
-    from predictor import registry
+    from predictor import predictors as registry
 
-    monkeypatch.setattr(registry, "_FACTORIES", dict(registry._FACTORIES))
+    monkeypatch.setattr(registry, "_REGISTERED", dict(registry._REGISTERED))
     registry.register_predictor("_cv5")(lambda arg: FiveHz())
     rec = ListRecorder()
     res = run_closed_loop(RunSpec("urban_grid", 0, "_cv5", duration_s=4.0, warmup_s=5.0),

@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from metrics.study.context_subsets import SUBSETS, SubsetRules, label_result, label_samples, take_rows
+from metrics.study.context_subsets import SUBSETS, SubsetRules, label_result, label_samples
+from tests.eval_results import eval_result, modal_scores
 from predictor.raster.palette import signal_class
 from sim.dataset import Shard, list_shards
 from sim.types import ActorType, wrap_angle
@@ -75,17 +76,23 @@ def test_label_result_gives_every_predictor_row_of_a_sample_its_labels(tiny_data
     s, types = _samples(shard)
     s, types = s[:300], types[:300]
     n = len(s)
-    res = {"shard": [path.name] * (2 * n), "scenario": ["urban_grid"] * (2 * n),
-           "frame": [int(f) for f in s["frame"]] * 2, "actor_id": list(s["actor_id"]) * 2,
-           "actor_type": types * 2, "predictor": ["a"] * n + ["b"] * n,
-           "err": np.arange(2 * n * 60, dtype=float).reshape(2 * n, 60),
-           "valid": np.ones((2 * n, 60), bool)}
+    err = np.arange(2 * n * 60, dtype=float).reshape(2 * n, 60)
+    mins = err[:, 0] / 2
+    res = eval_result(shard=[path.name] * (2 * n), scenario=["urban_grid"] * (2 * n),
+                      frame=[int(f) for f in s["frame"]] * 2, actor_id=list(s["actor_id"]) * 2,
+                      actor_type=types * 2, predictor=["a"] * n + ["b"] * n, err_m=err,
+                      modal=modal_scores({"min_ade": (mins, mins > 10)}, 2 * n))
     rows = label_result(res, tiny_dataset)
     direct = label_samples(shard, s["frame"], s["actor_id"], types)
     for k in SUBSETS:
         np.testing.assert_array_equal(rows[k][:n], direct[k])
         np.testing.assert_array_equal(rows[k][n:], direct[k])
-    sub = take_rows(res, rows["rest"])
+    sub = res.take(rows["rest"])  # every column and the modal scores follow the rows
     m = int(direct["rest"].sum())
-    assert len(sub["err"]) == 2 * m and sub["predictor"].count("a") == m
-    np.testing.assert_array_equal(sub["err"], res["err"][rows["rest"]])
+    assert sub.num_rows == 2 * m and list(sub.predictor).count("a") == m
+    np.testing.assert_array_equal(sub.err_m, res.err_m[rows["rest"]])
+    np.testing.assert_array_equal(sub.sample_keys, res.sample_keys[rows["rest"]])
+    v, ok = sub.modal.metrics["min_ade"]
+    np.testing.assert_array_equal(v, mins[rows["rest"]])
+    np.testing.assert_array_equal(ok, (mins > 10)[rows["rest"]])
+    assert len(sub.modal.prob) == 2 * m and sub.shards == res.shards

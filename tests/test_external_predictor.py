@@ -1,5 +1,5 @@
 """Predictors from outside the project: `--predictors MODULE:FACTORY[=ARG]` loads a user's own
-Predictor through `predictor.registry` (the one entry point of evaluate / batch / replay), with
+Predictor through `predictor.predictors` (the one entry point of evaluate / batch / replay), with
 one-line errors; the example of docs/predictors.md (examples/stop_or_go.py) runs through
 `metrics.evaluate` on a real generated dataset."""
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from predictor.registry import PredictorSpecError, make_predictor, make_predictors, spec_label
+from predictor.predictors import PredictorSpecError, make_predictor, make_predictors, spec_label
 from sim.types import HORIZON, Predictor, predict_modes
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -101,13 +101,13 @@ def test_example_predictor_is_multimodal_with_a_spread():
 
 @pytest.mark.sumo
 def test_example_runs_through_metrics_evaluate(tiny_dataset, tmp_path):
-    from metrics.evaluate import EvalConfig, evaluate, is_multimodal, write_outputs
+    from metrics.evaluate import EvalConfig, evaluate, write_outputs
 
     cfg = EvalConfig(tiny_dataset, split="all", stride=40, max_samples=60)
     uni = evaluate(cfg, make_predictors(["cv"]), progress=False)
-    assert not is_multimodal(uni)
+    assert not uni.is_multimodal
     res = evaluate(cfg, make_predictors(["cv", "examples.stop_or_go:make=0.3"]), progress=False)
-    assert is_multimodal(res)
+    assert res.is_multimodal
     md = write_outputs(res, tmp_path, cfg, ["--predictors", "cv", "examples.stop_or_go:make=0.3"])
     assert "### Multimodal scores" in md and "| examples.stop_or_go:make |" in md
     rows = {(r["actor_type"], r["predictor"]): r

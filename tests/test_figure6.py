@@ -182,10 +182,10 @@ def test_shipped_no_tl_model_is_the_bicycle_recipe_without_traffic_lights():
     bicycle model's only in the raster preset and the output folder."""
     from pathlib import Path
 
-    from predictor.fmnet_predictor import FMNetPredictor
+    from predictor.fmnet_predictor import RasterNetPredictor
 
     models = Path(__file__).resolve().parent.parent / "models"
-    p = FMNetPredictor(models / "ablations" / "fmnet_bicycle_no_tl")
+    p = RasterNetPredictor(models / "ablations" / "fmnet_bicycle_no_tl")
     assert p.actor_type == "bicycle" and p.raster_config.size_px == 64
     assert not p.raster_config.traffic_lights
     cfg = {k: json.loads((models / d / "run.json").read_text())["config"]

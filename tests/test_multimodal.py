@@ -244,7 +244,7 @@ def test_mtp_head_learns_two_futures_that_one_mode_averages():
 
 def test_fmnet_predictor_serves_an_mtp_checkpoint(tmp_path):
     from predictor.data import STATE_DIM
-    from predictor.fmnet_predictor import FMNetPredictor
+    from predictor.fmnet_predictor import RasterNetPredictor
     from predictor.raster import get_preset, num_channels, scaled
     from tests.test_predictors import LIVE, context
 
@@ -254,7 +254,7 @@ def test_fmnet_predictor_serves_an_mtp_checkpoint(tmp_path):
     save_checkpoint(tmp_path / "best.pt", model)
     (tmp_path / "run.json").write_text(json.dumps({"config": {
         "raster": "paper", "raster_size": 64, "actor_type": "pedestrian"}}))
-    p = FMNetPredictor(tmp_path)
+    p = RasterNetPredictor(tmp_path)
     assert (p.modes, p.spread_kind) == (3, "laplace")
     ctx = context()
     mm = p.predict_modes(ctx, LIVE)
@@ -271,7 +271,7 @@ def test_train_an_mtp_fmnet_with_spread_and_serve_it(tmp_path, one_torch_thread)
     """predictor.train --modes 3 --spread gaussian on tiny code-written shards: the run logs the
     multimodal validation, the checkpoint records the head, `fmnet=RUN` serves the modes, and a
     resume of the run with other head options is refused."""
-    from predictor.registry import make_predictor
+    from predictor.predictors import make_predictor
     from predictor.train import TrainConfig, TrainError, train
     from tests.test_data import TINY, write_toy_shard
     from tests.test_predictors import LIVE, context

@@ -11,7 +11,7 @@ import torch
 
 from predictor.models import build_model
 from predictor.models.onnx_export import OnnxModel, _MatrixAdaptivePool, export_onnx, onnx_session
-from predictor.registry import make_predictor
+from predictor.predictors import make_predictor
 from sim.dataset import Shard
 from tests.test_data import write_toy_shard
 

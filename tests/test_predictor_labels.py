@@ -1,4 +1,4 @@
-"""Predictor labels, `LABEL@SPEC` (predictor.registry): two predictors of one factory in one
+"""Predictor labels, `LABEL@SPEC` (predictor.predictors): two predictors of one factory in one
 command, keyed by their labels in metrics.evaluate, metrics.replay, metrics.closed_loop.batch (run ids,
 runs.parquet, summary.md, resume, recordings) and metrics.closed_loop.compare (--baselines)."""
 
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from predictor.baselines import ConstantVelocityPredictor
-from predictor.registry import (PredictorSpecError, make_predictor, make_predictors, parse_spec,
-                                spec_label, split_label)
+from predictor.predictors import (PredictorSpec, PredictorSpecError, make_predictor,
+                                  make_predictors, spec_label)
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -28,8 +28,8 @@ from predictor.registry import (PredictorSpecError, make_predictor, make_predict
     ("x@fmnet=runs/a@b", "x", "fmnet", "runs/a@b"),
 ])
 def test_label_prefix_is_parsed(spec, label, name, arg):
-    assert split_label(spec)[0] == label
-    assert parse_spec(spec) == (name, arg)
+    parsed = PredictorSpec.parse(spec)
+    assert (parsed.label, parsed.name, parsed.arg) == (label or name, name, arg)
     assert spec_label(spec) == (label or name)
 
 
@@ -44,7 +44,7 @@ def test_label_prefix_is_parsed(spec, label, name, arg):
     ("a@b@cv", "one LABEL@ prefix only"),
 ])
 def test_bad_labels_are_one_line_errors_naming_the_spec(spec, needle):
-    for call in (spec_label, parse_spec, make_predictor, lambda s: make_predictors([s])):
+    for call in (spec_label, PredictorSpec.parse, make_predictor, lambda s: make_predictors([s])):
         with pytest.raises(PredictorSpecError) as e:
             call(spec)
         assert needle in str(e.value) and "\n" not in str(e.value)
@@ -145,13 +145,13 @@ def test_compare_pairs_against_any_label_with_baselines(tmp_path, capsys):
 
 @pytest.mark.sumo
 def test_evaluate_and_replay_key_by_label(tiny_dataset, tmp_path):
-    from metrics.evaluate import EvalConfig, evaluate, summarize_errors
+    from metrics.evaluate import EvalConfig, evaluate
     from metrics.replay import ReplayConfig, replay
     from sim.rerun import read_recording
 
     cfg = EvalConfig(tiny_dataset, split="all", stride=40, max_samples=30)
     res = evaluate(cfg, make_predictors(["a@cv", "b@cv"]), progress=False)
-    rows = {(r["actor_type"], r["predictor"]): r for r in summarize_errors(res)}
+    rows = {(r["actor_type"], r["predictor"]): r for r in res.summary_rows()}
     assert {p for _, p in rows} == {"a", "b"}
     for (t, p), r in rows.items():
         if p == "a":

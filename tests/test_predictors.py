@@ -1,7 +1,7 @@
 """Every registered predictor honours the `sim.types.Predictor` contract, and the registry's
 `make_predictors` / `predict_hz_of` (one label policy, one rate attribute for every caller).
 
-The conformance test runs over `predictor.registry.list_predictors()`: a predictor registered
+The conformance test runs over `predictor.predictors.list_predictors()`: a predictor registered
 without an entry in SPECS fails it. fmnet and social_lstm load the checkpoints shipped in models/;
 the context (a small map, a walking pedestrian, a cyclist, a car, a pedestrian lost one tick ago)
 is built in code.
@@ -14,10 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from predictor import registry
+from predictor import predictors as registry
 from predictor.baselines import ConstantVelocityPredictor
-from predictor.baselines.oracle import bind_truth
-from predictor.registry import (DEFAULT_PREDICT_HZ, PredictorSpecError, list_predictors,
+from predictor.predictors import (DEFAULT_PREDICT_HZ, PredictorSpecError, list_predictors,
                                 make_predictor, make_predictors, predict_hz_of, spec_label)
 from tests.map_fixtures import tiny_map
 from sim.types import DT_S, HISTORY, HORIZON, ActorType, PredictionContext, SignalStates, Tracks
@@ -26,9 +25,12 @@ MODELS = Path(__file__).resolve().parent.parent / "models"
 SPECS = {"cv": "cv", "ukf": "ukf", "oracle": "oracle",
          "fmnet": f"fmnet={MODELS / 'fmnet_pedestrian'}",
          "fmnet_onnx": f"fmnet_onnx={MODELS / 'fmnet_pedestrian'}",
-         "social_lstm": f"social_lstm={MODELS / 'social_lstm'}"}
+         "social_lstm": f"social_lstm={MODELS / 'social_lstm'}",
+         "degraded_oracle": "degraded_oracle=heading:10"}  # a fixed heading error: deterministic
+NAMES = {"cv": "cv", "ukf": "ukf", "oracle": "oracle", "fmnet": "fmnet", "fmnet_onnx": "fmnet",
+         "social_lstm": "social_lstm", "degraded_oracle": "degraded_oracle"}  # (fmnet: the arch)
 RATES_HZ = {"cv": 10.0, "ukf": 10.0, "oracle": 10.0, "fmnet": 2.0, "fmnet_onnx": 2.0,
-            "social_lstm": DEFAULT_PREDICT_HZ}  # social_lstm sets none: the registry's default
+            "social_lstm": DEFAULT_PREDICT_HZ, "degraded_oracle": 10.0}  # social_lstm sets none: the registry's default
 
 # id, type, xy at the current tick (m), velocity (m/s), valid at the current tick
 ACTORS = [("ped_a", ActorType.PEDESTRIAN, (30.0, 5.0), (1.3, 0.0), True),
@@ -71,8 +73,11 @@ class StraightOn:
 
 @pytest.fixture(scope="module")
 def built() -> dict:
-    preds = make_predictors(SPECS[n] for n in list_predictors() if n in SPECS)
-    return bind_truth(preds, StraightOn())
+    return make_predictors((SPECS[n] for n in list_predictors() if n in SPECS), truth=StraightOn())
+
+
+def _straight_on(ids) -> np.ndarray:
+    return StraightOn().future_xy(context(), ids)[0]
 
 
 @pytest.mark.parametrize("name", list_predictors())
@@ -88,7 +93,7 @@ def test_predictor_conforms_to_the_protocol(name, built):
     swapped = p.predict(ctx, LIVE[::-1])
     np.testing.assert_allclose(swapped[::-1], out, atol=1e-4)  # ids, not positions, pick rows
     assert p.last_latency_s >= 0.0
-    assert isinstance(p.name, str) and p.name
+    assert p.name == NAMES[name]
 
 
 @pytest.mark.parametrize("name", list_predictors())
@@ -123,13 +128,17 @@ def test_predict_hz_default_for_a_predictor_without_one():
 def test_make_predictors_labels_are_names_in_order():
     got = make_predictors(["ukf", " cv ", "oracle"])
     assert list(got) == ["ukf", "cv", "oracle"]
-    assert isinstance(got["cv"], ConstantVelocityPredictor)
+    np.testing.assert_allclose(got["cv"].predict(context(), LIVE), _straight_on(LIVE))
+    with pytest.raises(RuntimeError, match="not bound"):  # no truth given: the oracle is unbound
+        got["oracle"].predict(context(), LIVE)
+    bound = make_predictors(["oracle", "cv"], truth=StraightOn())
+    np.testing.assert_array_equal(bound["oracle"].predict(context(), LIVE), _straight_on(LIVE))
     assert spec_label("fmnet=runs/x") == "fmnet" and spec_label(" cv ") == "cv"
 
 
 def test_make_predictors_refuses_a_name_twice_before_building(monkeypatch):
     built = []
-    monkeypatch.setattr(registry, "_FACTORIES", dict(registry._FACTORIES))
+    monkeypatch.setattr(registry, "_REGISTERED", dict(registry._REGISTERED))
     registry.register_predictor("_counted")(
         lambda arg: built.append(arg) or ConstantVelocityPredictor())
     with pytest.raises(PredictorSpecError, match=r"'_counted' given more than once") as e:
@@ -138,7 +147,7 @@ def test_make_predictors_refuses_a_name_twice_before_building(monkeypatch):
 
 
 def test_make_predictors_wraps_load_errors_in_one_line(tmp_path, monkeypatch):
-    monkeypatch.setattr(registry, "_FACTORIES", dict(registry._FACTORIES))
+    monkeypatch.setattr(registry, "_REGISTERED", dict(registry._REGISTERED))
 
     def broken(arg):
         raise RuntimeError("bad\nmagic number")
@@ -150,4 +159,30 @@ def test_make_predictors_wraps_load_errors_in_one_line(tmp_path, monkeypatch):
         make_predictors(["nope"])
     with pytest.raises(PredictorSpecError, match="empty predictor spec"):
         make_predictors(["cv", " "])
-    assert isinstance(make_predictor("cv"), ConstantVelocityPredictor)
+    np.testing.assert_allclose(make_predictor("cv").predict(context(), LIVE), _straight_on(LIVE))
+
+
+def test_a_spec_is_parsed_once_into_label_name_and_arg():
+    from predictor.predictors import PredictorSpec
+
+    assert PredictorSpec.parse(" uni@fmnet = runs/a@b ") == PredictorSpec(
+        "uni", "fmnet", "runs/a@b", "uni@fmnet = runs/a@b")
+    ext = PredictorSpec.parse("my_mod:make=0.3")
+    assert (ext.label, ext.name, ext.arg, ext.is_external) == ("my_mod:make", "my_mod:make", "0.3",
+                                                               True)
+    assert PredictorSpec.parse(ext) is ext  # a parsed spec passes through
+    for bad, why in (("a b@cv", "label 'a b'"), ("x@", "no predictor after"),
+                     ("a@b@cv", "one LABEL@"), ("cv=", "empty PATH"), ("=x", "empty predictor")):
+        with pytest.raises(PredictorSpecError, match=why):
+            PredictorSpec.parse(bad)
+
+
+def test_the_factory_table_names_every_builtin_and_its_factory():
+    import importlib
+
+    for name, (module, function) in registry.FACTORIES.items():
+        assert callable(getattr(importlib.import_module(module), function)), name
+    assert set(registry.FACTORIES) == set(SPECS)  # the conformance tests cover every row
+    assert type(make_predictor(SPECS["fmnet"])).__name__ == "RasterNetPredictor"
+    with pytest.raises(ValueError, match="already registered"):
+        registry.register_predictor("fmnet")(lambda arg: None)

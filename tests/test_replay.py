@@ -293,7 +293,13 @@ def test_replay_of_a_generated_shard(shard_dir, tmp_path):
     t = pq.read_table(shard_dir / "urban_grid_s000" / "tracks.parquet", columns=["frame"])
     n_at_20 = int((t.column("frame").to_numpy() == 20).sum())
     assert len(column(ents["/world/actors/gt"], "LineStrips2D:labels")[0]) == n_at_20
-    assert "ADE" in res.stdout and json.dumps(str(rrd))[1:-1] in res.stdout
+    assert json.dumps(str(rrd))[1:-1] in res.stdout
+    printed = {ln.split()[0]: ln.split() for ln in res.stdout.splitlines() if " ADE " in ln}
+    assert set(printed) == {"cv", "ukf", "oracle"}  # the summary: ADE, FDE and n per predictor
+    assert printed["oracle"][1:3] == ["ADE", "0.00"] and printed["oracle"][4:6] == ["FDE", "0.00"]
+    n_cv = int(printed["cv"][-1].strip("(n=)"))
+    assert n_cv > 0 and printed["ukf"][-1] == printed["cv"][-1]  # the same samples
+    assert min(cv) <= float(printed["cv"][2]) + 0.005 and float(printed["cv"][2]) <= max(cv) + 0.005
 
 
 def test_replay_score_counts_only_complete_futures():

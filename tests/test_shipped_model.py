@@ -21,7 +21,7 @@ MIN_SAMPLES = 100  # per type; fewer would make the interval meaningless
 
 
 def test_shipped_checkpoint_loads():
-    from predictor.registry import make_predictor
+    from predictor.predictors import make_predictor
 
     p = make_predictor(f"fmnet={SHIPPED}")
     assert p.actor_type == "pedestrian" and p.name == "fmnet"
@@ -29,7 +29,7 @@ def test_shipped_checkpoint_loads():
 
 
 def test_shipped_models_load_one_per_type():
-    from predictor.registry import make_predictor
+    from predictor.predictors import make_predictor
 
     for atype, run in SHIPPED_BY_TYPE.items():
         p = make_predictor(f"fmnet={run}")
@@ -43,7 +43,8 @@ def test_shipped_models_load_one_per_type():
 def fresh_eval(tmp_path_factory):
     """metrics.evaluate of `fmnet=models` and cv on pedestrians and bicyclists of seed 50, which
     was never used to train the shipped models (they saw seeds 0 and 1)."""
-    from metrics.evaluate import EvalConfig, evaluate, make_predictors
+    from metrics.evaluate import EvalConfig, evaluate
+    from predictor.predictors import make_predictors
 
     data = tmp_path_factory.mktemp("fresh") / "data"
     r = subprocess.run([sys.executable, "-m", "sim.generate", "--no-progress", "--scenario",
@@ -62,15 +63,13 @@ def test_shipped_fmnet_beats_cv_on_its_own_type_on_a_fresh_seed(fresh_eval, atyp
     from metrics.scoring.displacement import cluster_bootstrap_ci
 
     res = fresh_eval
-    pred, typ = np.array(res["predictor"]), np.array(res["actor_type"])
-    key = np.array([f"{s}|{f}|{a}" for s, f, a in zip(res["shard"], res["frame"],
-                                                      res["actor_id"])])
+    pred, typ, key = res.predictor, res.actor_type, res.sample_keys
     f, c = (np.flatnonzero((pred == name) & (typ == atype)) for name in ("fmnet", "cv"))
     assert np.array_equal(key[f], key[c])  # the same samples, in the same order: paired
-    full = res["valid"][f].all(axis=1) & res["valid"][c].all(axis=1)
+    full = res.complete[f] & res.complete[c]
     assert full.sum() >= MIN_SAMPLES, (atype, int(full.sum()))
-    ade_f, ade_c = res["err"][f][full].mean(axis=1), res["err"][c][full].mean(axis=1)
-    actors = np.array(res["actor_id"])[f][full]
+    ade_f, ade_c = res.err_m[f][full].mean(axis=1), res.err_m[c][full].mean(axis=1)
+    actors = res.actor_id[f][full]
     lo, hi = cluster_bootstrap_ci(ade_f - ade_c, actors, seed=0)
     msg = (f"{atype}: n={int(full.sum())} samples of {len(set(actors))} actors, FMNet ADE "
            f"{ade_f.mean():.3f} m, cv {ade_c.mean():.3f} m, paired diff "

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from predictor.baselines import social_lstm as sl
-from predictor.registry import make_predictor
+from predictor.predictors import make_predictor
 from sim.hdmap import Centerlines, HDMap, StopLines
 from sim.types import ActorType, PredictionContext, SignalStates, Tracks
 

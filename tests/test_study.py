@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from metrics.evaluate import summarize_errors
+from tests.eval_results import eval_result, modal_scores
 from metrics.study.run import ABLATIONS, PRESETS, StudyConfig, _table, study_runs
 
 
@@ -35,9 +35,8 @@ def test_overlapping_seeds_rejected():
 
 def test_table_marks_missing_rows():
     n = 10
-    res = {"err": np.ones((n, 60)), "valid": np.ones((n, 60), bool),
-           "actor_type": ["bicycle"] * n, "predictor": ["UKF"] * n, "scenario": ["a"] * n}
-    md = _table(summarize_errors(res, seed=0), ["UKF", "absent"], ["bicycle", "pedestrian"])
+    res = eval_result(err_m=np.ones((n, 60)), actor_type=["bicycle"] * n, predictor=["UKF"] * n)
+    md = _table(res.summary_rows(seed=0), ["UKF", "absent"], ["bicycle", "pedestrian"])
     assert "| UKF | 1.000 ±0.000 | 1.000 | 1.000 | 10 | — | — | — | — |" in md
     assert "| absent | — |" in md
 
@@ -66,7 +65,7 @@ def test_train_config_is_the_run_and_goes_whole_to_the_child(tmp_path, monkeypat
     assert TrainConfig.from_json(json.loads(json.dumps(ft.as_json()))) == ft
 
     cmds = []
-    monkeypatch.setattr(study, "_run", lambda cmd, log: cmds.append(cmd))
+    monkeypatch.setattr("metrics.study.training._run", lambda cmd, log: cmds.append(cmd))
     spec = next(r for r in study_runs(cfg) if r.name == "pedestrian_finetuned")
     out = study.train_run(cfg, spec, data, runs, tmp_path / "log")
     assert cmds[-1][1:] == ["-m", "predictor.train", "--config", str(out / "train_config.json"),
@@ -142,7 +141,7 @@ def _res(errors: dict, n_actors=30, per_actor=5):
         out["predictor"] += [label] * n
         err.append(np.repeat(np.asarray(ade, float)[:, None], 60, axis=1))
         valid.append(np.ones((n, 60), bool))
-    return out | {"err": np.concatenate(err), "valid": np.concatenate(valid)}
+    return eval_result(**out, err_m=np.concatenate(err), valid=np.concatenate(valid))
 
 
 def test_verdict_rows_pair_the_same_samples_and_compute_the_verdict():
@@ -164,7 +163,7 @@ def test_verdict_rows_pair_the_same_samples_and_compute_the_verdict():
     assert by["RasterNet 0.1 m"]["verdict"] == "inconclusive"  # noise around 0, paper: better
     md = verdict_table(rows)
     assert "**agrees**" in md and "**inconclusive**" in md and "test" in md
-    shuffled = dict(res, frame=res["frame"][:150] + res["frame"][150:][::-1])
+    shuffled = dataclasses.replace(res, frame=np.r_[res.frame[:150], res.frame[150:][::-1]])
     with pytest.raises(ValueError, match="not scored on the samples"):
         verdict_rows(shuffled, "pedestrian", {FULL_ROW: [FULL_ROW], "no rotation": ["no rotation"]})
 
@@ -193,7 +192,7 @@ def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path,
     from metrics.study.plots import learning_curve
 
     calls = []
-    monkeypatch.setattr(study, "_run", lambda cmd, log: calls.append(cmd))
+    monkeypatch.setattr("metrics.study.training._run", lambda cmd, log: calls.append(cmd))
     cfg = PRESETS["cpu"]
     study.train_social_lstm(cfg, tmp_path / "data", tmp_path / "runs", tmp_path / "log")
     cmd = calls[0]
@@ -243,9 +242,9 @@ def _res_modal(errors: dict, min_ade: dict, n_actors=30, per_actor=5):
     res = _res(errors, n_actors, per_actor)
     mins = np.concatenate([np.asarray(min_ade.get(k, v), float) for k, v in errors.items()])
     ok = np.ones(len(mins), bool)
-    res["modal"] = {"metrics": {"min_ade": (mins, ok), "min_fde": (2 * mins, ok),
-                                "miss": ((2 * mins > 2.0).astype(float), ok)}}
-    return res
+    return dataclasses.replace(res, modal=modal_scores(
+        {"min_ade": (mins, ok), "min_fde": (2 * mins, ok),
+         "miss": ((2 * mins > 2.0).astype(float), ok)}, len(mins)))
 
 
 def test_paired_mtp_rows_are_paired_deltas_on_the_same_samples():
@@ -259,7 +258,7 @@ def test_paired_mtp_rows_are_paired_deltas_on_the_same_samples():
     assert list(rows) == ["ade", "min_ade", "min_fde", "miss"]
     assert rows["ade"]["delta"] == pytest.approx(0.25) and rows["ade"]["reading"] == "MTP higher"
     assert rows["min_ade"]["delta"] == pytest.approx(-0.1) and rows["min_ade"]["reading"] == "MTP lower"
-    clusters = np.array([f"s/{a}" for a in res["actor_id"][:150]], dtype=object)
+    clusters = np.array([f"s/{a}" for a in res.actor_id[:150]], dtype=object)
     want = paired_delta((full - 0.1)[None], full[None], clusters, seed=0)
     assert (rows["min_ade"]["delta"], rows["min_ade"]["lo"], rows["min_ade"]["hi"]) == want
     assert rows["min_ade"]["full_mean"] == pytest.approx(full.mean())  # M = 1: minADE_1 = ADE
@@ -267,7 +266,7 @@ def test_paired_mtp_rows_are_paired_deltas_on_the_same_samples():
     md = paired_markdown(list(rows.values()))
     assert "**MTP lower**" in md and "**MTP higher**" in md and "minADE_M (m)" in md
     assert paired_rows(res, "bicycle", [MTP_ROW], [FULL_ROW]) == []
-    shuffled = dict(res, frame=res["frame"][:150] + res["frame"][150:][::-1])
+    shuffled = dataclasses.replace(res, frame=np.r_[res.frame[:150], res.frame[150:][::-1]])
     with pytest.raises(ValueError, match="not scored on the samples"):
         paired_rows(shuffled, "pedestrian", [MTP_ROW], [FULL_ROW])
 
@@ -372,7 +371,7 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
 def test_a_finished_run_is_reused_only_with_the_same_training_config(tmp_path):
     import json as _json
 
-    from metrics.study.run import _check_done
+    from metrics.study.training import _check_done
 
     done = tmp_path / "run" / "done.json"
     done.parent.mkdir()

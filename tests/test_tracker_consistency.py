@@ -2,6 +2,7 @@
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -65,7 +66,9 @@ def test_default_tracker_is_consistent_on_a_sumo_shard(tiny_dataset, tmp_path):
     assert tc.main(["--data", str(tiny_dataset), "--json", str(out), "--png",
                     str(tmp_path / "tc.png"), "--no-progress"]) == 0
     rows = {r["actor_type"]: r for r in json.loads(out.read_text())["rows"]}
-    assert rows["pedestrian"]["nees_pos_n"] > 5000 and (tmp_path / "tc.png").stat().st_size > 0
+    assert rows["pedestrian"]["nees_pos_n"] > 5000
+    png = cv2.imread(str(tmp_path / "tc.png"))
+    assert png is not None and png.ndim == 3 and min(png.shape[:2]) > 100 and png.std() > 0
     for t in ("pedestrian", "bicycle"):
         assert rows[t]["consistent"], rows[t]
     old = ["--set", "ped_jerk_std_mps3=1", "--set", "ped_yaw_accel_std_rps2=2",

@@ -13,8 +13,8 @@ import torch
 
 from predictor.data import RasterSampleDataset
 from sim.geometry import to_world_frame
-from predictor.fmnet_predictor import FMNetPredictor
-from predictor.registry import make_predictor
+from predictor.fmnet_predictor import RasterNetPredictor
+from predictor.predictors import make_predictor
 from predictor.models.checkpoint import load_checkpoint
 from predictor.train import (TrainConfig, TrainError, build_parser, config_from_args, main,
                              raster_config_for, train)
@@ -74,9 +74,9 @@ def test_end_to_end_run_and_predictor(data_dir, tmp_path, capsys):
     assert all(np.isfinite(r["val_ade"]) and 0 <= r["cv_ade"] < 1.0 for r in val)  # walkers: CV ~ exact
 
     # The predictor reproduces the model on a dataset item, mapped back to the world frame.
-    pred = FMNetPredictor(out)
+    pred = RasterNetPredictor(out)
     assert pred.name == "fmnet" and pred.actor_type == "pedestrian"
-    assert isinstance(make_predictor(f"fmnet={out / 'last.pt'}"), FMNetPredictor)
+    assert isinstance(make_predictor(f"fmnet={out / 'last.pt'}"), RasterNetPredictor)
     shard = Shard.open(data_dir / "toy_s2")
     ds = RasterSampleDataset([shard], ActorType.PEDESTRIAN, raster_config_for(_cfg(data_dir, out)))
     frame, aid = int(ds.frame[5]), ds.actor_id[5]
@@ -232,7 +232,7 @@ def test_cli_on_generated_sumo_data(tmp_path):
     shard = Shard.open(data / "urban_grid_s000")  # sim.generate.shard_name
     frame = int(shard.samples(actor_types=(ActorType.PEDESTRIAN,))["frame"][0])
     ctx = shard.context(frame)
-    pred = FMNetPredictor(out).predict(ctx, list(ctx.tracks.actor_ids[:5]))
+    pred = RasterNetPredictor(out).predict(ctx, list(ctx.tracks.actor_ids[:5]))
     assert pred.shape == (min(5, ctx.tracks.num_actors), HORIZON, 2) and np.isfinite(pred).all()
 
 

@@ -5,7 +5,7 @@ the same (scenario, seed), with 95 % bootstrap intervals, plus the issue-12 goal
 BATCH_DIR/runs.parquet (rows of `python -m metrics.batch`; failed runs are left out and counted)
 and writes DIR/paired.md (one table per baseline: mean paired difference and its 95 % interval per
 metric, per scenario and pooled) and DIR/paired_<metric>.png (the differences with their
-intervals). Predictors are matched by their label (`predictor.registry.spec_label`: the NAME, or
+intervals). Predictors are matched by their label (`predictor.predictors.spec_label`: the NAME, or
 LABEL of a "LABEL@SPEC"), so `--baselines fmnet_uni` compares every other predictor of the batch
 with the one run as `fmnet_uni@fmnet=RUN_DIR`; `--goal-predictor` names the label the goal
 checks against ukf (default fmnet).
@@ -43,13 +43,16 @@ MIN_PAIRS = 20  # the issue's >= 20 seeds; percentile bootstrap intervals are to
 
 
 def bootstrap_mean_ci(x, *, seed: int, n_boot: int = N_BOOT) -> tuple[float, float, float]:
-    """(mean, 2.5 %, 97.5 %) of x (finite values) by percentile bootstrap; nan when empty."""
+    """(mean, 2.5 %, 97.5 %) of x (finite values) by percentile bootstrap over the pairs (each
+    pair its own cluster of `metrics.scoring.bootstrap.cluster_bootstrap_means`); nan when empty."""
+    from metrics.scoring.bootstrap import cluster_bootstrap_means
+
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     if x.size == 0:
         return float("nan"), float("nan"), float("nan")
-    idx = np.random.default_rng(seed).integers(0, x.size, size=(n_boot, x.size))
-    means = x[idx].mean(axis=1)
+    means = cluster_bootstrap_means(x, np.arange(x.size), rng=np.random.default_rng(seed),
+                                    n=n_boot)
     return float(x.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
 
 

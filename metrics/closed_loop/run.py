@@ -1,7 +1,7 @@
 """One closed-loop run: a predictor drives the ego planner in the SUMO env; per-run metrics.
 
 `run_closed_loop(RunSpec(...))` builds the env (`sim.closed_loop.env`), the predictor
-(`predictor.registry.make_predictors`) and the planner (`sim.closed_loop.planner`, calling the predictor at
+(`predictor.predictors.make_predictors`) and the planner (`sim.closed_loop.planner`, calling the predictor at
 the spec's `predict_hz` or else at the predictor's own `predict_hz`), drives one episode and
 returns a `RunResult`:
 
@@ -20,8 +20,9 @@ returns a `RunResult`:
 
 The `oracle` predictor is a *replay oracle*: the same scenario and seed is first run with the
 constant-velocity planner, recording every VRU's ground truth per frame; the closed-loop oracle
-is then bound (`OraclePredictor.with_truth`) to that recording (`RecordedFuture`). VRUs in SUMO
-barely react to the ego, so the replayed future is close to, but not exactly, the true one; where
+is then built bound to that recording (`make_predictors(specs, truth=RecordedFuture(...))`).
+VRUs in SUMO barely react to the ego, so the replayed future is close to, but not exactly, the
+true one; where
 an actor's recorded future is missing the oracle holds the last position, and `oracle_fill_frac`
 reports the fraction of steps so filled. Its online ADE shows how far the replay is from the
 true future.
@@ -41,7 +42,7 @@ import numpy as np
 from metrics.scoring.closed_loop import TrackLog
 from metrics.scoring.displacement import ade, fde
 from predictor.baselines.oracle import OraclePredictor
-from predictor.registry import spec_label
+from predictor.predictors import spec_label
 from sim.types import HORIZON, ActorType
 
 __all__ = ["RunSpec", "RunResult", "Recorder", "OnlineScorer", "RecordedFuture", "RerunRecorder",
@@ -219,7 +220,7 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
     WorldError as the parts do; `recorder.close()` is called in every case."""
     import torch
 
-    from predictor.registry import make_predictors, predict_hz_of
+    from predictor.predictors import PredictorSpec, make_predictors, predict_hz_of
     from sim.closed_loop.env import EnvConfig, VRUHarnessEnv
     from sim.closed_loop.planner import PlannerConfig, PredictivePlanner
 
@@ -231,13 +232,16 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
                            warmup_s=spec.warmup_s)
     env = None
     try:
-        (predictor,) = make_predictors([spec.predictor]).values()
-        is_oracle = isinstance(predictor, OraclePredictor)
-        record = _record_first_pass(spec, env_config) if is_oracle else None
+        pspec = PredictorSpec.parse(spec.predictor)
+        truth = None
+        if pspec.name == "oracle":  # it answers from a recording of a first pass
+            make_predictors([pspec])  # a bad spec fails before that pass
+            record = _record_first_pass(spec, env_config)
+            env = VRUHarnessEnv(env_config)
+            truth = RecordedFuture(record, env)
+        (predictor,) = make_predictors([pspec], truth=truth).values()
         hz = spec.predict_hz or predict_hz_of(predictor)
-        env = VRUHarnessEnv(env_config)
-        if is_oracle:
-            predictor = predictor.with_truth(RecordedFuture(record, env))
+        env = env or VRUHarnessEnv(env_config)
         planner = PredictivePlanner(predictor, PlannerConfig(predict_hz=hz))
         return _drive(spec, env, planner, recorder, progress, hz)
     finally:

@@ -78,11 +78,11 @@ class Figure6Config:
 
 
 def _load_model(path: Path, flag: str, *, traffic_lights: bool):
-    from predictor.fmnet_predictor import FMNetPredictor
+    from predictor.fmnet_predictor import RasterNetPredictor
     from predictor.models.checkpoint import CheckpointError
 
     try:
-        p = FMNetPredictor(path, device="cpu")
+        p = RasterNetPredictor(path, device="cpu")
     except (FileNotFoundError, ValueError, KeyError, CheckpointError) as e:
         raise Figure6Error(f"{flag} {path}: {e}") from None
     if p.actor_type != "bicycle":

@@ -102,8 +102,11 @@ class CaseScores:
 
     @property
     def cluster(self) -> np.ndarray:
-        """(C,) "shard|actor" labels: the bootstrap resamples actors."""
-        return np.array([f"{s}|{a}" for s, a in zip(self.shard, self.actor_id)], dtype=object)
+        """(C,) "SHARD/ACTOR" labels (`metrics.scoring.bootstrap.actor_keys`): the bootstrap
+        resamples actors."""
+        from metrics.scoring.bootstrap import actor_keys
+
+        return actor_keys(self.shard, self.actor_id)
 
 
 def shown_green(ctx, prev, tls_id: str):

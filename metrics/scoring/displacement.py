@@ -1,8 +1,9 @@
 """Masked displacement errors (metres) and the summary rows the evaluation tables print.
 
-The one implementation of ADE / FDE / DE@t, the actor-clustered bootstrap and the per-type /
-per-predictor summaries: `metrics.evaluate` (results.md, errors.parquet, the horizon plot),
-`metrics.study.run`, the closed-loop scorer and the replay all compute their numbers here.
+The one implementation of ADE / FDE / DE@t and the per-type / per-predictor summaries, with
+intervals from the actor-clustered bootstrap of `metrics.scoring.bootstrap` (re-exported here):
+`metrics.evaluate` (results.md, errors.parquet, the horizon plot), `metrics.study.run`, the
+closed-loop scorer and the replay all compute their numbers here.
 
 Shapes: pred, gt (K, H, 2) world-frame metres; valid (K, H) bool, True where the ground truth
 exists; err_m (K, H) per-step errors in metres (as `displacement` returns them). Every function
@@ -34,6 +35,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from metrics.scoring.bootstrap import (cluster_bootstrap_ci, interval_reading, interval_side,
+                                       two_sample_cluster_ci)
 from sim.types import DT_S, ActorType
 
 __all__ = ["displacement", "ade", "fde", "de_at", "step_index", "complete", "ade_from_errors",
@@ -142,65 +145,6 @@ def table_metrics(err_m, valid, *, dt_s: float = DT_S) -> dict[str, tuple[np.nda
             "de1": de_at_from_errors(err_m, valid, 1.0, dt_s=dt_s),
             "de5": de_at_from_errors(err_m, valid, 5.0, dt_s=dt_s),
             "fde6": fde_from_errors(err_m, valid)}
-
-
-def cluster_bootstrap_ci(values, clusters, *, seed: int = 0, n: int = 1000,
-                         level: float = 0.95) -> tuple[float, float]:
-    """Percentile interval of the mean of `values` (M,), resampling whole clusters (M,) labels.
-
-    One actor is scored at many frames, so its samples are not independent and a per-sample
-    bootstrap would give intervals that are too narrow; a label per sample gives the plain
-    bootstrap. (nan, nan) for no values. The resampling order (clusters sorted as strings, one
-    (n, C) draw) is part of the committed tables: keep it.
-    """
-    values = np.asarray(values, dtype=np.float64)
-    if len(values) == 0:
-        return float("nan"), float("nan")
-    _, inv = np.unique(np.asarray(clusters).astype(str), return_inverse=True)
-    sums = np.bincount(inv, weights=values)
-    counts = np.bincount(inv).astype(np.float64)
-    pick = np.random.default_rng(seed).integers(0, len(sums), size=(n, len(sums)))
-    means = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
-    a = (1.0 - level) / 2.0
-    return float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
-
-
-def two_sample_cluster_ci(a, clusters_a, b, clusters_b, *, seed: int = 0, n: int = 1000,
-                          level: float = 0.95) -> tuple[float, float]:
-    """Percentile interval of mean(b) - mean(a) for two samples that share no clusters (two
-    runs with different actors: nothing to pair), resampling the clusters of each side
-    independently, as `cluster_bootstrap_ci` does for one. (nan, nan) when a side is empty."""
-    rng = np.random.default_rng(seed)
-
-    def draws(values, clusters):
-        values = np.asarray(values, dtype=np.float64)
-        _, inv = np.unique(np.asarray(clusters).astype(str), return_inverse=True)
-        sums, counts = np.bincount(inv, weights=values), np.bincount(inv).astype(np.float64)
-        pick = rng.integers(0, len(sums), size=(n, len(sums)))
-        return sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
-
-    if len(a) == 0 or len(b) == 0:
-        return float("nan"), float("nan")
-    d = draws(b, clusters_b) - draws(a, clusters_a)
-    q = (1.0 - level) / 2.0
-    return float(np.quantile(d, q)), float(np.quantile(d, 1.0 - q))
-
-
-def interval_side(lo: float, hi: float) -> int | None:
-    """Where an interval of a difference lies: +1 above 0, -1 below 0, 0 containing 0, None when
-    there is no interval (nan). The one reading of "is there a difference" every table uses."""
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        return None
-    return 1 if lo > 0 else -1 if hi < 0 else 0
-
-
-def interval_reading(lo: float, hi: float, subject: str, *, level: str = "95 %") -> str:
-    """'SUBJECT higher' / 'SUBJECT lower' / 'no difference at 95 %' / 'no interval' from the
-    interval of (SUBJECT - reference)."""
-    side = interval_side(lo, hi)
-    if side is None:
-        return "no interval"
-    return {1: f"{subject} higher", -1: f"{subject} lower", 0: f"no difference at {level}"}[side]
 
 
 def summary_rows(err_m, valid, *, actor_type: Sequence[str], predictor: Sequence[str],

@@ -32,7 +32,7 @@ from metrics.figure6.red_onset import signal_series
 from sim.types import wrap_angle
 
 __all__ = ["SUBSETS", "SUBSET_TITLES", "CONTEXT_ROWS", "SubsetRules", "label_samples",
-           "label_result", "take_rows", "verdict_section", "section"]
+           "label_result", "verdict_section", "section"]
 
 SUBSETS = ("crossing_entry", "signal_change", "bicycle_turning", "rest")
 SUBSET_TITLES = {
@@ -42,7 +42,6 @@ SUBSET_TITLES = {
     "rest": "(d) the rest",
 }
 CONTEXT_ROWS = ("no traffic lights", "no lane heading")  # the verdicts issue 11 asks for per subset
-_ROW_KEYS = ("shard", "scenario", "frame", "actor_id", "actor_type", "predictor", "err", "valid")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,16 +129,17 @@ def label_samples(shard, frames, actor_ids, actor_types, rules: SubsetRules = Su
     return out
 
 
-def label_result(res: dict, data_dir: Path, rules: SubsetRules = SubsetRules()
+def label_result(res, data_dir: Path, rules: SubsetRules = SubsetRules()
                  ) -> dict[str, np.ndarray]:
-    """{subset: (M,) bool} over the rows of a `metrics.evaluate.evaluate` result whose shards are
-    under data_dir; every predictor's row of one sample gets the sample's labels."""
+    """{subset: (M,) bool} over the rows of an `EvalResult` (`metrics.evaluate.evaluate`) whose
+    shards are under data_dir; every predictor's row of one sample gets the sample's labels
+    (`res.take(mask)` is the subset)."""
     from sim.dataset import Shard
 
-    shard = np.asarray(res["shard"], dtype=object)
-    frame = np.asarray(res["frame"], dtype=np.int64)
-    actor = np.asarray(res["actor_id"], dtype=object)
-    atype = np.asarray(res["actor_type"], dtype=object)
+    shard = np.asarray(res.shard, dtype=object)
+    frame = np.asarray(res.frame, dtype=np.int64)
+    actor = np.asarray(res.actor_id, dtype=object)
+    atype = np.asarray(res.actor_type, dtype=object)
     out = {k: np.zeros(len(shard), dtype=bool) for k in SUBSETS}
     for name in sorted(set(shard.tolist())):
         in_shard = np.flatnonzero(shard == name)
@@ -152,17 +152,6 @@ def label_result(res: dict, data_dir: Path, rules: SubsetRules = SubsetRules()
         for s, k in enumerate(uniq):
             for subset in SUBSETS:
                 out[subset][keys[k]] = labels[subset][s]
-    return out
-
-
-def take_rows(res: dict, mask: np.ndarray) -> dict:
-    """The per-sample columns of an evaluate result at rows `mask` (the columns that scoring,
-    `summarize_errors` and `metrics.study.paper.verdict_rows` read)."""
-    idx = np.flatnonzero(mask)
-    out = {}
-    for k in _ROW_KEYS:
-        v = res[k]
-        out[k] = v[idx] if isinstance(v, np.ndarray) else [v[i] for i in idx]
     return out
 
 

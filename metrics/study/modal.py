@@ -6,7 +6,7 @@ run `{type}_mtp3[_seedN]`) and scores it in the same `metrics.evaluate` pass as 
 row, so it sees the same test samples. Two outputs per actor type, every number computed here
 from that pass:
 
-- `table_rows`: the multimodal table of `metrics.evaluate.summarize_modal` (most likely mode's
+- `table_rows`: the multimodal table of `EvalResult.modal_rows` (most likely mode's
   ADE, minADE_M, minFDE_M, miss rate at 2 m, Brier-minFDE, mode calibration) for the chosen
   labels; a unimodal row is M = 1 (minADE_1 = its ADE, a miss = FDE > 2 m);
 - `paired_rows`: MTP minus the full unimodal RasterNet row on the same samples, for the most
@@ -32,31 +32,29 @@ PAIRED_METRICS = (("ade", "ADE most likely (m)"), ("min_ade", "minADE_M (m)"),
                   ("min_fde", "minFDE_M (m)"), ("miss", "miss rate @2 m"))
 
 
-def table_rows(res: dict, labels, *, seed: int = 0) -> list[dict]:
-    """`metrics.evaluate.summarize_modal` rows of an `evaluate` result, only those of `labels`
-    (in the result's order)."""
-    from metrics.evaluate import summarize_modal
-
+def table_rows(res, labels, *, seed: int = 0) -> list[dict]:
+    """`EvalResult.modal_rows` of an `evaluate` result, only those of `labels` (in the result's
+    order)."""
     keep = set(labels)
-    return [r for r in summarize_modal(res, seed=seed) if r["predictor"] in keep]
+    return [r for r in res.modal_rows(seed=seed) if r["predictor"] in keep]
 
 
-def _per_sample(res: dict) -> dict:
+def _per_sample(res) -> dict:
     """{key of PAIRED_METRICS: ((N,) values, (N,) counted)} over every row of `res`."""
     from metrics.scoring.displacement import ade_from_errors
 
-    out = {"ade": ade_from_errors(res["err"], res["valid"])}
+    out = {"ade": ade_from_errors(res.err_m, res.valid)}
     for key, _ in PAIRED_METRICS[1:]:
-        v, ok = res["modal"]["metrics"][key]
+        v, ok = res.modal.metrics[key]
         out[key] = (np.asarray(v, np.float64), np.asarray(ok, bool))
     return out
 
 
-def paired_rows(res: dict, actor_type: str, mtp_labels, full_labels, *, seed: int = 0,
+def paired_rows(res, actor_type: str, mtp_labels, full_labels, *, seed: int = 0,
                 scale: str = "", row: str = MTP_ROW, full_row: str = "full RasterNet") -> list[dict]:
     """MTP minus the full unimodal row, paired on the same samples of one actor type.
 
-    res: a `metrics.evaluate.evaluate` result holding every label of `mtp_labels` and
+    res: an `EvalResult` (`metrics.evaluate.evaluate`) holding every label of `mtp_labels` and
     `full_labels` (one per training seed), each scored on the same samples in the same order
     (checked). A sample counts where its 6 s ground truth is complete (every metric's mask).
     Returns one dict per PAIRED_METRICS key: actor_type, row, full_row, metric, label, n, actors,
@@ -64,11 +62,9 @@ def paired_rows(res: dict, actor_type: str, mtp_labels, full_labels, *, seed: in
     type has no sample. Raises ValueError if two labels were scored on different samples."""
     from metrics.study.paper import paired_delta
 
-    pred = np.asarray(res["predictor"], dtype=object)
-    sel_type = np.asarray(res["actor_type"], dtype=object) == actor_type
-    key = np.array([f"{s}/{f}/{a}" for s, f, a in zip(res["shard"], res["frame"],
-                                                      res["actor_id"])], dtype=object)
-    actor = np.array([f"{s}/{a}" for s, a in zip(res["shard"], res["actor_id"])], dtype=object)
+    pred = np.asarray(res.predictor, dtype=object)
+    sel_type = np.asarray(res.actor_type, dtype=object) == actor_type
+    key, actor = res.sample_keys, res.actor_keys
     metrics = _per_sample(res)
     ref = sel_type & (pred == full_labels[0])
     ref_key, ref_ok = key[ref], metrics["ade"][1][ref]
@@ -117,13 +113,13 @@ def paired_markdown(rows: list[dict]) -> str:
 def modal_markdown(rows: list[dict], order) -> str:
     """The multimodal table of `metrics.evaluate` (its writer) for the labels of `order`, per
     actor type in the rows' order."""
-    from metrics.evaluate import _modal_markdown
+    from metrics.scoring.eval_report import modal_markdown_table
 
     rank = {label: i for i, label in enumerate(order)}
     types = list(dict.fromkeys(r["actor_type"] for r in rows))
     chosen = sorted((r for r in rows if r["predictor"] in rank),
                     key=lambda r: (types.index(r["actor_type"]), rank[r["predictor"]]))
-    return _modal_markdown(chosen)
+    return modal_markdown_table(chosen)
 
 
 def section(modal: list[dict], paired: list[dict], order) -> str:

@@ -24,7 +24,7 @@ import dataclasses
 
 import numpy as np
 
-from metrics.scoring.displacement import cluster_bootstrap_ci, interval_side
+from metrics.scoring.bootstrap import cluster_bootstrap_ci, cluster_codes, interval_side
 
 __all__ = ["PaperEffect", "PAPER_TABLE1", "PAPER_TABLE2", "FULL_ROW", "paired_delta", "verdict",
            "equivalence_margin_m", "verdict_rows", "verdict_table", "VERDICT_NOTE"]
@@ -104,7 +104,7 @@ def paired_delta(row_err: np.ndarray, full_err: np.ndarray, clusters, *, seed: i
         lo, hi = cluster_bootstrap_ci(row_err[0] - full_err[0], clusters, seed=seed, n=n,
                                       level=level)
         return mean, lo, hi
-    _, inv = np.unique(clusters.astype(str), return_inverse=True)
+    inv = cluster_codes(clusters)  # the clusters of `cluster_bootstrap_ci`, in its order
     n_c = int(inv.max()) + 1
     sums_r = np.stack([np.bincount(inv, weights=e, minlength=n_c) for e in row_err])  # (S_r, C)
     sums_f = np.stack([np.bincount(inv, weights=e, minlength=n_c) for e in full_err])
@@ -161,12 +161,10 @@ def verdict_rows(res: dict, actor_type: str, seeds_of_row: dict, *, scale: str =
     samples of two labels differ."""
     from metrics.scoring.displacement import ade_from_errors
 
-    ade, counted = ade_from_errors(res["err"], res["valid"])
-    pred = np.asarray(res["predictor"], dtype=object)
-    sel_type = np.asarray(res["actor_type"], dtype=object) == actor_type
-    key = np.array([f"{s}/{f}/{a}" for s, f, a in zip(res["shard"], res["frame"],
-                                                      res["actor_id"])], dtype=object)
-    actor = np.array([f"{s}/{a}" for s, a in zip(res["shard"], res["actor_id"])], dtype=object)
+    ade, counted = ade_from_errors(res.err_m, res.valid)
+    pred = np.asarray(res.predictor, dtype=object)
+    sel_type = np.asarray(res.actor_type, dtype=object) == actor_type
+    key, actor = res.sample_keys, res.actor_keys
 
     def block(label):
         m = sel_type & (pred == label)

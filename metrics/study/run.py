@@ -27,9 +27,8 @@ kept; early stopping with patience 3 cannot act within 3, so the cap ends it). T
 a later run on the same machine resumes it. `--preset paper` runs the
 paper's settings (300 px, 0.2 m, batch 64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
 
-Length: a little over 400 lines, because the run plan, the training driver and `run_study`'s one
-evaluation pass per actor type (which feeds every table, verdict and the MTP section) read best
-together; the MTP section's tables are in `metrics.study.modal`.
+The training driver (data, one `predictor.train` child per run, Social-LSTM) is
+`metrics.study.training`; the MTP section's tables are in `metrics.study.modal`.
 """
 
 from __future__ import annotations
@@ -37,13 +36,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 from metrics.study.modal import MTP_MODES, MTP_ROW
-from sim.common.outputs import write_text_atomic
+from metrics.study.training import ensure_data, train_config, train_run, train_social_lstm
 
 __all__ = ["PRESETS", "StudyConfig", "StudyRun", "study_runs", "train_config", "main"]
 
@@ -166,135 +163,6 @@ def seed_suffix(cfg: StudyConfig, seed: int) -> str:
     return "" if seed == cfg.model_seeds[0] else f"_seed{seed}"
 
 
-def _run(cmd: list[str], log: Path) -> None:
-    """Run a child command, its output appended to `log`; raise RuntimeError on failure."""
-    import os
-
-    # One OpenMP thread per child: the DataLoader worker takes the other core, and torch threads
-    # spinning against busy cores slow training by up to 10x on a shared 2-core machine.
-    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-    with open(log, "a") as f:
-        f.write(f"\n$ {' '.join(cmd)}\n")
-        f.flush()
-        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
-    if r.returncode:
-        tail = log.read_text().splitlines()[-5:]
-        raise RuntimeError(f"{cmd[2]} failed (exit {r.returncode}); see {log}: " + " | ".join(tail))
-
-
-def ensure_data(cfg: StudyConfig, data: Path, log: Path) -> None:
-    py = sys.executable
-    for scen in cfg.scenarios:
-        seeds = [*cfg.train_seeds, *cfg.val_seeds, *cfg.test_seeds]
-        _run([py, "-m", "sim.generate", "--scenario", scen, "--seeds", *map(str, seeds),
-              "--duration", str(cfg.duration_s), "--out", str(data), "--workers", "2",
-              "--no-progress"], log)
-    for scen in cfg.heldout_scenarios:
-        _run([py, "-m", "sim.generate", "--scenario", scen, "--seeds",
-              *map(str, cfg.test_seeds), "--duration", str(cfg.duration_s), "--out", str(data),
-              "--no-progress"], log)
-    if cfg.highway_env:
-        _run([py, "-m", "sim.generate", "--backend", "highway-env", "--scenario", cfg.highway_env,
-              "--seeds", *map(str, [*cfg.train_seeds, *cfg.val_seeds]), "--duration",
-              str(cfg.duration_s), "--out", str(data.parent / "data_highway"), "--workers", "2",
-              "--no-progress"], log)
-
-
-def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path,
-                 raster_cache: Path | None = None):
-    """The `predictor.train.TrainConfig` of one study run (the study's scale, the run's model);
-    `raster_cache`: the raster cache root every run shares (None: rasterize on the fly)."""
-    from predictor.train import TrainConfig
-
-    return TrainConfig(
-        data_dir=str(data.parent / "data_highway" if spec.source == "highway" else data),
-        out_dir=str(runs / spec.name), actor_type=spec.actor_type, arch=spec.arch,
-        fusion=spec.fusion, raster=spec.raster, raster_size=cfg.raster_size or None,
-        init=str(runs / spec.init / "best.pt") if spec.init else None,
-        iterations=cfg.vehicle_iterations if spec.actor_type == "vehicle" else cfg.iterations,
-        batch=cfg.batch, lr=cfg.lr, lr_decay_every=cfg.lr_decay_every, val_seeds=cfg.val_seeds,
-        test_seeds=cfg.test_seeds, test_scenarios=cfg.heldout_scenarios, stride=cfg.stride,
-        val_every=cfg.val_every, val_max_samples=cfg.val_max_samples, workers=cfg.workers,
-        seed=spec.seed, max_samples=cfg.max_samples or None, modes=spec.modes,
-        raster_min_box_px=cfg.raster_min_box_px, raster_min_tl_px=cfg.raster_min_tl_px,
-        raster_cache=str(raster_cache) if raster_cache else None)
-
-
-def _started(run: Path) -> bool:
-    """A run folder that an interrupted training left (a log, but no finished model)."""
-    return any((run / f).exists() for f in ("metrics.jsonl", "run.json", "config.json"))
-
-
-# TrainConfig fields that do not change what a finished run learned
-_NOT_IN_RESULT = frozenset({"raster_cache", "workers", "log_every"})
-
-
-def _check_done(done_json: Path, config: dict) -> None:
-    """A finished run is reused only when it was trained with `config` (ignoring
-    _NOT_IN_RESULT); otherwise ValueError naming the first field that differs: a study rerun
-    with another preset, --iterations or code default must not mix old runs into its tables."""
-    try:
-        old = json.loads(done_json.read_text())["config"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{done_json} is not readable ({type(e).__name__}: {e}); remove the run "
-                         f"folder to retrain it") from None
-    for k in sorted((set(old) | set(config)) - _NOT_IN_RESULT):
-        if old.get(k) != config.get(k):
-            raise ValueError(f"{done_json.parent} was trained with {k}={old.get(k)!r}, this study "
-                             f"wants {config.get(k)!r}; use another --out (or remove the folder)")
-
-
-def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path,
-              raster_cache: Path | None = None) -> Path:
-    """Train one run unless done; resume an interrupted one. Returns the run folder.
-
-    The run's TrainConfig goes whole to a `predictor.train --config` child process (its JSON
-    beside the run, train_config.json): a fresh process per run, one OpenMP thread (`_run`), its
-    output in the study log."""
-    tcfg = train_config(cfg, spec, data, runs, raster_cache)
-    out = Path(tcfg.out_dir)
-    if (out / "done.json").is_file():
-        _check_done(out / "done.json", tcfg.as_json())
-        return out
-    out.mkdir(parents=True, exist_ok=True)
-    config_json = out / "train_config.json"
-    config_json.write_text(json.dumps(tcfg.as_json(), indent=2) + "\n")
-    cmd = [sys.executable, "-m", "predictor.train", "--config", str(config_json), "--no-progress"]
-    if (out / "last.pt").is_file():
-        cmd.append("--resume")
-    elif _started(out):  # killed before its first checkpoint: the study owns it, start afresh
-        cmd.append("--overwrite")
-    start = time.perf_counter()
-    _run(cmd, log)
-    write_text_atomic(out / "done.json", json.dumps({"wall_s": time.perf_counter() - start,
-                                                     "command": cmd[1:], "config": tcfg.as_json()},
-                                                    indent=2) + "\n")
-    return out
-
-
-def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Path:
-    out = runs / "social_lstm"
-    cmd = [sys.executable, "-m", "predictor.baselines.social_lstm", "--data", str(data),
-          "--train-seeds", *map(str, cfg.train_seeds), "--val-seeds", *map(str, cfg.val_seeds),
-          "--keep-best", "--patience", str(cfg.social_lstm_patience), "--bucket",
-          "--lr-schedule", "plateau",
-          *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
-          "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
-          "--max-windows", str(cfg.social_lstm_windows or 10 ** 9),
-          "--seed", str(cfg.seed)]
-    made_by = out / "study_command.json"  # what trained model.pt, to refuse it under other settings
-    if (out / "model.pt").is_file():
-        old = json.loads(made_by.read_text()) if made_by.is_file() else None
-        if old != cmd[1:]:
-            raise ValueError(f"{out} holds a Social-LSTM trained by {old or 'an unrecorded command'}"
-                             f", not by {cmd[1:]}; use another --out (or remove the folder)")
-        return out
-    _run(cmd + (["--overwrite"] if _started(out) else []), log)
-    out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(made_by, json.dumps(cmd[1:]) + "\n")
-    return out
-
-
 def _evaluate(cfg: StudyConfig, data: Path, predictors: dict, actor_types, split_from: Path):
     from metrics.evaluate import EvalConfig, evaluate
 
@@ -322,8 +190,8 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
               prefix: str = "study", raster_cache: Path | None = None) -> str:
     """Train what is missing, evaluate everything, write PREFIX.md / .json / _table*.png and
     PREFIX_verdicts.md into `results`; returns the markdown."""
-    from predictor.registry import make_predictor
-    from metrics.evaluate import _json_rows, summarize_errors
+    from predictor.predictors import make_predictor
+    from metrics.scoring.eval_report import json_rows
     from metrics.study import context_subsets
     from metrics.study import modal as study_modal
     from metrics.study.paper import FULL_ROW, VERDICT_NOTE, verdict_rows, verdict_table
@@ -369,7 +237,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
             f"fmnet={runs / 'vehicle_fmnet_spatial'}")
         seeds_of_row["vehicle model, no fine-tuning"] = ["vehicle model, no fine-tuning"]
         _, res = _evaluate(cfg, data, typed, [atype], split_from)
-        table2 += summarize_errors(res, seed=cfg.seed)
+        table2 += res.summary_rows(seed=cfg.seed)
         mtp_labels = seeds_of_row.pop(MTP_ROW)  # its own section, not a paper verdict
         verdicts += verdict_rows(res, atype, seeds_of_row, seed=cfg.seed, scale=scale)
         modal += study_modal.table_rows(res, [*preds, *seeds_of_row[FULL_ROW], *mtp_labels],
@@ -378,19 +246,19 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
                                                 seed=cfg.seed, scale=scale, full_row=FULL_ROW)
         in_subset = context_subsets.label_result(res, data, rules)
         for subset in context_subsets.SUBSETS:  # every row, and its verdict, on each subset
-            sub = context_subsets.take_rows(res, in_subset[subset])
-            if sub["valid"].all(axis=1).any():  # a sample with its whole 6 s future
-                subset_rows += [dict(r, subset=subset) for r in summarize_errors(sub, seed=cfg.seed)]
+            sub = res.take(in_subset[subset])
+            if sub.complete.any():  # a sample with its whole 6 s future
+                subset_rows += [dict(r, subset=subset) for r in sub.summary_rows(seed=cfg.seed)]
                 subset_verdicts += [dict(r, subset=subset) for r in verdict_rows(
                     sub, atype, seeds_of_row, seed=cfg.seed, scale=scale)]
-        seen = summarize_errors(res, seed=cfg.seed, group="scenario")
+        seen = res.summary_rows(seed=cfg.seed, group="scenario")
         table2 += [dict(r, predictor=f"{r['predictor']} @ {r['scenario']}") for r in seen]
     # Table I: architectures on vehicles
     arch_preds = {label: make_predictor(f"fmnet={runs / f'vehicle_{arch}_{fusion}'}")
                   for label, arch, fusion in ARCHS}
     arch_preds["constant velocity"] = make_predictor("cv")
     _, res1 = _evaluate(cfg, data, arch_preds, ["vehicle"], split_from)
-    table1 = summarize_errors(res1, seed=cfg.seed)
+    table1 = res1.summary_rows(seed=cfg.seed)
     results.mkdir(parents=True, exist_ok=True)
     types = ["bicycle", "pedestrian"]
     scen = sorted({r["scenario"] for r in table2 if "scenario" in r})
@@ -426,7 +294,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
                                                        "config": dataclasses.asdict(cfg),
                                                        "verdicts": verdicts, "table2": table2,
-                                                       "multimodal": _json_rows(modal),
+                                                       "multimodal": json_rows(modal),
                                                        "multimodal_paired": modal_paired,
                                                        "subset_rules": dataclasses.asdict(rules),
                                                        "subsets": subset_rows,

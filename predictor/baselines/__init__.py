@@ -1,10 +1,9 @@
-"""Baseline predictors; importing this package registers "cv", "ukf", "oracle" and "social_lstm"
-with `predictor.registry`. Social-LSTM (and so torch) is imported only when it is used."""
+"""Baseline predictors: "cv", "ukf", "oracle" and "social_lstm" of `predictor.predictors.FACTORIES`.
+Social-LSTM (and so torch) is imported only when it is used."""
 
 from predictor.baselines.cv import ConstantVelocityPredictor
 from predictor.baselines.oracle import OraclePredictor
 from predictor.baselines.ukf_rollout import UKFRolloutPredictor
-from predictor.registry import register_predictor
 
 __all__ = [
     "ConstantVelocityPredictor",
@@ -12,13 +11,6 @@ __all__ = [
     "SocialLSTMPredictor",
     "UKFRolloutPredictor",
 ]
-
-
-@register_predictor("social_lstm")
-def _make_social_lstm(arg: str | None):
-    from predictor.baselines.social_lstm import predictor_from_spec
-
-    return predictor_from_spec(arg)
 
 
 def __getattr__(name: str):

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from predictor.registry import register_predictor, reject_arg
+from predictor.predictors import reject_arg
 from sim.types import DT_S, HORIZON, PredictionContext, Tracks
 
 __all__ = ["ConstantVelocityPredictor", "current_columns", "horizon_times_s"]
@@ -63,7 +63,7 @@ class ConstantVelocityPredictor:
         return out.astype(np.float64)
 
 
-@register_predictor("cv")
-def _make_cv(arg: str | None) -> ConstantVelocityPredictor:
+def make_cv(arg: str | None) -> ConstantVelocityPredictor:
+    """The "cv" factory of `predictor.predictors` (it takes no ARG)."""
     reject_arg("cv", arg)
     return ConstantVelocityPredictor()

@@ -5,8 +5,8 @@ is a `FutureSource`: an object whose `future_xy(context, actor_ids)` returns the
 (K, H, 2) and their mask (K, H) for the H ticks after the context's current tick. The registry's
 "oracle" factory builds an *unbound* oracle; whoever owns the ground truth binds it:
 
-    oracle = make_predictor("oracle").with_truth(ShardFuture(shard, frame))   # a dataset shard
-    predictors = bind_truth(predictors, ShardFuture(shard, frame))            # every oracle
+    predictors = make_predictors(specs, truth=ShardFuture(shard))   # built bound (a dataset shard)
+    predictors = bind_truth(predictors, ShardFuture(shard))         # rebound to another shard
 
 (the closed loop binds it to a recording of a first pass, `metrics.closed_loop.run`). Where the truth
 is missing (the actor left, the recording ended) the oracle holds the last known position,
@@ -24,10 +24,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from predictor.baselines.cv import current_columns
-from predictor.registry import register_predictor, reject_arg
-from sim.types import HORIZON, PredictionContext
+from predictor.predictors import bind_truth, reject_arg  # bind_truth: re-exported here
+from sim.types import DT_S, HORIZON, PredictionContext
 
-__all__ = ["FutureSource", "ShardFuture", "OraclePredictor", "bind_truth", "hold_last"]
+__all__ = ["FutureSource", "ShardFuture", "OraclePredictor", "bind_truth", "hold_last", "make_oracle"]
 
 
 @runtime_checkable
@@ -43,14 +43,22 @@ class FutureSource(Protocol):
 
 @dataclasses.dataclass(frozen=True)
 class ShardFuture:
-    """FutureSource of a dataset shard (`sim.dataset.Shard`) whose context is at `frame`."""
+    """FutureSource of a dataset shard (`sim.dataset.Shard`). With `frame` None (one binding per
+    shard) the frame is that of the context's current tick (frame f ends at t = (f + 1) * DT_S,
+    `Shard.time_of`); with a frame, every context is read as that frame's."""
 
     shard: Any
-    frame: int
+    frame: int | None = None
+
+    def frame_of(self, context: PredictionContext) -> int:
+        """The shard frame whose truth answers `context`."""
+        if self.frame is not None:
+            return int(self.frame)
+        return int(round(float(context.tracks.t_s[-1]) / DT_S)) - 1
 
     def future_xy(self, context: PredictionContext,
                   actor_ids: list) -> tuple[np.ndarray, np.ndarray]:
-        return self.shard.future(int(self.frame), list(actor_ids))
+        return self.shard.future(self.frame_of(context), list(actor_ids))
 
 
 def hold_last(xy: np.ndarray, valid: np.ndarray, start_xy: np.ndarray) -> np.ndarray:
@@ -122,13 +130,8 @@ class OraclePredictor:
         return out
 
 
-def bind_truth(predictors: dict, source: FutureSource) -> dict:
-    """{label: predictor} with every OraclePredictor bound to `source`; the others unchanged."""
-    return {label: p.with_truth(source) if isinstance(p, OraclePredictor) else p
-            for label, p in predictors.items()}
-
-
-@register_predictor("oracle")
-def _make_oracle(arg: str | None) -> OraclePredictor:
+def make_oracle(arg: str | None) -> OraclePredictor:
+    """The "oracle" factory of `predictor.predictors`: an unbound OraclePredictor (it takes no
+    ARG); `make_predictors(specs, truth=SOURCE)` binds it."""
     reject_arg("oracle", arg)
     return OraclePredictor()

@@ -91,7 +91,7 @@ def _prediction(spec: str | None, shard, frame: int, ctx, ids) -> np.ndarray | N
     if spec is None:
         return None
     try:
-        from predictor.registry import make_predictor  # lazy: torch-heavy, optional here
+        from predictor.predictors import make_predictor  # lazy: torch-heavy, optional here
 
         from predictor.baselines.oracle import ShardFuture, bind_truth
 

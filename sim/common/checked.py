@@ -21,6 +21,8 @@ import types
 import typing
 from pathlib import Path
 
+from sim.common.errors import one_line
+
 __all__ = ["CheckedError", "Checked", "spec", "type_name", "from_table", "read_toml"]
 
 
@@ -28,7 +30,7 @@ class CheckedError(ValueError):
     """A checked value is invalid. str() is one line: ``<source>: <dotted.field>: <reason>``."""
 
     def __init__(self, reason: str, *, field: str = "", source: str = ""):
-        self.reason = " ".join(str(reason).split())
+        self.reason = one_line(reason)
         self.field = field
         self.source = source
         super().__init__(": ".join(p for p in (source, field, self.reason) if p))

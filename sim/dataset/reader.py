@@ -12,6 +12,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from sim.common.errors import one_line
 from sim.dataset.map_table import map_from_table
 from sim.dataset.schema import SHARD_FILES, TRACK_COLUMNS
 from sim.hdmap import HDMap
@@ -240,7 +241,7 @@ def _read_parquet(path: Path) -> pa.Table:
     try:
         return pq.read_table(path)
     except (OSError, pa.ArrowException, ValueError) as e:
-        why = " ".join(str(e).split())
+        why = one_line(e)
         if "magic bytes not found" in why:
             why = "truncated: no Parquet footer"
         raise ShardError(f"{path}: corrupted shard file ({why[:160]}); regenerate it with "

@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 
 from sim.common.checked import Checked, CheckedError, from_table, read_toml, spec
+from sim.common.errors import one_line
 from sim.scenario.extra_args import check_extra_args
 from sim.scenario.plain import ConnectionSpec, CrossingSpec, EdgeSpec, NodeSpec, PlainSpec
 from sim.tracking.config import TRACKER_DEFAULT, TrackerConfig
@@ -334,7 +335,7 @@ def die_on_scenario_error(*also: type[Exception]):
     try:
         yield
     except (ScenarioError, *also) as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        print(f"error: {one_line(e)}", file=sys.stderr)
         raise SystemExit(2) from None
 
 

@@ -13,7 +13,7 @@ from predictor.baselines.social_lstm.checkpoint import load_checkpoint
 from predictor.baselines.social_lstm.model import SocialLSTM
 from predictor.baselines.social_lstm.train import rollout_windows
 from predictor.baselines.social_lstm.windows import context_scene, crop_windows
-from predictor.registry import PredictorSpecError, require_path
+from predictor.predictors import PredictorSpecError, require_path
 from sim.types import DT_S, HORIZON, PredictionContext
 
 __all__ = ["SocialLSTMPredictor", "predictor_from_spec"]

@@ -1,0 +1,151 @@
+"""The training driver of `python -m metrics.study` (`metrics.study.run`): the dataset the study
+needs (`ensure_data`), one `predictor.train` child process per run (`train_config`,
+`train_run`: a finished run is reused only when it was trained with the same config, an
+interrupted one resumes) and the Social-LSTM baseline (`train_social_lstm`). Every child runs with
+one OpenMP thread, its output appended to the study log.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from sim.common.outputs import write_text_atomic
+
+if TYPE_CHECKING:
+    from metrics.study.run import StudyConfig, StudyRun
+
+__all__ = ["ensure_data", "train_config", "train_run", "train_social_lstm"]
+
+
+def _run(cmd: list[str], log: Path) -> None:
+    """Run a child command, its output appended to `log`; raise RuntimeError on failure."""
+    import os
+
+    # One OpenMP thread per child: the DataLoader worker takes the other core, and torch threads
+    # spinning against busy cores slow training by up to 10x on a shared 2-core machine.
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    with open(log, "a") as f:
+        f.write(f"\n$ {' '.join(cmd)}\n")
+        f.flush()
+        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+    if r.returncode:
+        tail = log.read_text().splitlines()[-5:]
+        raise RuntimeError(f"{cmd[2]} failed (exit {r.returncode}); see {log}: " + " | ".join(tail))
+
+
+def ensure_data(cfg: StudyConfig, data: Path, log: Path) -> None:
+    py = sys.executable
+    for scen in cfg.scenarios:
+        seeds = [*cfg.train_seeds, *cfg.val_seeds, *cfg.test_seeds]
+        _run([py, "-m", "sim.generate", "--scenario", scen, "--seeds", *map(str, seeds),
+              "--duration", str(cfg.duration_s), "--out", str(data), "--workers", "2",
+              "--no-progress"], log)
+    for scen in cfg.heldout_scenarios:
+        _run([py, "-m", "sim.generate", "--scenario", scen, "--seeds",
+              *map(str, cfg.test_seeds), "--duration", str(cfg.duration_s), "--out", str(data),
+              "--no-progress"], log)
+    if cfg.highway_env:
+        _run([py, "-m", "sim.generate", "--backend", "highway-env", "--scenario", cfg.highway_env,
+              "--seeds", *map(str, [*cfg.train_seeds, *cfg.val_seeds]), "--duration",
+              str(cfg.duration_s), "--out", str(data.parent / "data_highway"), "--workers", "2",
+              "--no-progress"], log)
+
+
+def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path,
+                 raster_cache: Path | None = None):
+    """The `predictor.train.TrainConfig` of one study run (the study's scale, the run's model);
+    `raster_cache`: the raster cache root every run shares (None: rasterize on the fly)."""
+    from predictor.train import TrainConfig
+
+    return TrainConfig(
+        data_dir=str(data.parent / "data_highway" if spec.source == "highway" else data),
+        out_dir=str(runs / spec.name), actor_type=spec.actor_type, arch=spec.arch,
+        fusion=spec.fusion, raster=spec.raster, raster_size=cfg.raster_size or None,
+        init=str(runs / spec.init / "best.pt") if spec.init else None,
+        iterations=cfg.vehicle_iterations if spec.actor_type == "vehicle" else cfg.iterations,
+        batch=cfg.batch, lr=cfg.lr, lr_decay_every=cfg.lr_decay_every, val_seeds=cfg.val_seeds,
+        test_seeds=cfg.test_seeds, test_scenarios=cfg.heldout_scenarios, stride=cfg.stride,
+        val_every=cfg.val_every, val_max_samples=cfg.val_max_samples, workers=cfg.workers,
+        seed=spec.seed, max_samples=cfg.max_samples or None, modes=spec.modes,
+        raster_min_box_px=cfg.raster_min_box_px, raster_min_tl_px=cfg.raster_min_tl_px,
+        raster_cache=str(raster_cache) if raster_cache else None)
+
+
+def _started(run: Path) -> bool:
+    """A run folder that an interrupted training left (a log, but no finished model)."""
+    return any((run / f).exists() for f in ("metrics.jsonl", "run.json", "config.json"))
+
+
+# TrainConfig fields that do not change what a finished run learned
+_NOT_IN_RESULT = frozenset({"raster_cache", "workers", "log_every"})
+
+
+def _check_done(done_json: Path, config: dict) -> None:
+    """A finished run is reused only when it was trained with `config` (ignoring
+    _NOT_IN_RESULT); otherwise ValueError naming the first field that differs: a study rerun
+    with another preset, --iterations or code default must not mix old runs into its tables."""
+    try:
+        old = json.loads(done_json.read_text())["config"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{done_json} is not readable ({type(e).__name__}: {e}); remove the run "
+                         f"folder to retrain it") from None
+    for k in sorted((set(old) | set(config)) - _NOT_IN_RESULT):
+        if old.get(k) != config.get(k):
+            raise ValueError(f"{done_json.parent} was trained with {k}={old.get(k)!r}, this study "
+                             f"wants {config.get(k)!r}; use another --out (or remove the folder)")
+
+
+def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path,
+              raster_cache: Path | None = None) -> Path:
+    """Train one run unless done; resume an interrupted one. Returns the run folder.
+
+    The run's TrainConfig goes whole to a `predictor.train --config` child process (its JSON
+    beside the run, train_config.json): a fresh process per run, one OpenMP thread (`_run`), its
+    output in the study log."""
+    tcfg = train_config(cfg, spec, data, runs, raster_cache)
+    out = Path(tcfg.out_dir)
+    if (out / "done.json").is_file():
+        _check_done(out / "done.json", tcfg.as_json())
+        return out
+    out.mkdir(parents=True, exist_ok=True)
+    config_json = out / "train_config.json"
+    config_json.write_text(json.dumps(tcfg.as_json(), indent=2) + "\n")
+    cmd = [sys.executable, "-m", "predictor.train", "--config", str(config_json), "--no-progress"]
+    if (out / "last.pt").is_file():
+        cmd.append("--resume")
+    elif _started(out):  # killed before its first checkpoint: the study owns it, start afresh
+        cmd.append("--overwrite")
+    start = time.perf_counter()
+    _run(cmd, log)
+    write_text_atomic(out / "done.json", json.dumps({"wall_s": time.perf_counter() - start,
+                                                     "command": cmd[1:], "config": tcfg.as_json()},
+                                                    indent=2) + "\n")
+    return out
+
+
+def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Path:
+    out = runs / "social_lstm"
+    cmd = [sys.executable, "-m", "predictor.baselines.social_lstm", "--data", str(data),
+          "--train-seeds", *map(str, cfg.train_seeds), "--val-seeds", *map(str, cfg.val_seeds),
+          "--keep-best", "--patience", str(cfg.social_lstm_patience), "--bucket",
+          "--lr-schedule", "plateau",
+          *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
+          "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
+          "--max-windows", str(cfg.social_lstm_windows or 10 ** 9),
+          "--seed", str(cfg.seed)]
+    made_by = out / "study_command.json"  # what trained model.pt, to refuse it under other settings
+    if (out / "model.pt").is_file():
+        old = json.loads(made_by.read_text()) if made_by.is_file() else None
+        if old != cmd[1:]:
+            raise ValueError(f"{out} holds a Social-LSTM trained by {old or 'an unrecorded command'}"
+                             f", not by {cmd[1:]}; use another --out (or remove the folder)")
+        return out
+    _run(cmd + (["--overwrite"] if _started(out) else []), log)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(made_by, json.dumps(cmd[1:]) + "\n")
+    return out
