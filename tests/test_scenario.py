@@ -354,7 +354,9 @@ def _range_text(checks: dict) -> str:
     import math
 
     def num(x):
-        return "pi" if x == math.pi else f"{x:g}"
+        if x == math.pi:
+            return "pi"
+        return str(int(x)) if float(x).is_integer() else f"{x:g}"
 
     lo = f"[{num(checks['ge'])}" if "ge" in checks else f"({num(checks['gt'])}"
     hi = f"{num(checks['le'])}]" if "le" in checks else f"{num(checks['lt'])})"
@@ -380,3 +382,30 @@ def test_docs_tracker_table_shows_every_bound():
             documented[name] = parts[i] if len(parts) == len(names) else parts[0]
     fields = {f.name: _range_text(f.metadata) for f in dataclasses.fields(TrackerConfig)}
     assert documented == fields
+
+
+@pytest.mark.parametrize("section, classes", [
+    ("## Top level", ("Scenario",)), ("## `[demand]`", ("DemandSpec",)),
+    ("## `[sumo]`", ("SumoSpec",)),
+    ("## `[network]`", ("NetworkSpec", "GridSpec", "SpiderSpec", "RandSpec", "EdgeSpec",
+                        "CrossingSpec", "ConnectionSpec")),
+])
+def test_docs_scenario_tables_show_every_numeric_bound(section, classes):
+    """Each bounded number of the scenario format is documented with the range the code checks,
+    in a table's type column (`| float in (0, 20] |`) or beside its key (`` `x` (in [0, 5000]``)."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    text = doc.split(section)[1].split("\n## ")[0]
+    missing = []
+    for cls in classes:
+        for f in dataclasses.fields(getattr(sc, cls)):
+            if not {"ge", "gt"} & set(f.metadata) or f.metadata.get("ge") == f.metadata.get("le"):
+                continue  # unbounded, or a constant (step_length_s must be 0.1)
+            r = re.escape(_range_text(f.metadata))
+            in_table = rf"`{f.name}`[^|\n]*?\| (int|float) in {r} \|"
+            beside_key = rf"`{f.name}`(, `\w+`)* \((int )?in {r}"
+            if not re.search(f"{in_table}|{beside_key}", text):
+                missing.append(f"{cls}.{f.name} {_range_text(f.metadata)}")
+    assert not missing
