@@ -20,7 +20,7 @@ returns a `RunResult`:
 
 The `oracle` predictor is a *replay oracle*: the same scenario and seed is first run with the
 constant-velocity planner, recording every VRU's ground truth per frame; the closed-loop oracle
-is then built bound to that recording (`make_predictors(specs, truth=RecordedFuture(...))`).
+is then bound to that recording (`bind_truth(..., RecordedFuture(...))`).
 VRUs in SUMO barely react to the ego, so the replayed future is close to, but not exactly, the
 true one; where
 an actor's recorded future is missing the oracle holds the last position, and `oracle_fill_frac`
@@ -41,7 +41,6 @@ import numpy as np
 
 from metrics.scoring.closed_loop import TrackLog
 from metrics.scoring.displacement import ade, fde
-from predictor.baselines.oracle import OraclePredictor
 from predictor.predictors import spec_label
 from sim.types import HORIZON, ActorType
 
@@ -220,7 +219,7 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
     WorldError as the parts do; `recorder.close()` is called in every case."""
     import torch
 
-    from predictor.predictors import PredictorSpec, make_predictors, predict_hz_of
+    from predictor.predictors import NeedsTruth, bind_truth, make_predictors, predict_hz_of
     from sim.closed_loop.env import EnvConfig, VRUHarnessEnv
     from sim.closed_loop.planner import PlannerConfig, PredictivePlanner
 
@@ -232,14 +231,11 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
                            warmup_s=spec.warmup_s)
     env = None
     try:
-        pspec = PredictorSpec.parse(spec.predictor)
-        truth = None
-        if pspec.name == "oracle":  # it answers from a recording of a first pass
-            make_predictors([pspec])  # a bad spec fails before that pass
-            record = _record_first_pass(spec, env_config)
+        (predictor,) = make_predictors([spec.predictor]).values()  # built once, checked first
+        if isinstance(predictor, NeedsTruth):  # the oracle (plain or degraded) answers from a
+            record = _record_first_pass(spec, env_config)  # recording of a first pass
             env = VRUHarnessEnv(env_config)
-            truth = RecordedFuture(record, env)
-        (predictor,) = make_predictors([pspec], truth=truth).values()
+            (predictor,) = bind_truth({"p": predictor}, RecordedFuture(record, env)).values()
         hz = spec.predict_hz or predict_hz_of(predictor)
         env = env or VRUHarnessEnv(env_config)
         planner = PredictivePlanner(predictor, PlannerConfig(predict_hz=hz))
@@ -299,8 +295,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
         "mean_vrus_per_call": float(np.mean(n_vrus)) if n_vrus else 0.0,
         "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else float("nan"),
         "latency_p99_ms": float(np.quantile(lat, 0.99) * 1e3) if lat.size else float("nan"),
-        "oracle_fill_frac": (planner.predictor.fill_fraction
-                             if isinstance(planner.predictor, OraclePredictor) else float("nan")),
+        "oracle_fill_frac": float(getattr(planner.predictor, "fill_fraction", float("nan"))),
     }
     metrics.update(tracks.scores(env, completed=bool(terminated), episode_s=spec.duration_s))
     for label in ("all", "pedestrian", "bicycle"):
