@@ -190,7 +190,7 @@ def plot(rows: list[dict], reference: dict, path: Path) -> None:
         axes[i, 0].legend(fontsize=6)
     fig.suptitle("Real (solid) and simulated (dashed) VRU motion, 0.4 s steps", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
 
 
