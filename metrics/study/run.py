@@ -202,11 +202,11 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     log = out / "study.log"
     print(f"[study] data -> {data} (log: {log})", flush=True)
     ensure_data(cfg, data, log)
-    specs = study_runs(cfg)
+    plan = study_runs(cfg)
     from tqdm import tqdm
 
-    for spec in tqdm(specs, desc="study runs", unit="run"):
-        train_run(cfg, spec, data, runs, log, raster_cache)
+    for study_run in tqdm(plan, desc="study runs", unit="run"):
+        train_run(cfg, study_run, data, runs, log, raster_cache)
     slstm = train_social_lstm(cfg, data, runs, log)
     import torch
 

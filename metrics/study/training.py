@@ -56,22 +56,22 @@ def ensure_data(cfg: StudyConfig, data: Path, log: Path) -> None:
               "--no-progress"], log)
 
 
-def train_config(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path,
+def train_config(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path,
                  raster_cache: Path | None = None):
     """The `predictor.train.TrainConfig` of one study run (the study's scale, the run's model);
     `raster_cache`: the raster cache root every run shares (None: rasterize on the fly)."""
     from predictor.train import TrainConfig
 
     return TrainConfig(
-        data_dir=str(data.parent / "data_highway" if spec.source == "highway" else data),
-        out_dir=str(runs / spec.name), actor_type=spec.actor_type, arch=spec.arch,
-        fusion=spec.fusion, raster=spec.raster, raster_size=cfg.raster_size or None,
-        init=str(runs / spec.init / "best.pt") if spec.init else None,
-        iterations=cfg.vehicle_iterations if spec.actor_type == "vehicle" else cfg.iterations,
+        data_dir=str(data.parent / "data_highway" if study_run.source == "highway" else data),
+        out_dir=str(runs / study_run.name), actor_type=study_run.actor_type, arch=study_run.arch,
+        fusion=study_run.fusion, raster=study_run.raster, raster_size=cfg.raster_size or None,
+        init=str(runs / study_run.init / "best.pt") if study_run.init else None,
+        iterations=cfg.vehicle_iterations if study_run.actor_type == "vehicle" else cfg.iterations,
         batch=cfg.batch, lr=cfg.lr, lr_decay_every=cfg.lr_decay_every, val_seeds=cfg.val_seeds,
         test_seeds=cfg.test_seeds, test_scenarios=cfg.heldout_scenarios, stride=cfg.stride,
         val_every=cfg.val_every, val_max_samples=cfg.val_max_samples, workers=cfg.workers,
-        seed=spec.seed, max_samples=cfg.max_samples or None, modes=spec.modes,
+        seed=study_run.seed, max_samples=cfg.max_samples or None, modes=study_run.modes,
         raster_min_box_px=cfg.raster_min_box_px, raster_min_tl_px=cfg.raster_min_tl_px,
         raster_cache=str(raster_cache) if raster_cache else None)
 
@@ -100,14 +100,14 @@ def _check_done(done_json: Path, config: dict) -> None:
                              f"wants {config.get(k)!r}; use another --out (or remove the folder)")
 
 
-def train_run(cfg: StudyConfig, spec: StudyRun, data: Path, runs: Path, log: Path,
+def train_run(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path, log: Path,
               raster_cache: Path | None = None) -> Path:
     """Train one run unless done; resume an interrupted one. Returns the run folder.
 
     The run's TrainConfig goes whole to a `predictor.train --config` child process (its JSON
     beside the run, train_config.json): a fresh process per run, one OpenMP thread (`_run`), its
     output in the study log."""
-    tcfg = train_config(cfg, spec, data, runs, raster_cache)
+    tcfg = train_config(cfg, study_run, data, runs, raster_cache)
     out = Path(tcfg.out_dir)
     if (out / "done.json").is_file():
         _check_done(out / "done.json", tcfg.as_json())
