@@ -1,0 +1,208 @@
+"""Why does the oracle still have conflicts and collisions? (issue 24 item 2, measurement only.)
+
+`python -m metrics.closed_loop.sensitivity_causes out/sensitivity/runs.parquet --out DIR` re-runs
+every oracle run of a sweep (same RunSpec, so the same episode: the re-run's conflict and
+collision counts are checked against the row) with `CauseRecorder`, which logs per tick, for each
+VRU that is a conflict (env definition: gap <= 1.5 m to the ego's box or constant-velocity TTC
+< 1 s, `sim.closed_loop.safety.vru_safety`) or is hit: the ego's speed, the VRU's place in the
+ego's frame, which test fired, whether the planner was yielding to it, and how far the oracle's
+1 s-ahead prediction of it was from where it really was. Each conflicting VRU gets the first
+cause that fits:
+
+1. `ego_stopped`: the ego stood (< 0.5 m/s) at every conflict tick: a VRU passing a waiting ego;
+2. `replay_diverged`: the oracle's 1 s-ahead prediction of the VRU missed by > 0.5 m at a
+   conflict tick: the replayed VRU did something else in this pass;
+3. `beside_path`: the VRU was never in the ego's path (|lateral| in the ego's frame > ego
+   width/2 + 0.5 m + VRU width/2, or behind the ego's rear) at a conflict tick: the gap / TTC
+   test fired for a VRU the ego passes by;
+4. `yielded_late`: the planner was yielding to this VRU before the conflict and the ego still
+   got there moving: it stopped too late;
+5. `not_yielded`: in the path, moving, predicted right, never yielded to: the planner did not
+   look far enough (its corridor / timing test missed it).
+
+Writes DIR/causes.md (counts per cause, per scenario, with the scenarios' exposure:
+VRU encounters per run) and DIR/causes.json (one record per conflicting VRU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["CauseRecorder", "classify", "CAUSES", "main"]
+
+CAUSES = ("ego_stopped", "replay_diverged", "beside_path", "yielded_late", "not_yielded")
+STOPPED_MPS = 0.5
+DIVERGED_M = 0.5
+LOOK_AHEAD = 10  # prediction step compared with the truth: 1 s ahead
+
+
+class CauseRecorder:
+    """A `metrics.closed_loop.run.Recorder` logging the conflict ticks of each VRU (module
+    docstring). `events`: {VRU id: [tick dicts]}; `yielded`: {VRU id: first frame yielded to}."""
+
+    def __init__(self):
+        self.events: dict = collections.defaultdict(list)
+        self.yielded: dict = {}
+        self._ahead: dict = {}  # frame -> {VRU id: (2,) xy predicted for that frame}
+
+    def on_reset(self, env) -> None:
+        self.events.clear()
+        self.yielded.clear()
+        self._ahead.clear()
+
+    def on_tick(self, env, plan_result, planner) -> None:
+        from sim.closed_loop.safety import vru_safety
+        from sim.geometry import rotate_to_actor
+
+        frame, ego = env.frame, env.ego
+        if plan_result.mode == "yield" and plan_result.conflict_id:
+            self.yielded.setdefault(plan_result.conflict_id, frame)
+        pred = planner.last_prediction
+        if plan_result.predicted and pred is not None and pred.num:
+            self._ahead[frame + LOOK_AHEAD] = dict(zip(pred.actor_ids, pred.xy_m[:, LOOK_AHEAD - 1]))
+        said = self._ahead.pop(frame, {})
+        actors = env.tick.actors
+        vrus = actors.select(actors.is_vru)
+        if not vrus.num:
+            return
+        gap, ttc = vru_safety(ego, vrus)
+        hit_ids = {e["id"] for e in env.collision_events if e["is_vru"]}
+        lon, lat = rotate_to_actor((vrus.xy_m - ego.xy_m)[None], [ego.heading_rad])[0].T
+        for k in np.flatnonzero((gap <= 1.5) | (ttc < 1.0) | np.isin(vrus.actor_ids, list(hit_ids))):
+            a = vrus.actor_ids[k]
+            miss = (float(np.linalg.norm(said[a] - vrus.xy_m[k])) if a in said else float("nan"))
+            self.events[a].append({
+                "frame": int(frame), "ego_speed_mps": float(ego.speed_mps),
+                "gap_m": float(gap[k]), "ttc_s": float(ttc[k]), "lon_m": float(lon[k]),
+                "lat_m": float(lat[k]), "half_corridor_m": float(ego.width_m / 2 + 0.5 +
+                                                               vrus.width_m[k] / 2),
+                "rear_m": float(-ego.length_m / 2), "miss_1s_m": miss,
+                "type": int(vrus.actor_type[k]), "hit": bool(a in hit_ids)})
+
+    def close(self) -> None:
+        pass
+
+
+def classify(ticks: list[dict], yielded_frame: int | None) -> str:
+    """The cause (CAUSES, module docstring) of one VRU's conflict ticks."""
+    if all(t["ego_speed_mps"] < STOPPED_MPS for t in ticks):
+        return "ego_stopped"
+    if any(np.isfinite(t["miss_1s_m"]) and t["miss_1s_m"] > DIVERGED_M for t in ticks):
+        return "replay_diverged"
+    if not any(abs(t["lat_m"]) <= t["half_corridor_m"] and t["lon_m"] >= t["rear_m"]
+               for t in ticks):
+        return "beside_path"
+    if yielded_frame is not None and yielded_frame <= ticks[-1]["frame"]:
+        return "yielded_late"
+    return "not_yielded"
+
+
+def _diagnose(row: dict, duration_s: float, warmup_s: float) -> dict:
+    from metrics.closed_loop.run import RunSpec, run_closed_loop
+
+    spec = RunSpec(row["scenario"], int(row["seed"]), row["predictor_spec"], duration_s, warmup_s)
+    rec = CauseRecorder()
+    result = run_closed_loop(spec, recorder=rec)
+    vrus = []
+    for a, ticks in rec.events.items():
+        env_conflict = any(t["gap_m"] <= 1.5 or t["ttc_s"] < 1.0 for t in ticks)
+        vrus.append({"run_id": spec.run_id, "scenario": spec.scenario, "seed": spec.seed,
+                     "vru": str(a), "cause": classify(ticks, rec.yielded.get(a)),
+                     "hit": any(t["hit"] for t in ticks), "conflict": env_conflict,
+                     "ticks": len(ticks), "trigger": _trigger(ticks),
+                     "max_miss_1s_m": float(np.nanmax([t["miss_1s_m"] for t in ticks] + [0.0])),
+                     "min_gap_m": min(t["gap_m"] for t in ticks),
+                     "max_ego_speed_mps": max(t["ego_speed_mps"] for t in ticks)})
+    m = result.metrics
+    return {"run_id": spec.run_id, "vrus": vrus, "rerun_conflicts": m["conflicts"],
+            "row_conflicts": int(row["conflicts"]), "rerun_vru_collisions": m["vru_collisions"],
+            "row_vru_collisions": int(row["vru_collisions"]),
+            "at_fault_vru_collisions": int(row["at_fault_vru_collisions"]),
+            "vru_encounters": int(row["vru_encounters"]), "vru_in_corridor": int(row["vru_in_corridor"]),
+            "online_ade_m": float(m["ade_all_m"]), "fill_frac": float(m["oracle_fill_frac"])}
+
+
+def _trigger(ticks: list[dict]) -> str:
+    gap = any(t["gap_m"] <= 1.5 for t in ticks)
+    ttc = any(t["ttc_s"] < 1.0 for t in ticks)
+    return "both" if gap and ttc else "gap" if gap else "ttc" if ttc else "hit only"
+
+
+def _markdown(runs: list[dict]) -> str:
+    vrus = [v for r in runs for v in r["vrus"] if v["conflict"] or v["hit"]]
+    lines = ["# Oracle conflicts and collisions by cause (measured)", "",
+             f"{len(runs)} oracle runs re-run with the cause recorder; re-run counts equal to the "
+             f"sweep's rows in {sum(r['rerun_conflicts'] == r['row_conflicts'] for r in runs)} "
+             f"of {len(runs)} runs (conflicts) and "
+             f"{sum(r['rerun_vru_collisions'] == r['row_vru_collisions'] for r in runs)} (VRU "
+             "collisions). Causes: metrics/closed_loop/sensitivity_causes.py.", "",
+             "| scenario | runs | VRU encounters / run | runs without one | conflicting VRUs | "
+             + " | ".join(CAUSES) + " | collisions (causes) |", "|---|" + "---|" * (5 + len(CAUSES))]
+    for sc in [*dict.fromkeys(r["run_id"].rsplit("_s", 1)[0] for r in runs), "all"]:
+        rs = [r for r in runs if sc == "all" or r["run_id"].rsplit("_s", 1)[0] == sc]
+        vs = [v for v in vrus if sc == "all" or v["scenario"] == sc]
+        count = collections.Counter(v["cause"] for v in vs)
+        hits = collections.Counter(v["cause"] for v in vs if v["hit"])
+        enc = np.mean([r["vru_encounters"] for r in rs]) if rs else float("nan")
+        lines.append(f"| {sc} | {len(rs)} | {enc:.1f} | {sum(r['vru_encounters'] == 0 for r in rs)} "
+                     f"| {len(vs)} | " + " | ".join(str(count[c]) for c in CAUSES) + " | "
+                     + (", ".join(f"{c} {n}" for c, n in hits.items()) or "0") + " |")
+    lines += ["", "| run | oracle online ADE (m) | held steps | VRU encounters | conflicts | "
+              "VRU collisions (at fault) |", "|---|---|---|---|---|---|"]
+    for r in runs:
+        lines.append(f"| {r['run_id']} | {r['online_ade_m']:.2f} | {r['fill_frac']:.3f} | "
+                     f"{r['vru_encounters']} | {r['rerun_conflicts']} | "
+                     f"{r['rerun_vru_collisions']} ({r['at_fault_vru_collisions']}) |")
+    trig = collections.Counter(v["trigger"] for v in vrus)
+    lines += ["", "Which test fired (per conflicting VRU): "
+              + ", ".join(f"{k} {n}" for k, n in trig.most_common()) + ".", "",
+              "| run | VRU | cause | test | hit | conflict ticks | min gap (m) | max ego speed "
+              "(m/s) | max 1 s-ahead miss (m) |", "|---|---|---|---|---|---|---|---|---|"]
+    for v in vrus:
+        lines.append(f"| {v['run_id']} | {v['vru']} | {v['cause']} | {v['trigger']} | "
+                     f"{'yes' if v['hit'] else ''} | {v['ticks']} | {v['min_gap_m']:.2f} | "
+                     f"{v['max_ego_speed_mps']:.1f} | {v['max_miss_1s_m']:.2f} |")
+    lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    from metrics.closed_loop.batch import parse_seeds
+    from metrics.closed_loop.batch_exec import load_result
+    from metrics.closed_loop.run import RunSpec
+
+    p = argparse.ArgumentParser(prog="python -m metrics.closed_loop.sensitivity_causes",
+                                description="Re-run a sweep's oracle runs and sort their "
+                                            "conflicts and collisions by cause.")
+    p.add_argument("sweep", type=Path, help="the sweep's --out folder (runs/ in it)")
+    p.add_argument("--scenarios", nargs="+", default=["right_hook", "red_runners"])
+    p.add_argument("--seeds", nargs="+", default=["0..4"])
+    p.add_argument("--duration", type=float, default=60.0, help="the sweep's --duration (60)")
+    p.add_argument("--warmup", type=float, default=20.0, help="the sweep's --warmup (20)")
+    p.add_argument("--out", type=Path, required=True, help="folder for causes.md / causes.json")
+    args = p.parse_args(argv)
+    specs = [RunSpec(sc, sd, "oracle", args.duration, args.warmup)
+             for sc in args.scenarios for sd in parse_seeds(args.seeds)]
+    found = [(s, load_result(args.sweep, s)) for s in specs]
+    missing = [s.run_id for s, r in found if r is None]
+    if missing:
+        print(f"metrics.closed_loop.sensitivity_causes: {args.sweep}: no finished run "
+              f"{', '.join(missing)} (run the sweep first)", file=sys.stderr)
+        return 2
+    runs = [_diagnose(r.metrics, args.duration, args.warmup) for _, r in found]
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "causes.json").write_text(json.dumps(runs, indent=1) + "\n")
+    md = _markdown(runs)
+    (args.out / "causes.md").write_text(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""The page of the sensitivity sweep (`metrics.closed_loop.sensitivity`): every closed-loop score
+of each degradation level paired against the oracle, against the level's ADE, with a computed
+sentence per score and axis.
+
+ADE axis: the online ADE of the level's own runs (`ade_all_m` of runs.parquet, pooled over the
+runs weighted by `n_scored_all`): each prediction the planner used, scored once its 6 s future
+happened in that run (docs/closed_loop.md). Paired differences: `compare.paired_table` (level -
+oracle on the same scenario and seed, 95 % percentile bootstrap over the pairs). A score is
+*monotone* on an axis when its mean paired difference, level 0 (= 0) first, never decreases or
+never increases; it is *resolved* at a level when that level's interval excludes 0.
+`min_ttc_conflict_s` is infinite in a run without an in-corridor VRU while moving: it is capped
+at TTC_CAP_S before pairing (column `min_ttc_capped_s`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from metrics.closed_loop.compare import MIN_PAIRS, paired_table
+
+__all__ = ["SCORES", "TTC_CAP_S", "load_rows", "pooled_ade", "axis_curve", "verdict",
+           "write_page"]
+
+TTC_CAP_S = 10.0
+SCORES = (  # (column, label, better: -1 lower is better, +1 higher)
+    ("at_fault_vru_collisions", "at-fault VRU collisions", -1),
+    ("vru_collisions", "VRU collisions (any)", -1),
+    ("conflicts", "VRU conflicts", -1),
+    ("min_ttc_capped_s", f"min TTC in corridor (s, cap {TTC_CAP_S:g})", +1),
+    ("ttc_within_bound", "TTC >= 1 s (share)", +1),
+    ("min_vru_gap_m", "min VRU gap (m)", +1),
+    ("hard_brakes", "hard brakes", -1),
+    ("progress", "progress", +1),
+    ("travel_time_s", "travel time (s)", -1),
+    ("pdm_score", "PDM score", +1),
+)
+
+
+def load_rows(path: Path) -> dict:
+    """{column: list} of the finished runs of a runs.parquet, with min_ttc_capped_s added."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path).to_pydict()
+    status = table.get("status", ["ok"] * len(table["run_id"]))
+    ok = [i for i, s in enumerate(status) if s == "ok"]
+    rows = {k: [v[i] for i in ok] for k, v in table.items()}
+    rows["min_ttc_capped_s"] = [min(float(x), TTC_CAP_S) for x in rows["min_ttc_conflict_s"]]
+    return rows
+
+
+def pooled_ade(rows: dict, label: str, kind: str = "all") -> float:
+    """ADE (m) of `label`'s runs, pooled over runs weighted by their scored predictions."""
+    ade, n = [], []
+    for p, a, k in zip(rows["predictor"], rows[f"ade_{kind}_m"], rows[f"n_scored_{kind}"]):
+        if p == label and k and np.isfinite(a):
+            ade.append(a)
+            n.append(k)
+    return float(np.average(ade, weights=n)) if n else float("nan")
+
+
+def axis_curve(table: list[dict], levels, metric: str, rows: dict, scenario: str = "all") -> list:
+    """[(level, ade_m, mean, lo, hi, n)] of one axis and score, level 0 (the oracle) as 0."""
+    out = []
+    for lv in levels:
+        ade_m = pooled_ade(rows, lv.label)
+        if lv.value == 0:
+            out.append((lv, ade_m, 0.0, 0.0, 0.0, 0))
+            continue
+        r = next((x for x in table if x["predictor"] == lv.label and x["metric"] == metric
+                  and x["scenario"] == scenario), None)
+        if r is not None:
+            out.append((lv, ade_m, r["mean"], r["lo"], r["hi"], r["n"]))
+    return out
+
+
+def verdict(curve: list, label: str, better: int) -> str:
+    """One computed sentence: monotone or not, worsening or not, resolved from which level."""
+    means = np.array([c[2] for c in curve])
+    steps = np.diff(means)
+    axis = curve[0][0].axis
+    if len(curve) < 2 or not np.isfinite(means).all():
+        return f"{label} on {axis}: not enough pairs."
+    if np.allclose(means, 0.0):
+        shape = "flat (every level equals the oracle on average)"
+    elif (steps >= 0).all() or (steps <= 0).all():
+        worse = np.sign(means[-1]) == -better
+        shape = f"monotone, {'worsening' if worse else 'improving'} with the degradation"
+    else:
+        shape = "not monotone"
+    resolved = [c for c in curve[1:] if np.isfinite(c[3]) and (c[3] > 0 or c[4] < 0)]
+    if resolved:
+        first = resolved[0][0]
+        stays = all(c in resolved for c in curve[curve.index(resolved[0]):])
+        res = (f"resolved from {first.value:g} {first.unit} (interval excludes 0"
+               f"{', and at every higher level' if stays else '; not at every higher level'})")
+    else:
+        res = "resolved at no level (every interval includes 0)"
+    n = min(c[5] for c in curve[1:])
+    few = f" (n = {n} pairs; below {MIN_PAIRS} a percentile interval is too narrow: indicative)"
+    return f"**{label}** on {axis}: {shape}; {res}" + (few if n < MIN_PAIRS else "") + "."
+
+
+def _fmt(x: float) -> str:
+    return "nan" if not np.isfinite(x) else f"{x:+.2f}"
+
+
+def _axis_table(table, levels, rows) -> list[str]:
+    head = "| level | ADE (m) | " + " | ".join(lab for _, lab, _ in SCORES) + " |"
+    lines = [head, "|---|---|" + "---|" * len(SCORES)]
+    curves = {m: axis_curve(table, levels, m, rows) for m, _, _ in SCORES}
+    for i, lv in enumerate(levels):
+        ade_m = curves[SCORES[0][0]][i][1] if i < len(curves[SCORES[0][0]]) else float("nan")
+        cells = []
+        for m, _, _ in SCORES:
+            c = curves[m][i] if i < len(curves[m]) else None
+            cells.append("ref" if lv.value == 0 else "nan" if c is None else
+                         f"{_fmt(c[2])} [{_fmt(c[3])}, {_fmt(c[4])}]")
+        lines.append(f"| {lv.value:g} {lv.unit} | {ade_m:.2f} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _plot(table, levels: dict, rows, out: Path, placed=None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 5, figsize=(22, 8.5))
+    for ax, (m, lab, _) in zip(axes.flat, SCORES):
+        for axis, lvs in levels.items():
+            c = axis_curve(table, lvs, m, rows)
+            x = [p[1] for p in c]
+            y = np.array([p[2] for p in c])
+            err = np.array([[p[2] - p[3] for p in c], [p[4] - p[2] for p in c]])
+            ax.errorbar(x, y, yerr=err, marker="o", ms=4, capsize=2, label=axis)
+        for name, (ade_m, mean, lo, hi) in (placed or {}).get(m, {}).items():
+            ax.errorbar([ade_m], [mean], yerr=[[mean - lo], [hi - mean]], fmt="s", color="k",
+                        ms=4, capsize=2)
+            ax.annotate(name, (ade_m, mean), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+        ax.axhline(0, color="k", lw=0.7)
+        ax.set_xlabel("ADE of the predictor (m)")
+        ax.set_title(f"{lab}: level - oracle", fontsize=9)
+    axes.flat[0].legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "sensitivity.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _placed(place: Path, rows: dict, seed: int) -> tuple[dict, list[str]]:
+    """{metric: {label: (ade, mean, lo, hi)}} of another batch's predictors paired with its own
+    oracle on this sweep's (scenario, seed) pairs, and the table lines."""
+    other = load_rows(place)
+    pairs = set(zip(rows["scenario"], rows["seed"]))
+    keep = [i for i, k in enumerate(zip(other["scenario"], other["seed"])) if k in pairs]
+    other = {k: [v[i] for i in keep] for k, v in other.items()}
+    if "oracle" not in other["predictor"]:
+        return {}, [f"{place}: no oracle runs on this sweep's pairs; nothing placed."]
+    table = paired_table(other, "oracle", seed=seed, metrics=SCORES)
+    labels = [p for p in dict.fromkeys(other["predictor"]) if p != "oracle"]
+    placed: dict = {m: {} for m, _, _ in SCORES}
+    lines = ["| predictor | ADE (m) | " + " | ".join(lab for _, lab, _ in SCORES) + " |",
+             "|---|---|" + "---|" * len(SCORES)]
+    for p in labels:
+        ade_m, cells = pooled_ade(other, p), []
+        for m, _, _ in SCORES:
+            r = next(x for x in table if x["predictor"] == p and x["metric"] == m
+                     and x["scenario"] == "all")
+            placed[m][p] = (ade_m, r["mean"], r["lo"], r["hi"])
+            cells.append(f"{_fmt(r['mean'])} [{_fmt(r['lo'])}, {_fmt(r['hi'])}]")
+        lines.append(f"| {p} | {ade_m:.2f} | " + " | ".join(cells) + " |")
+    return placed, lines
+
+
+def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
+               place: Path | None = None) -> Path:
+    """Write out/sensitivity.md and out/sensitivity.png from a sweep's runs.parquet; returns the
+    page's path. Raises OSError when a file cannot be read or written."""
+    rows = load_rows(Path(runs))
+    table = paired_table(rows, "oracle", seed=seed, metrics=SCORES)
+    out.mkdir(parents=True, exist_ok=True)
+    placed, place_lines = _placed(place, rows, seed) if place is not None else ({}, [])
+    plot = _plot(table, levels, rows, out, placed)
+    n_pairs = len(set(zip(rows["scenario"], rows["seed"])))
+    lines = ["# Closed-loop sensitivity to prediction quality", "",
+             f"Scale: {scale}. Each cell: mean paired difference (level - oracle, same scenario "
+             f"and seed; {n_pairs} pairs pooled) [95 % percentile bootstrap interval, bootstrap "
+             f"seed {seed}]. ADE: online, the level's own predictions scored against what "
+             "happened in its runs (metrics/closed_loop/sensitivity_page.py).", "",
+             f"![scores against ADE]({plot.name})", "", "## Verdicts (computed)", ""]
+    for axis, lvs in levels.items():
+        for m, lab, better in SCORES:
+            lines.append(f"- {verdict(axis_curve(table, lvs, m, rows), lab, better)}")
+    lines.append("")
+    for axis, lvs in levels.items():
+        lines += [f"## {axis}", ""] + _axis_table(table, lvs, rows) + [""]
+    lines += ["## Oracle totals", ""]
+    ref = [i for i, p in enumerate(rows["predictor"]) if p == "oracle"]
+    for m in ("at_fault_vru_collisions", "vru_collisions", "conflicts", "vru_encounters",
+              "hard_brakes"):
+        lines.append(f"- {m}: {sum(float(rows[m][i]) for i in ref):g} over {len(ref)} runs")
+    if place_lines:
+        lines += ["", f"## Other predictors from {place}", "",
+                  "Paired with that batch's own oracle on this sweep's (scenario, seed) pairs "
+                  "(made by the code of that batch, not this sweep's).", ""] + place_lines
+    page = out / "sensitivity.md"
+    page.write_text("\n".join(lines) + "\n")
+    return page

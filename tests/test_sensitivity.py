@@ -1,0 +1,130 @@
+"""The sensitivity sweep (metrics/closed_loop/sensitivity*.py): levels, verdicts, the page on a
+hand-built runs table, the cause classifier, and one small real-SUMO sweep (slow)."""
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from metrics.closed_loop.sensitivity import LEVELS, Level, level_specs, main, sweep_specs
+from metrics.closed_loop.sensitivity_causes import classify
+from metrics.closed_loop.sensitivity_page import SCORES, axis_curve, verdict, write_page
+from predictor.predictors import make_predictors, spec_label
+
+
+def test_levels_are_the_issue_grid_and_their_specs_build():
+    assert [lv.value for lv in LEVELS["noise"]] == [0, 0.1, 0.25, 0.5, 1.0]
+    assert [lv.value for lv in LEVELS["latency"]] == [0, 0.3, 1.0]
+    assert [lv.value for lv in LEVELS["heading"]] == [0, 15, 45]
+    assert [lv.value for lv in LEVELS["drop"]] == [0, 0.1, 0.3]
+    specs = level_specs()
+    assert specs[0] == "oracle" and len(specs) == 11 and len(set(map(spec_label, specs))) == 11
+    built = make_predictors(specs)  # unbound; labels unique
+    assert built["noise_0p25"].degradation.noise_k_mps == 0.25
+    assert built["drop_0p3"].degradation.drop_frac == 0.3
+    runs = sweep_specs(["a", "b"], [0, 1], duration_s=5, warmup_s=2)
+    assert len(runs) == 44 and runs[0].predictor == "oracle"
+
+
+def _curve(means, lo_hi):
+    lv = [Level("noise", v, "m/s") for v in (0, 0.1, 0.5, 1)]
+    return [(lv[0], 0.0, 0.0, 0.0, 0.0, 0)] + [
+        (lv[i + 1], 1.0, m, lo, hi, 10) for i, (m, (lo, hi)) in enumerate(zip(means, lo_hi))]
+
+
+def test_verdict_says_monotone_and_where_resolved():
+    s = verdict(_curve([0.1, 0.5, 1.0], [(-0.1, 0.3), (0.1, 0.9), (0.5, 1.5)]), "conflicts", -1)
+    assert "monotone, worsening" in s and "resolved from 0.5 m/s" in s and "every higher" in s
+    assert "n = 10 pairs" in s  # fewer than compare.MIN_PAIRS: said to be indicative
+    s = verdict(_curve([0.1, -0.2, 0.3], [(-0.1, 0.3), (-0.5, 0.1), (-0.2, 0.8)]), "x", -1)
+    assert "not monotone" in s and "resolved at no level" in s
+    s = verdict(_curve([-0.1, -0.3, -0.4], [(-0.2, -0.01), (-0.5, 0.1), (-0.7, -0.1)]), "pdm", 1)
+    assert "worsening" in s and "from 0.1 m/s" in s and "not at every higher" in s
+    s = verdict(_curve([0.0, 0.0, 0.0], [(0, 0), (0, 0), (0, 0)]), "coll", -1)
+    assert "flat" in s
+
+
+def _runs_table(path):
+    """Two scenarios x 6 seeds: conflicts grow with noise k (2 per m/s), ADE = k."""
+    rows = {c: [] for c in ("run_id", "scenario", "seed", "predictor", "status", "ade_all_m",
+                            "n_scored_all", "min_ttc_conflict_s", "vru_encounters")}
+    for m, _, _ in SCORES:
+        if m != "min_ttc_capped_s":
+            rows[m] = []
+    rng = np.random.default_rng(0)
+    for sc in ("s1", "s2"):
+        for seed in range(6):
+            base = rng.integers(0, 3)
+            for lv in LEVELS["noise"]:
+                rows["run_id"].append(f"{sc}_{seed}_{lv.label}")
+                rows["scenario"].append(sc)
+                rows["seed"].append(seed)
+                rows["predictor"].append(lv.label)
+                rows["status"].append("ok")
+                rows["ade_all_m"].append(lv.value + 0.01)
+                rows["n_scored_all"].append(100)
+                rows["min_ttc_conflict_s"].append(float("inf"))
+                rows["vru_encounters"].append(2)
+                for m, _, _ in SCORES:
+                    if m != "min_ttc_capped_s":
+                        rows[m].append(float(base + 2 * lv.value * (m == "conflicts")))
+    pq.write_table(pa.table(rows), path)
+
+
+def test_page_on_a_hand_built_table(tmp_path):
+    _runs_table(tmp_path / "runs.parquet")
+    page = write_page(tmp_path / "runs.parquet", tmp_path / "page", levels={"noise": LEVELS["noise"]},
+                      scale="test scale", seed=0)
+    text = page.read_text()
+    assert "test scale" in text and (tmp_path / "page" / "sensitivity.png").is_file()
+    assert "**VRU conflicts** on noise: monotone, worsening with the degradation; resolved " \
+           "from 0.1 m/s" in text
+    assert "**hard brakes** on noise: flat" in text
+    from metrics.closed_loop.sensitivity_page import load_rows
+    from metrics.closed_loop.compare import paired_table
+
+    rows = load_rows(tmp_path / "runs.parquet")
+    curve = axis_curve(paired_table(rows, "oracle", seed=0, metrics=SCORES), LEVELS["noise"],
+                       "conflicts", rows)
+    np.testing.assert_allclose([c[2] for c in curve], [0, 0.2, 0.5, 1.0, 2.0])
+    np.testing.assert_allclose([c[1] for c in curve], [0.01, 0.11, 0.26, 0.51, 1.01])
+
+
+def _tick(**kw):
+    t = {"frame": 10, "ego_speed_mps": 5.0, "gap_m": 1.0, "ttc_s": 0.8, "lon_m": 5.0,
+         "lat_m": 0.0, "half_corridor_m": 1.7, "rear_m": -2.4, "miss_1s_m": 0.0, "hit": False}
+    t.update(kw)
+    return t
+
+
+def test_cause_classifier_takes_the_first_cause_that_fits():
+    assert classify([_tick(ego_speed_mps=0.0)], None) == "ego_stopped"
+    assert classify([_tick(miss_1s_m=0.8)], None) == "replay_diverged"
+    assert classify([_tick(lat_m=3.0), _tick(lon_m=-4.0)], None) == "beside_path"
+    assert classify([_tick()], 5) == "yielded_late"
+    assert classify([_tick()], None) == "not_yielded"
+    assert classify([_tick(miss_1s_m=float("nan"))], 20) == "not_yielded"  # yielded after it
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["--scenarios", "no_such_scenario", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no_such_scenario" in err
+    assert main(["--seeds", "x", "--out", str(tmp_path / "o")]) == 2
+    assert main(["--workers", "0", "--out", str(tmp_path / "o")]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.sumo
+def test_small_real_sweep_writes_the_page(tmp_path):
+    out = tmp_path / "sweep"
+    rc = main(["--scenarios", "right_hook", "--seeds", "0", "--axes", "heading",
+               "--duration", "6", "--warmup", "3", "--out", str(out)])
+    assert rc == 0
+    rows = pq.read_table(out / "runs.parquet").to_pydict()
+    assert sorted(rows["predictor"]) == ["heading_15", "heading_45", "oracle"]
+    ade = dict(zip(rows["predictor"], rows["ade_all_m"]))
+    text = (out / "sensitivity.md").read_text()
+    assert "**PDM score** on heading:" in text and "1 scenarios (right_hook) x 1 seeds" in text
+    if np.isfinite(ade["oracle"]):  # predictions scored: the heading error shows in the ADE
+        assert ade["oracle"] < ade["heading_15"] < ade["heading_45"]
