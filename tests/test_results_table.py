@@ -23,14 +23,20 @@ def test_committed_readme_holds_the_table_of_the_committed_study(monkeypatch):
 def test_table_cells_come_from_the_json(tmp_path):
     study = json.loads((ROOT / "docs" / "results" / "study_tiny.json").read_text())
     md = table_markdown(study, "study_tiny.json")
-    full = next(r for r in study["table2"] if r["actor_type"] == "pedestrian"
-                and r["predictor"] == "RasterNet 0.2 m (paper)")
-    assert f"{full['ade']:.2f} [{full['ade_lo']:.2f}, {full['ade_hi']:.2f}]" in md
+    seeds = [r["ade"] for r in study["table2"] if r["actor_type"] == "pedestrian"
+             and " @ " not in r["predictor"]
+             and r["predictor"].split(" [seed ")[0] == "RasterNet 0.2 m (paper)"]
+    assert len(seeds) == len(study["config"]["model_seeds"]) > 1
+    line = next(ln for ln in md.splitlines() if ln.startswith("| RasterNet 0.2 m (paper) preset"))
+    assert f"| {sum(seeds) / len(seeds):.2f} ({len(seeds)} seeds) |" in line  # the seeds' mean
     v = next(v for v in study["verdicts"] if v["actor_type"] == "bicycle"
-             and v["row"] == "no lane heading")
+             and v["row"] == "no lane heading" and v.get("metric", "ade") == "ade")
     line = next(ln for ln in md.splitlines() if ln.startswith("| no lane heading |"))
-    assert f"{v['delta_m']:+.2f}" in line and v["verdict"] in line
-    assert "[seed" not in md and " @ " not in md
+    assert f"{v['delta_m']:+.2f}" in line
+    # the verdict is recomputed by the rounding rule: the paper ties this row (1.07 vs 1.07)
+    assert "no paper claim" not in md and "within the paper's rounding" not in line
+    assert "[seed" not in md and " @ " not in md and "mean over seeds" in md
+    assert "| RasterNet 0.1 m preset (64 px: 0.47 m/px) |" in md
     readme = tmp_path / "README.md"
     readme.write_text(f"intro\n{BEGIN}\nold\n{END}\nafter\n")
     (tmp_path / "s.json").write_text(json.dumps(study))

@@ -1,12 +1,15 @@
 """metrics.study.run: run plan, config checks and tables (the full study is a long job, not a test)."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tests.eval_results import eval_result, modal_scores
 from metrics.study.run import ABLATIONS, PRESETS, StudyConfig, _table, study_runs
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_fine_tuning_runs_come_after_their_vehicle_model():
@@ -117,15 +120,18 @@ def test_paired_delta_is_the_cluster_bootstrap_for_one_seed_and_wider_with_seed_
         paired_delta(row[None], full[None, :10], clusters)
 
 
-@pytest.mark.parametrize("lo, hi, sign, want", [
-    (0.02, 0.05, +1, "agrees"), (-0.05, -0.02, +1, "disagrees"), (-0.01, 0.03, +1, "inconclusive"),
-    (-0.05, -0.02, -1, "agrees"), (0.02, 0.05, -1, "disagrees"),
-    (-0.005, 0.008, 0, "agrees"), (0.02, 0.05, 0, "disagrees"), (-0.005, 0.03, 0, "inconclusive"),
-    (0.02, 0.05, None, "no paper claim")])
-def test_verdict_rule(lo, hi, sign, want):
+@pytest.mark.parametrize("lo, hi, paper_delta, want", [
+    (0.02, 0.05, +0.02, "agrees"), (-0.05, -0.02, +0.04, "disagrees"),
+    (-0.01, 0.03, +0.02, "inconclusive"), (-0.05, -0.02, -0.02, "agrees"),
+    (0.02, 0.05, -0.05, "disagrees"),
+    (-0.005, 0.008, 0.0, "agrees"), (0.02, 0.05, 0.0, "disagrees"), (-0.005, 0.03, 0.0, "inconclusive"),
+    (0.02, 0.05, +0.01, "within the paper's rounding"),
+    (-0.05, -0.02, -0.01, "within the paper's rounding"),
+    (0.02, 0.05, None, "not in the paper")])
+def test_verdict_rule_reads_the_papers_rounding(lo, hi, paper_delta, want):
     from metrics.study.paper import verdict
 
-    assert verdict(lo, hi, sign, margin_m=0.01) == want
+    assert verdict(lo, hi, paper_delta, margin_m=0.01) == want
 
 
 def _res(errors: dict, n_actors=30, per_actor=5):
@@ -145,44 +151,96 @@ def _res(errors: dict, n_actors=30, per_actor=5):
 
 
 def test_verdict_rows_pair_the_same_samples_and_compute_the_verdict():
-    from metrics.study.paper import FULL_ROW, verdict_rows, verdict_table
+    from metrics.study.paper import FULL_ROW, verdict_rows
+    from metrics.study.verdict_pages import verdict_table
 
     rng = np.random.default_rng(1)
     full = rng.gamma(2.0, 0.3, 150)
     res = _res({FULL_ROW: full, "no rotation": full + 0.2, "learned colours": full,
-                "RasterNet 0.1 m": full + rng.normal(0, 0.3, 150)})
+                "RasterNet 0.1 m": full + rng.normal(0, 0.3, 150),
+                "highway-env vehicle model fine-tuned": full - 0.1})
     rows = verdict_rows(res, "pedestrian", {FULL_ROW: [FULL_ROW], "no rotation": ["no rotation"],
                                             "learned colours": ["learned colours"],
-                                            "RasterNet 0.1 m": ["RasterNet 0.1 m"]},
+                                            "RasterNet 0.1 m": ["RasterNet 0.1 m"],
+                                            "highway-env vehicle model fine-tuned":
+                                                ["highway-env vehicle model fine-tuned"]},
                         scale="test")
-    by = {r["row"]: r for r in rows}
-    assert by["no rotation"]["delta_m"] == pytest.approx(0.2)
-    assert by["no rotation"]["verdict"] == "agrees"  # the paper: worse without rotation
-    assert by["no rotation"]["n"] == 150 and by["no rotation"]["actors"] == 30
-    assert by["learned colours"]["verdict"] == "no paper claim"
-    assert by["RasterNet 0.1 m"]["verdict"] == "inconclusive"  # noise around 0, paper: better
+    by = {(r["row"], r["metric"]): r for r in rows}
+    assert {m for _, m in by} == {"ade", "de1", "de5"}  # every Table II column
+    assert by[("no rotation", "ade")]["delta_m"] == pytest.approx(0.2)
+    assert by[("no rotation", "de5")]["delta_m"] == pytest.approx(0.2)
+    assert by[("no rotation", "ade")]["verdict"] == "agrees"  # the paper: 0.58 vs 0.52
+    assert by[("no rotation", "ade")]["n"] == 150 and by[("no rotation", "ade")]["actors"] == 30
+    # learned colours, pedestrians: 0.53 vs 0.52 is one rounding step; @1s 0.18 vs 0.18 a tie
+    lc = by[("learned colours", "ade")]
+    assert lc["verdict"] == "within the paper's rounding" and lc["reading"] == "rounding"
+    assert lc["claim_sign"] == +1 and "Sec. IV-B" in lc["source"]
+    assert by[("learned colours", "de1")]["reading"] == "tie"
+    assert by[("learned colours", "de1")]["verdict"] == "agrees"  # identical errors: delta 0
+    assert by[("RasterNet 0.1 m", "de5")]["verdict"] == "inconclusive"  # noise; paper -0.03
+    hw = by[("highway-env vehicle model fine-tuned", "ade")]
+    assert hw["verdict"] == "not in the paper" and hw["paper_delta_m"] is None
     md = verdict_table(rows)
-    assert "**agrees**" in md and "**inconclusive**" in md and "test" in md
+    assert "**agrees**" in md and "**within the paper's rounding**" in md and "@5s" in md
     shuffled = dataclasses.replace(res, frame=np.r_[res.frame[:150], res.frame[150:][::-1]])
     with pytest.raises(ValueError, match="not scored on the samples"):
         verdict_rows(shuffled, "pedestrian", {FULL_ROW: [FULL_ROW], "no rotation": ["no rotation"]})
 
 
-def test_paper_table_entries_name_their_source_and_only_sourced_numbers():
-    from metrics.study.paper import FULL_ROW, PAPER_TABLE1, PAPER_TABLE2
-    from metrics.study.run import ABLATIONS
+def test_claim_rows_compare_rows_with_each_other():
+    from metrics.study.paper import FULL_ROW, claim_rows
 
-    rows = {label for label, _ in ABLATIONS} | {"vehicle model fine-tuned",
-                                                 "vehicle model, no fine-tuning"}
-    for (row, atype), eff in PAPER_TABLE2.items():
-        assert row in rows and atype in ("bicycle", "pedestrian") and eff.source
-        assert eff.sign in (None, -1, 0, 1)
-    # the three statements issue 11 corrects
-    assert PAPER_TABLE2[("no lane heading", "bicycle")].sign == 0
-    assert PAPER_TABLE2[("no lane heading", "pedestrian")].ade_m == 0.52
-    assert PAPER_TABLE2[("vehicle model fine-tuned", "pedestrian")].sign == +1
-    assert PAPER_TABLE2[("RasterNet 0.1 m", "pedestrian")].sign == -1
-    assert PAPER_TABLE2[(FULL_ROW, "bicycle")].ade_m == 1.07 and PAPER_TABLE1 == {}
+    rng = np.random.default_rng(2)
+    full = rng.gamma(2.0, 0.3, 150)
+    res = _res({FULL_ROW: full, "UKF": full + 0.5, "Social-LSTM": full + 0.3,
+                "vehicle model, no fine-tuning": full + 1.0})
+    rows = claim_rows(res, "pedestrian", {FULL_ROW: [FULL_ROW], "vehicle model, no fine-tuning":
+                                          ["vehicle model, no fine-tuning"]})
+    by = {(r["row"], r["ref"], r["metric"]): r for r in rows}
+    assert by[(FULL_ROW, "UKF", "ade")]["delta_m"] == pytest.approx(-0.5)
+    assert by[(FULL_ROW, "UKF", "ade")]["verdict"] == "agrees"  # finding 1
+    assert by[("vehicle model, no fine-tuning", "UKF", "de1")]["verdict"] == "agrees"  # 9
+    # finding 2: 0.53 vs 0.52 is one step; @1s 0.29 vs 0.18 a direction ours agrees with
+    assert by[("Social-LSTM", FULL_ROW, "ade")]["verdict"] == "within the paper's rounding"
+    assert by[("Social-LSTM", FULL_ROW, "de1")]["verdict"] == "agrees"
+    assert {r["finding"] for r in rows} == {1, 2, 9}
+    assert not any(r["actor_type"] == "bicycle" for r in rows)
+    assert claim_rows(res, "bicycle", {FULL_ROW: [FULL_ROW]}) == []
+
+
+def test_from_json_rewrites_the_verdict_pages_of_a_committed_study(tmp_path, capsys):
+    import shutil
+
+    from metrics.study.run import main
+
+    shutil.copy(ROOT / "docs" / "results" / "study.md", tmp_path / "study.md")
+    assert main(["--from-json", str(ROOT / "docs" / "results" / "study.json"),
+                 "--results", str(tmp_path)]) == 0
+    page = (tmp_path / "study_verdicts.md").read_text()
+    assert "unpaired bound" in page and "no per-sample errors" in page
+    assert "within the paper's rounding" in page and "Reached in" in page
+    assert "no lane headings: bicyclists slightly worse" in page  # the listed conflict
+    assert "RasterNet 0.1 m preset (64 px: 0.47 m/px)" in page
+    assert "| RasterNet 0.1 m |" not in page
+    md = (tmp_path / "study.md").read_text()
+    assert "### Claims between rows" in md and "| RasterNet 0.3 m preset (64 px: 1.41 m/px) |" in md
+    assert md.count("## Verdicts: each row") == 1 and "## Table I ADE" in md
+    (tmp_path / "bad.json").write_text("{}")
+    assert main(["--from-json", str(tmp_path / "bad.json"), "--results", str(tmp_path)]) == 1
+    assert "bad.json: not a metrics.study JSON" in capsys.readouterr().err
+
+
+def test_resolution_rows_are_labelled_with_their_real_resolution():
+    from metrics.study.labels import display_label, relabel_markdown
+
+    assert display_label("RasterNet 0.1 m", 64) == "RasterNet 0.1 m preset (64 px: 0.47 m/px)"
+    assert display_label("RasterNet 0.3 m [seed 1]", 64).endswith("(64 px: 1.41 m/px) [seed 1]")
+    assert display_label("RasterNet 0.2 m (paper)", None) == "RasterNet 0.2 m (paper)"
+    assert display_label("no rotation", 64) == "no rotation"
+    text = "| RasterNet 0.2 m (paper) @ campus | 1 |\n| RasterNet MTP (M = 3) | 2 |"
+    once = relabel_markdown(text, 64)
+    assert "| RasterNet 0.2 m (paper) preset (64 px: 0.94 m/px) @ campus |" in once
+    assert relabel_markdown(once, 64) == once and "| RasterNet MTP (M = 3) |" in once
 
 
 def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path, monkeypatch):
@@ -311,7 +369,7 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
     import json
 
     import metrics.study.run as study
-    import predictor.registry as registry
+    import predictor.predictors as registry
     from metrics.study.paper import FULL_ROW
     from metrics.study.modal import MTP_ROW
     from tests.test_data import TINY
@@ -363,6 +421,14 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
         assert paired["min_ade"]["delta"] == pytest.approx(mtp["min_ade"] - full["ade"])
         assert paired["ade"]["lo"] <= paired["ade"]["delta"] <= paired["ade"]["hi"]
     assert all(v["row"] != MTP_ROW for v in doc["verdicts"])  # no paper claim typed for it
+    # a fresh run writes the full set: every Table II column paired, and the between-row claims
+    assert {v["metric"] for v in doc["verdicts"]} == {"ade", "de1", "de5"}
+    assert all(v["pairing"] == "paired" for v in doc["verdicts"] + doc["claims"])
+    assert {(c["row"], c["ref"]) for c in doc["claims"]} >= {(FULL_ROW, "UKF"),
+                                                            (FULL_ROW, "Social-LSTM")}
+    page = (results / "t_verdicts.md").read_text()
+    assert "## Claims between rows" in page and "## Ties: can our interval agree" in page
+    assert "no lane headings: bicyclists slightly worse" in page and "unpaired" not in page
     assert f"## {MTP_ROW} beside the unimodal RasterNet" in md and "### Multimodal scores" in md
     assert f"| {MTP_ROW} |" in md and "minADE_M (m)" in md and "miss rate @2 m" in md
     assert (results / "t.md").read_text() == md

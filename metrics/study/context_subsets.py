@@ -158,7 +158,7 @@ def label_result(res, data_dir: Path, rules: SubsetRules = SubsetRules()
 def verdict_section(verdicts: list[dict], level: str = "##") -> str:
     """Markdown: the verdicts of `CONTEXT_ROWS` on each subset (`verdict_rows` output with a
     "subset" key)."""
-    from metrics.study.paper import verdict_table
+    from metrics.study.verdict_pages import verdict_table
 
     md = [f"{level} Verdicts of " + " and ".join(CONTEXT_ROWS) + " per subset", "",
           "Each against the full RasterNet row on the same samples of the subset, as the overall "

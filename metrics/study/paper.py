@@ -1,85 +1,46 @@
-"""The paper's findings as data, paired differences against the full model, computed verdicts.
+"""Computed verdicts of the study against the paper's record (`metrics.study.paper_record`).
 
-Chou et al. 2020, "Predicting Motion of Vulnerable Road Users using High-Definition Maps and
-Efficient ConvNets" (IEEE IV 2020, arXiv:1906.08469). `PAPER_TABLE2` holds, per Table II row and
-actor type, the paper's ADE (m) where we have the number and the sign of the paper's effect of
-that row against the full RasterNet row (0.2 m, rotated, traffic lights, lane headings):
-+1 the paper found it worse, -1 better, 0 no difference, None no claim recorded here. Each entry
-names its source. Only what could be sourced is recorded: the paper's tables are images in every
-copy this project could read, so numbers come from issue 11's quotation of Table II and the other
-effect directions from the paper's Sec. IV text as a third-party summary of the paper restates it
-(not read from the paper itself: check them against the paper when it is at hand); the rest is
-None and its verdict says so.
-Table I (architectures) is not recorded: no sourced number is available (`PAPER_TABLE1` is empty
-on purpose, so no Table I verdict can be typed).
+Chou et al. 2020 (IEEE IV 2020, arXiv:1906.08469). Every paper number comes from
+`paper_record` (Table I, Table II, Sec. IV-A/B); nothing here is typed from the paper.
 
-A verdict compares the paired difference delta = ADE(row) - ADE(full) on the same test samples
-(`paired_delta`: mean over samples, 95 % interval resampling actors and, with several training
-seeds, the seeds too) with the paper's sign (`verdict`): agrees / disagrees / inconclusive.
+A verdict compares a paired difference delta = error(row) - error(ref) on the same test
+samples (`paired_delta`: mean over samples, 95 % interval resampling actors and, with several
+training seeds, the seeds too) with the paper's difference of the same two Table II cells, read
+by the rounding rule (`paper_reading`; Table II prints two decimals, one step = 0.01 m):
+
+- |paper delta| >= 0.02 m ("directional"): *agrees* if our interval lies on the paper's side of
+  0, *disagrees* if on the other side, else *inconclusive*;
+- |paper delta| = 0.01 m ("rounding"): the two printed values may be 0.001 m apart, so no
+  direction can be read: *within the paper's rounding* (our delta and interval are reported);
+- paper delta = 0 ("tie": the true difference lies within +-0.01 m): *agrees* if our interval
+  lies within +-margin, the 0.01 m step scaled from the paper's reference cell to ours
+  (`tie_margin_m`), *disagrees* if wholly outside it, else *inconclusive*. Agreement is only
+  reachable when our interval is narrower than 2 x margin (`tie_width_m`).
+
+The rule applies to each Table II column: average (ade), DE@1s (de1), DE@5s (de5). Rows are
+compared with the 0.2 m base row (`verdict_rows`) and, for the claims between rows of Sec. IV-B
+(findings 1, 2 and 9), with each other (`claim_rows`). `paper_conflicts` lists where the paper's
+text and its table disagree.
 """
 
 from __future__ import annotations
 
-import dataclasses
+from collections.abc import Mapping
 
 import numpy as np
 
-from metrics.scoring.bootstrap import cluster_bootstrap_ci, cluster_codes, interval_side
+from metrics.scoring.bootstrap import actor_keys, cluster_codes, sample_keys
+from metrics.scoring.displacement import cluster_bootstrap_ci, interval_side, step_index
+from metrics.study import paper_record as rec
+from metrics.study.paper_record import paper_conflicts, paper_reading
 
-__all__ = ["PaperEffect", "PAPER_TABLE1", "PAPER_TABLE2", "FULL_ROW", "paired_delta", "verdict",
-           "equivalence_margin_m", "verdict_rows", "verdict_table", "VERDICT_NOTE"]
+__all__ = ["FULL_ROW", "paired_delta", "paper_reading", "tie_margin_m", "verdict",
+           "verdict_rows", "claim_rows", "paper_conflicts", "READINGS", "VERDICTS"]
 
-FULL_ROW = "RasterNet 0.2 m (paper)"
-VERDICT_NOTE = (
-    "delta = ADE(row) - ADE(full RasterNet 0.2 m row) on the same test samples, mean and 95 % "
-    "interval from a bootstrap resampling actors and (with several) training seeds "
-    "(`metrics.study.paper.paired_delta`). Verdict (`metrics.study.paper.verdict`): where the paper found the "
-    "row worse (better), *agrees* if the interval lies above (below) 0, *disagrees* if on the "
-    "other side, else *inconclusive*; where the paper found no change, *agrees* if the interval "
-    "lies within ±margin (the paper's 0.01 m rounding step scaled to our error level), "
-    "*disagrees* if wholly outside it. The paper's values and their sources: `metrics.study.paper`.")
-_ISSUE = "Table II as quoted in issue 11"
-_TEXT = "paper Sec. IV (ablation text)"
-
-
-@dataclasses.dataclass(frozen=True)
-class PaperEffect:
-    """The paper's finding for one (row, actor type): `ade_m` its ADE in metres (None if not
-    recorded), `sign` of ADE(row) - ADE(full) (+1 worse, -1 better, 0 none, None not recorded),
-    `source` where both come from."""
-
-    ade_m: float | None
-    sign: int | None
-    source: str
-
-
-# (row label in metrics.study.run, actor type) -> PaperEffect
-PAPER_TABLE2: dict[tuple[str, str], PaperEffect] = {
-    (FULL_ROW, "bicycle"): PaperEffect(1.07, None, _ISSUE + " (the reference row)"),
-    (FULL_ROW, "pedestrian"): PaperEffect(0.52, None, _ISSUE + " (the reference row)"),
-    ("no lane heading", "bicycle"): PaperEffect(
-        1.07, 0, _ISSUE + " (unchanged at 2 decimals; the text calls bicyclists slightly worse)"),
-    ("no lane heading", "pedestrian"): PaperEffect(0.52, 0, _ISSUE + " (unchanged)"),
-    ("vehicle model fine-tuned", "pedestrian"): PaperEffect(0.59, +1, _ISSUE + " (0.52 -> 0.59)"),
-    ("vehicle model fine-tuned", "bicycle"): PaperEffect(None, None, "not recorded"),
-    ("RasterNet 0.1 m", "pedestrian"): PaperEffect(None, -1, _TEXT + ": 0.1 m best for pedestrians"),
-    ("RasterNet 0.3 m", "pedestrian"): PaperEffect(None, +1, _TEXT + ": 0.3 m worst for pedestrians"),
-    ("RasterNet 0.1 m", "bicycle"): PaperEffect(None, 0, _TEXT + ": 0.1 m no clear change for "
-                                                "bicyclists"),
-    ("RasterNet 0.3 m", "bicycle"): PaperEffect(None, +1, _TEXT + ": 0.3 m slightly worse for "
-                                                "bicyclists"),
-    ("no rotation", "bicycle"): PaperEffect(None, +1, _TEXT + ": not rotating loses accuracy"),
-    ("no rotation", "pedestrian"): PaperEffect(None, +1, _TEXT + ": not rotating loses accuracy"),
-    ("no traffic lights", "bicycle"): PaperEffect(None, +1, _TEXT + " and Fig. 6: error increases "
-                                                  "without traffic lights"),
-    ("no traffic lights", "pedestrian"): PaperEffect(None, +1, _TEXT + ": error increases "
-                                                     "without traffic lights"),
-    ("learned colours", "bicycle"): PaperEffect(None, None, "not recorded"),
-    ("learned colours", "pedestrian"): PaperEffect(None, None, "not recorded"),
-    ("vehicle model, no fine-tuning", "bicycle"): PaperEffect(None, None, "not recorded"),
-    ("vehicle model, no fine-tuning", "pedestrian"): PaperEffect(None, None, "not recorded"),
-}
-PAPER_TABLE1: dict = {}  # no sourced Table I number (see the module doc)
+FULL_ROW = rec.BASE_ROW
+READINGS = ("directional", "rounding", "tie", "none")
+VERDICTS = ("agrees", "disagrees", "inconclusive", "within the paper's rounding",
+            "not in the paper")
 
 
 def paired_delta(row_err: np.ndarray, full_err: np.ndarray, clusters, *, seed: int = 0,
@@ -120,108 +81,156 @@ def paired_delta(row_err: np.ndarray, full_err: np.ndarray, clusters, *, seed: i
     return mean, float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
 
 
-def equivalence_margin_m(full_ade_m: float, paper_full_ade_m: float | None) -> float:
-    """|delta| below which a difference counts as "none" for a paper sign of 0: the paper's
-    rounding step (0.01 m) scaled from its full-row ADE to ours (paper unknown: 2 % of ours)."""
-    ratio = 0.02 if not paper_full_ade_m else 0.01 / paper_full_ade_m
-    return float(full_ade_m * ratio)
+def tie_margin_m(our_ref_m: float, paper_ref_m: float | None) -> float:
+    """|delta| (m) below which our difference counts as a tie: the paper's 0.01 m step scaled
+    from its reference cell to ours (no paper cell: 2 % of ours)."""
+    ratio = 0.02 if not paper_ref_m else rec.ROUNDING_STEP_M / paper_ref_m
+    return float(our_ref_m * ratio)
 
 
-def verdict(lo: float, hi: float, sign: int | None, margin_m: float) -> str:
-    """agrees / disagrees / inconclusive from the interval [lo, hi] of delta (m) and the paper's
-    sign; "no paper claim" when the sign is None.
-
-    sign +1 (or -1): agrees when the interval lies above (below) 0, disagrees when it lies on the
-    other side, else inconclusive. sign 0: agrees when the interval lies inside +-margin_m,
-    disagrees when it lies wholly outside it, else inconclusive."""
-    if sign is None:
-        return "no paper claim"
+def verdict(lo: float, hi: float, paper_delta_m: float | None, margin_m: float) -> str:
+    """The verdict (one of VERDICTS) of our interval [lo, hi] (m) of delta against the paper's
+    difference `paper_delta_m` (m; None: the row is not in the paper) under the rounding rule
+    (module doc); `margin_m` is the tie band (`tie_margin_m`)."""
+    reading = paper_reading(paper_delta_m)
+    if reading == "none":
+        return "not in the paper"
+    if reading == "rounding":
+        return "within the paper's rounding"
     if not (np.isfinite(lo) and np.isfinite(hi)):
         return "inconclusive"
-    if sign == 0:
+    if reading == "tie":
         if -margin_m <= lo and hi <= margin_m:
             return "agrees"
         return "disagrees" if (lo > margin_m or hi < -margin_m) else "inconclusive"
     side = interval_side(lo, hi)
     if side == 0:
         return "inconclusive"
-    return "agrees" if side == (1 if sign > 0 else -1) else "disagrees"
+    return "agrees" if side == (1 if paper_delta_m > 0 else -1) else "disagrees"
 
 
-def verdict_rows(res: dict, actor_type: str, seeds_of_row: dict, *, scale: str = "",
-                 seed: int = 0) -> list[dict]:
-    """Computed verdicts of every row against `FULL_ROW` for one actor type.
+def _get(res, name: str):
+    """A column of an evaluate result, a mapping or an object with attributes."""
+    return res[name] if isinstance(res, Mapping) else getattr(res, name)
 
-    res: a `metrics.evaluate.evaluate` result holding every label of `seeds_of_row` (row label ->
-    [predictor label per training seed], `FULL_ROW` included), scored on the same samples (each
-    predictor sees the same samples in the same order; checked). Only samples with complete
-    6 s ground truth count (the ADE mask). Returns one dict per row: actor_type, row, n samples,
-    actors, seeds_row, seeds_full, full_ade_m, row_ade_m, delta_m, delta_lo_m, delta_hi_m,
-    paper_ade_m, paper_sign, margin_m, verdict, source, scale. Raises ValueError if the
-    samples of two labels differ."""
-    from metrics.scoring.displacement import ade_from_errors
 
-    ade, counted = ade_from_errors(res.err_m, res.valid)
-    pred = np.asarray(res.predictor, dtype=object)
-    sel_type = np.asarray(res.actor_type, dtype=object) == actor_type
-    key, actor = res.sample_keys, res.actor_keys
+class _Pairs:
+    """The samples of one actor type on which `ref_label` was scored with complete 6 s ground
+    truth, and every label's per-sample errors on exactly those samples."""
 
-    def block(label):
-        m = sel_type & (pred == label)
-        return key[m], ade[m], counted[m]
+    def __init__(self, res, actor_type: str, ref_label: str) -> None:
+        err, valid = np.asarray(_get(res, "err_m")), np.asarray(_get(res, "valid"))
+        self.full = valid.all(axis=1)
+        self.err = err
+        self.pred = np.asarray(_get(res, "predictor"), dtype=object)
+        self.sel_type = np.asarray(_get(res, "actor_type"), dtype=object) == actor_type
+        shard, frame, actor = (_get(res, k) for k in ("shard", "frame", "actor_id"))
+        self.key, actor_key = sample_keys(shard, frame, actor), actor_keys(shard, actor)
+        self.ref_label = ref_label
+        m = self._mask(ref_label)
+        self.ref_key, self.ref_ok = self.key[m], self.full[m]
+        self.clusters = actor_key[m][self.ref_ok]
 
-    ref_key, _, ref_ok = block(seeds_of_row[FULL_ROW][0])
-    if ref_key.size == 0:
-        return []
-    clusters = actor[sel_type & (pred == seeds_of_row[FULL_ROW][0])][ref_ok]
+    def _mask(self, label: str) -> np.ndarray:
+        return self.sel_type & (self.pred == label)
 
-    def errors(labels):
+    @property
+    def empty(self) -> bool:
+        return self.ref_key.size == 0
+
+    def errors(self, labels: list[str], metric: str) -> np.ndarray:
+        """(len(labels), M) per-sample errors (m) of `metric` (ade / de1 / de5). Raises
+        ValueError when a label was not scored on the reference's samples."""
         out = []
         for label in labels:
-            k, e, ok = block(label)
-            if k.shape != ref_key.shape or not np.array_equal(k, ref_key) or not np.array_equal(
-                    ok, ref_ok):
+            m = self._mask(label)
+            if not (np.array_equal(self.key[m], self.ref_key)
+                    and np.array_equal(self.full[m], self.ref_ok)):
                 raise ValueError(f"verdict_rows: {label!r} was not scored on the samples of "
-                                 f"{seeds_of_row[FULL_ROW][0]!r}")
-            out.append(e[ref_ok])
+                                 f"{self.ref_label!r}")
+            e = self.err[m][self.ref_ok]  # (M, H)
+            if metric == "ade":
+                out.append(e.mean(axis=1))
+            else:
+                out.append(e[:, step_index({"de1": 1.0, "de5": 5.0}[metric], e.shape[1])])
         return np.stack(out)
 
-    full = errors(seeds_of_row[FULL_ROW])
-    paper_full = PAPER_TABLE2.get((FULL_ROW, actor_type))
+
+def _compare(pairs: _Pairs, row: str, ref: str, labels_row: list[str], labels_ref: list[str],
+             actor_type: str, metric: str, *, seed: int, scale: str) -> dict:
+    """One verdict row: row against ref on `metric`, paired, with the paper's reading."""
+    err, base = pairs.errors(labels_row, metric), pairs.errors(labels_ref, metric)
+    mean, lo, hi = paired_delta(err, base, pairs.clusters, seed=seed)
+    p_row, p_ref = (rec.paper_value(r, actor_type, metric) for r in (row, ref))
+    p_delta = rec.paper_delta_m(row, ref, actor_type, metric)
+    margin = tie_margin_m(float(base.mean()), p_ref)
+    return {"actor_type": actor_type, "row": row, "ref": ref, "metric": metric,
+            "n": int(base.shape[1]), "actors": int(np.unique(pairs.clusters).size),
+            "seeds_row": len(labels_row), "seeds_ref": len(labels_ref),
+            "ref_m": float(base.mean()), "row_m": float(err.mean()), "delta_m": mean,
+            "delta_lo_m": lo, "delta_hi_m": hi, "paper_row_m": p_row, "paper_ref_m": p_ref,
+            "paper_delta_m": p_delta, "reading": paper_reading(p_delta), "margin_m": margin,
+            "tie_width_m": 2.0 * margin, "verdict": verdict(lo, hi, p_delta, margin),
+            "pairing": "paired", "scale": scale}
+
+
+def verdict_rows(res, actor_type: str, seeds_of_row: dict, *, scale: str = "", seed: int = 0,
+                 metrics: tuple[str, ...] = rec.METRICS) -> list[dict]:
+    """Computed verdicts of every row of `seeds_of_row` against `FULL_ROW` for one actor type,
+    one per row and metric (ade, de1, de5: Table II's columns).
+
+    res: a `metrics.evaluate.evaluate` result holding every label of `seeds_of_row` (row label
+    -> [predictor label per training seed], `FULL_ROW` included), each scored on the same samples
+    in the same order (checked). Only samples with complete 6 s ground truth count (the ADE
+    mask), for every metric. Returns dicts with: actor_type, row, ref, metric, n, actors,
+    seeds_row, seeds_ref, ref_m, row_m, delta_m, delta_lo_m, delta_hi_m (metres), paper_row_m,
+    paper_ref_m, paper_delta_m (Table II, None where the paper has no such row), reading,
+    margin_m, tie_width_m, verdict, claim (Sec. IV-B text or ""), claim_sign, source, scale.
+    Raises ValueError if the samples of two labels differ."""
+    pairs = _Pairs(res, actor_type, seeds_of_row[FULL_ROW][0])
+    if pairs.empty:
+        return []
     rows = []
     for row, labels in seeds_of_row.items():
         if row == FULL_ROW:
             continue
-        err = errors(labels)
-        mean, lo, hi = paired_delta(err, full, clusters, seed=seed)
-        paper = PAPER_TABLE2.get((row, actor_type), PaperEffect(None, None, "not recorded"))
-        margin = equivalence_margin_m(float(full.mean()), paper_full.ade_m if paper_full else None)
-        rows.append({"actor_type": actor_type, "row": row, "n": int(full.shape[1]),
-                     "actors": int(np.unique(clusters).size), "seeds_row": len(labels),
-                     "seeds_full": len(full), "full_ade_m": float(full.mean()),
-                     "row_ade_m": float(err.mean()), "delta_m": mean, "delta_lo_m": lo,
-                     "delta_hi_m": hi, "paper_ade_m": paper.ade_m, "paper_sign": paper.sign,
-                     "margin_m": margin, "verdict": verdict(lo, hi, paper.sign, margin),
-                     "source": paper.source, "scale": scale})
+        claim = rec.CLAIMS.get((row, actor_type))
+        for metric in metrics:
+            r = _compare(pairs, row, FULL_ROW, labels, seeds_of_row[FULL_ROW], actor_type, metric,
+                         seed=seed, scale=scale)
+            rows.append(r | _claim_fields(row, claim))
     return rows
 
 
-_SIGN = {None: "—", 1: "worse", -1: "better", 0: "no change"}
+def _claim_fields(row: str, claim) -> dict:
+    if row in rec.NOT_IN_PAPER:
+        return {"claim": "", "claim_sign": None, "source": "not in the paper (our row)"}
+    return {"claim": claim.text if claim else "", "claim_sign": claim.sign if claim else None,
+            "source": "Table II" + (f", {claim.source}" if claim else "")}
 
 
-def verdict_table(rows: list[dict]) -> str:
-    """Markdown table of `verdict_rows` output (every cell computed; none typed)."""
-    head = ["actor type", "row", "ADE row / full (m)", "delta ADE (m) [95 %]", "paper (vs full)",
-            "verdict", "samples / actors / seeds", "scale", "paper source"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        paper = _SIGN[r["paper_sign"]] + (f", ADE {r['paper_ade_m']:.2f}" if r["paper_ade_m"]
-                                          else "")
-        if r["paper_sign"] == 0:
-            paper += f" (margin ±{r['margin_m']:.3f})"
-        lines.append("| " + " | ".join([
-            r["actor_type"], r["row"], f"{r['row_ade_m']:.3f} / {r['full_ade_m']:.3f}",
-            f"{r['delta_m']:+.3f} [{r['delta_lo_m']:+.3f}, {r['delta_hi_m']:+.3f}]", paper,
-            f"**{r['verdict']}**", f"{r['n']} / {r['actors']} / {r['seeds_row']} vs "
-            f"{r['seeds_full']}", r["scale"], r["source"]]) + " |")
-    return "\n".join(lines) + "\n"
+def claim_rows(res, actor_type: str, seeds_of_row: dict, *, scale: str = "", seed: int = 0,
+               metrics: tuple[str, ...] = rec.METRICS) -> list[dict]:
+    """The Sec. IV-B claims between rows (`paper_record.BETWEEN_CLAIMS`, findings 1, 2, 9) for
+    one actor type, computed as paired verdicts like `verdict_rows` (same keys, plus finding).
+
+    seeds_of_row maps a row label to its predictor labels; a row missing from it (UKF,
+    Social-LSTM) is scored under its own label. Claims whose two rows are not both in `res`
+    are skipped. Raises ValueError if the samples of two labels differ."""
+    pred = set(np.asarray(_get(res, "predictor"), dtype=object).tolist())
+    out = []
+    for c in rec.BETWEEN_CLAIMS:
+        if c.actor_type != actor_type:
+            continue
+        labels_row, labels_ref = (seeds_of_row.get(r, [r]) for r in (c.row, c.ref))
+        if not set(labels_row + labels_ref) <= pred:
+            continue
+        pairs = _Pairs(res, actor_type, labels_ref[0])
+        if pairs.empty:
+            continue
+        for metric in metrics:
+            r = _compare(pairs, c.row, c.ref, labels_row, labels_ref, actor_type, metric,
+                         seed=seed, scale=scale)
+            out.append(r | {"claim": c.text, "claim_sign": c.sign, "finding": c.finding,
+                            "source": f"Table II, {c.source} finding {c.finding}"})
+    return out

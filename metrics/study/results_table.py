@@ -6,9 +6,10 @@ verdicts against the paper) and replaces the block between the markers
     <!-- results-table: begin -->
     <!-- results-table: end -->
 
-in the README with a table of ADE per row and type (training seed 0's row, as the study's main
-table), the paired delta against the full RasterNet row averaged over training seeds with its
-interval and its computed verdict, and a line stating the scale. tests/test_results_table.py
+in the README with a table of ADE per row and type (the mean over the row's training seeds), the
+paired delta against the full RasterNet row averaged over the same seeds with its interval and its
+verdict (recomputed from the stored interval by today's rounding rule, `metrics.study.paper`), and
+a line stating the scale. tests/test_results_table.py
 checks that the committed README holds exactly what this writes from the committed JSON.
 
     python -m metrics.study.results_table --study docs/results/study.json --readme README.md
@@ -52,18 +53,31 @@ def table_markdown(study: dict, source: str) -> str:
         raise ResultsTableError(f"{source}: not a metrics.study JSON (missing {e})") from None
 
 
+def _mean_ade(rows: list[dict], actor_type: str, label: str) -> tuple[float, int] | None:
+    """Mean ADE (m) over a row's training seeds (labels `label` and `label [seed N]`, each on
+    the same samples) and the number of seeds; None when the row has no entry."""
+    vals = [r["ade"] for r in rows if r["actor_type"] == actor_type and " @ " not in
+            r["predictor"] and (r["predictor"] == label
+                                or r["predictor"].startswith(label + " [seed "))]
+    return (sum(vals) / len(vals), len(vals)) if vals else None
+
+
 def _markdown(study: dict, source: str) -> str:
-    rows, cfg, verdicts = study["table2"], study["config"], study["verdicts"]
-    by = {(r["actor_type"], r["predictor"]): r for r in rows}
-    verdict = {(v["actor_type"], v["row"]): v for v in verdicts}
-    head = ["row"] + [f"{t} {c}" for t in _TYPES for c in ("ADE 6 s (m)", "delta vs full (m)",
-                                                          "verdict")]
+    from metrics.study.labels import display_label
+    from metrics.study.verdict_pages import upgrade_row
+
+    rows, cfg = study["table2"], study["config"]
+    verdicts = [upgrade_row(v) for v in study["verdicts"]]
+    verdict = {(v["actor_type"], v["row"]): v for v in verdicts if v["metric"] == "ade"}
+    head = ["row"] + [f"{t} {c}" for t in _TYPES for c in (
+        "ADE 6 s (m), mean over seeds", "delta ADE vs full (m), mean over seeds [95 %]",
+        "verdict")]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for label in _main_rows(study):
-        cells = [label]
+        cells = [display_label(label, cfg.get("raster_size"))]
         for t in _TYPES:
-            r = by.get((t, label))
-            cells.append(f"{r['ade']:.2f} [{r['ade_lo']:.2f}, {r['ade_hi']:.2f}]" if r else "—")
+            m = _mean_ade(rows, t, label)
+            cells.append(f"{m[0]:.2f} ({m[1]} seed{'s' if m[1] > 1 else ''})" if m else "—")
             v = verdict.get((t, label))
             cells += ([f"{v['delta_m']:+.2f} [{v['delta_lo_m']:+.2f}, {v['delta_hi_m']:+.2f}]",
                        v["verdict"]] if v else ["", ""])
@@ -72,15 +86,16 @@ def _markdown(study: dict, source: str) -> str:
                   and r["predictor"] == "constant velocity"), 0) for t in _TYPES}
     seeds = len(cfg.get("model_seeds", [0]))
     scale = (f"Scale: preset `{study.get('preset', '?')}`, {cfg['iterations']} iterations of batch "
-             f"{cfg['batch']} per VRU row, {cfg.get('raster_size') or 300} px rasters, {seeds} "
-             f"training seed(s) per RasterNet row, test samples: {n['bicycle']} bicyclist, "
-             f"{n['pedestrian']} pedestrian (seeds {cfg['test_seeds']} of "
-             f"{', '.join(cfg['scenarios'])}, plus {', '.join(cfg['heldout_scenarios'])} never "
-             f"seen in training). ADE of the training-seed-0 model with its 95 % interval resampling "
-             f"actors; delta = ADE(row) - "
-             f"ADE(full RasterNet 0.2 m row) on the same samples, mean over training seeds, "
-             f"interval resampling actors and seeds; verdict computed by `metrics.study.paper` from that "
-             f"interval and the sign of the paper's effect. Written from `{source}` by "
+             f"{cfg['batch']} per VRU row, {cfg.get('raster_size') or 300} px rasters (the 0.1 / "
+             f"0.2 / 0.3 m presets keep their field of view, so their real resolution is the one "
+             f"in the row label), {seeds} training seed(s) per RasterNet row, test samples: "
+             f"{n['bicycle']} bicyclist, {n['pedestrian']} pedestrian (seeds {cfg['test_seeds']} "
+             f"of {', '.join(cfg['scenarios'])}, plus {', '.join(cfg['heldout_scenarios'])} never "
+             f"seen in training). Both numeric columns are means over the row's training seeds "
+             f"on the same samples, so delta = ADE(row) - ADE(full RasterNet 0.2 m row) of this "
+             f"table; its interval resamples actors and seeds. Verdict: `metrics.study.paper` "
+             f"from that interval and the paper's Table II difference by the rounding rule "
+             f"(docs/results/study_verdicts.md). Written from `{source}` by "
              f"`python -m metrics.study.results_table`.")
     return "\n".join(lines) + "\n\n" + scale + "\n"
 

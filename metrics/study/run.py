@@ -194,7 +194,9 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     from metrics.scoring.eval_report import json_rows
     from metrics.study import context_subsets
     from metrics.study import modal as study_modal
-    from metrics.study.paper import FULL_ROW, VERDICT_NOTE, verdict_rows, verdict_table
+    from metrics.study.labels import relabel_markdown
+    from metrics.study.paper import FULL_ROW, claim_rows, verdict_rows
+    from metrics.study.verdict_pages import verdict_page, verdict_section
     from metrics.study.plots import bar_plot, learning_curve
 
     data, runs = out / "data", out / "runs"
@@ -220,7 +222,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
         "vehicle model, no fine-tuning", "vehicle model fine-tuned", *hw, MTP_ROW]
     modal, modal_paired, mtp_run = [], [], f"mtp{MTP_MODES}"
     subset_rows, subset_verdicts, rules = [], [], context_subsets.SubsetRules()
-    verdicts, scale = [], (f"{cfg.iterations} it x batch {cfg.batch}, "
+    verdicts, claims, scale = [], [], (f"{cfg.iterations} it x batch {cfg.batch}, "
                            f"{cfg.raster_size or 'paper'} px, {len(cfg.model_seeds)} seed(s)")
     for atype in ("bicycle", "pedestrian"):
         typed, seeds_of_row = dict(preds), {}
@@ -240,6 +242,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
         table2 += res.summary_rows(seed=cfg.seed)
         mtp_labels = seeds_of_row.pop(MTP_ROW)  # its own section, not a paper verdict
         verdicts += verdict_rows(res, atype, seeds_of_row, seed=cfg.seed, scale=scale)
+        claims += claim_rows(res, atype, seeds_of_row, seed=cfg.seed, scale=scale)
         modal += study_modal.table_rows(res, [*preds, *seeds_of_row[FULL_ROW], *mtp_labels],
                                         seed=cfg.seed)
         modal_paired += study_modal.paired_rows(res, atype, mtp_labels, seeds_of_row[FULL_ROW],
@@ -250,7 +253,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
             if sub.complete.any():  # a sample with its whole 6 s future
                 subset_rows += [dict(r, subset=subset) for r in sub.summary_rows(seed=cfg.seed)]
                 subset_verdicts += [dict(r, subset=subset) for r in verdict_rows(
-                    sub, atype, seeds_of_row, seed=cfg.seed, scale=scale)]
+                    sub, atype, seeds_of_row, seed=cfg.seed, scale=scale, metrics=("ade",))]
         seen = res.summary_rows(seed=cfg.seed, group="scenario")
         table2 += [dict(r, predictor=f"{r['predictor']} @ {r['scenario']}") for r in seen]
     # Table I: architectures on vehicles
@@ -268,8 +271,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
           f"Test split: seeds {list(cfg.test_seeds)} of {list(cfg.scenarios)} plus the held-out "
           f"scenario(s) {list(cfg.heldout_scenarios)} (maps never seen in training). ADE in metres "
           "with the half-width of its 95 % bootstrap interval.", "",
-          "## Verdicts: each row against the full RasterNet row, paired on the same test samples",
-          "", VERDICT_NOTE, "", verdict_table(verdicts), "",
+          verdict_section(verdicts, claims), "",
           "## Table II: all test shards", "",
           f"RasterNet rows show training seed {cfg.model_seeds[0]}; the JSON holds every seed "
           "(labels `[seed N]`).", "", _table(table2, order2, types), ""]
@@ -285,15 +287,16 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
            "Training wall times: " + ", ".join(
                f"{p.parent.name} {json.loads(p.read_text())['wall_s']:.0f} s"
                for p in sorted(runs.glob("*/done.json"))), ""]
-    text = "\n".join(md)
+    text = relabel_markdown("\n".join(md), cfg.raster_size)
     (results / f"{prefix}.md").write_text(text)
-    (results / f"{prefix}_verdicts.md").write_text(
-        f"# Computed verdicts, preset `{preset}`\n\nCommand: `python -m metrics.study "
-        f"{' '.join(argv)}`\n\n{VERDICT_NOTE}\n\n{verdict_table(verdicts)}\n"
-        f"{context_subsets.verdict_section(subset_verdicts)}\n")
+    (results / f"{prefix}_verdicts.md").write_text(verdict_page(
+        f"Computed verdicts, preset `{preset}`", f"python -m metrics.study {' '.join(argv)}",
+        verdicts, claims, context_subsets.verdict_section(subset_verdicts),
+        raster_size=cfg.raster_size))
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
                                                        "config": dataclasses.asdict(cfg),
-                                                       "verdicts": verdicts, "table2": table2,
+                                                       "verdicts": verdicts, "claims": claims,
+                                                       "table2": table2,
                                                        "multimodal": json_rows(modal),
                                                        "multimodal_paired": modal_paired,
                                                        "subset_rules": dataclasses.asdict(rules),
@@ -329,7 +332,21 @@ def main(argv=None) -> int:
                    help="training seeds of every VRU RasterNet row (override the preset's)")
     p.add_argument("--prefix", default="study",
                    help="output file names in --results: PREFIX.md, PREFIX_verdicts.md, ...")
+    p.add_argument("--from-json", type=Path, default=None, metavar="STUDY_JSON",
+                   help="no training or evaluation: rewrite PREFIX_verdicts.md and the verdict "
+                        "sections and labels of PREFIX.md in --results from this study JSON")
     args = p.parse_args(argv)
+    if args.from_json is not None:
+        from metrics.study.rewrite import from_json
+
+        try:
+            page = from_json(args.from_json, args.results, args.prefix,
+                             "python -m metrics.study " + " ".join(argv))
+        except (ValueError, OSError) as e:
+            print(f"metrics.study: {e}", file=sys.stderr)
+            return 1
+        print(f"wrote {page}")
+        return 0
     cfg = PRESETS[args.preset]
     if args.out is None:
         import os
