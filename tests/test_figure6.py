@@ -53,6 +53,19 @@ def test_the_sentence_follows_the_interval():
     assert "No interval" in interval_sentence("ADE", -0.3, float("nan"), float("nan"))
 
 
+def test_the_verdict_against_the_papers_figure6_follows_the_stopping_riders_interval():
+    from metrics.figure6.scores import paper_verdict
+
+    def summary(mean, lo, hi):
+        return {"truth stops within 6 s": {"d_travel_m": (mean, lo, hi)}}
+
+    assert "**agrees**" in paper_verdict(summary(-0.5, -0.9, -0.1))
+    wrong = paper_verdict(summary(1.1, 0.4, 1.8))  # more motion with the light: the opposite
+    assert "**disagrees**, the opposite" in wrong and "[+0.40, +1.80]" in wrong
+    assert "**inconclusive**" in paper_verdict(summary(0.1, -0.2, 0.4))
+    assert "no verdict" in paper_verdict(summary(0.1, float("nan"), float("nan")))
+
+
 @pytest.fixture(scope="module")
 def short_shard(tmp_path_factory):
     from sim.dataset import Shard
@@ -154,6 +167,7 @@ def test_figure_command_writes_png_rrd_and_report(short_shard, tmp_path):
     assert img is not None and img.ndim == 3 and min(img.shape[:2]) > 500
     md = (out / "f.md").read_text()
     assert f"| all | {n} (" in md and "95 %" in md and "metrics.figure6 --data" in md
+    assert "Verdict (`metrics.figure6.scores.paper_verdict`): Against the paper's Figure 6" in md
     entities = set(read_recording(out / "f.rrd"))
     assert {"/world/predictions/fmnet_full", "/world/predictions/fmnet_no_tl",
             "/world/future", "/world/actors/gt"} <= entities

@@ -248,6 +248,7 @@ def write_markdown(path: Path, cfg, summary: dict, s, k: int, shards, full, no_t
                    min_actors: int) -> None:
     """Write the report: commands, scale, the table over all cases and the `sentences`
     {"ADE": .., "FDE": ..} computed from the intervals (`metrics.figure6.scores.interval_sentence`)."""
+    from metrics.figure6.scores import paper_verdict
     from sim.common.outputs import write_text_atomic
 
     allr = summary["all"]
@@ -307,6 +308,8 @@ bicyclists (`metrics.scoring.displacement.cluster_bootstrap_ci`, seed {cfg.seed}
 {chr(10).join(f"- {name}: {text}" for name, text in sentences.items())}
 
 (The sentences are computed from the intervals by `metrics.figure6.scores.interval_sentence`.)
+
+Verdict (`metrics.figure6.scores.paper_verdict`): {paper_verdict(summary)}
 
 Drawn case ({crit}): {s.actor_id[k]} in {s.shard[k]}, red onset at frame {int(s.frame[k])}
 (t = {(int(s.frame[k]) + 1) * DT_S:.1f} s), signal {s.tls_id[k]}:{int(s.link_index[k])}, lane

@@ -19,7 +19,7 @@ from metrics.scoring.displacement import interval_side
 from sim.types import DT_S
 
 __all__ = ["STOP_SPEED_MPS", "MIN_ACTORS_FOR_INTERVAL", "CaseScores", "score_cases", "concat_scores", "shown_green",
-           "interval_sentence", "summarize"]
+           "interval_sentence", "summarize", "PAPER_FIGURE6", "paper_verdict"]
 
 STOP_SPEED_MPS = 0.5  # a true future whose speed drops below this "stops"
 MIN_ACTORS_FOR_INTERVAL = 5  # fewer bicyclists: no bootstrap interval (it would be degenerate)
@@ -200,5 +200,30 @@ def summarize(s: CaseScores, *, seed: int) -> dict:
         d = s.travel_full_m[m] - s.travel_full_green_m[m]
         lo, hi = ci(d, s.cluster[m])
         row["d_red_green_m"] = (float(d.mean()) if m.any() else float("nan"), lo, hi)
+        d = s.travel_full_m[m] - s.travel_no_tl_m[m]  # the light's effect on predicted motion
+        lo, hi = ci(d, s.cluster[m])
+        row["d_travel_m"] = (float(d.mean()) if m.any() else float("nan"), lo, hi)
         out[name] = row
     return out
+
+
+PAPER_FIGURE6 = ("the paper's Figure 6 (Sec. IV-B): shown the light, the full model's predicted path "
+                 "turns from crossing into not crossing, and the truth did not cross")
+
+
+def paper_verdict(summary: dict) -> str:
+    """The computed verdict against the paper's Figure 6: for the riders who truly stop
+    ("truth stops within 6 s" of `summarize`), the paper's direction is less predicted motion
+    from the full model than from the no-traffic-light model. Agrees when the paired interval of
+    full - no-TL 6-s displacement lies below 0, the opposite (disagrees) above 0, else
+    inconclusive; no verdict without an interval."""
+    mean, lo, hi = summary["truth stops within 6 s"]["d_travel_m"]
+    side = interval_side(lo, hi)
+    where = (f"for riders who truly stop, full - no-TL predicted 6-s displacement {mean:+.2f} m "
+             f"[{lo:+.2f}, {hi:+.2f}]")
+    if side is None:
+        return f"Against {PAPER_FIGURE6}: no verdict (too few bicyclists), mean {mean:+.2f} m."
+    word = {-1: "**agrees**: the full model predicts less motion than the no-light model",
+            1: "**disagrees**, the opposite: the full model predicts more motion than the "
+               "no-light model", 0: "**inconclusive**: the interval contains 0"}[side]
+    return f"Against {PAPER_FIGURE6}: {word} ({where} m)."
