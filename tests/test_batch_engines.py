@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import os
+import stat
 import threading
 import time
 
@@ -30,8 +32,8 @@ def _rows(out) -> list[str]:
 
 
 class RaySampler(threading.Thread):
-    """Records, every 0.2 s, this process's descendants (while `--ray` runs: the local Ray's GCS
-    server, raylet, agents and workers) and the addresses they listen on."""
+    """Records, every 0.2 s, this process's descendants started after it (while `--ray` runs: the
+    local Ray's GCS server, raylet, agents and workers) and the addresses they listen on."""
 
     def __init__(self):
         super().__init__(daemon=True)
@@ -43,11 +45,14 @@ class RaySampler(threading.Thread):
 
     def run(self):
         me = self.psutil.Process()
+        before = {p.pid for p in me.children(recursive=True)}  # e.g. multiprocessing's tracker
         while not self.stop.is_set():
             for p in me.children(recursive=True):
+                if p.pid in before:
+                    continue
                 try:
                     cmd = p.cmdline()
-                    name = f"{p.name()} {cmd[0] if cmd else ''}".strip()
+                    name = f"{p.name()} {' '.join(cmd)[:120]}".strip()
                     key = next((n for n in RAY_NAMES if n in name), name)  # every descendant
                     self.procs[p.pid] = (name, p.create_time())
                     for c in p.net_connections(kind="inet"):
@@ -103,6 +108,14 @@ def test_workers_1_2_and_ray_give_the_same_rows_and_ray_stays_on_loopback(tmp_pa
 
 
 def test_results_that_cannot_be_written_are_one_line_and_keep_the_runs(tmp_path, capsys):
+    old_mask = os.umask(0o022)  # every file written below: 0644, as an ordinary file
+    try:
+        _cannot_be_written(tmp_path, capsys)
+    finally:
+        os.umask(old_mask)
+
+
+def _cannot_be_written(tmp_path, capsys):
     out = tmp_path / "o"
     (out / "ade_by_type.png").mkdir(parents=True)  # a plot in the way: found only at the end
     assert main([*TINY, "--seeds", "0", "--out", str(out)]) == 2
@@ -126,3 +139,8 @@ def test_results_that_cannot_be_written_are_one_line_and_keep_the_runs(tmp_path,
     assert main([*TINY, "--seeds", "0", "--out", str(out)]) == 0  # the run is not made again
     assert "0 ran, 0 failed, 1 skipped" in capsys.readouterr().out
     assert kept.stat().st_mtime_ns == mtime
+    files = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    assert files == ["ade_by_type.png", "latency.png", "predictions.parquet", "runs.parquet",
+                     "runs/zebra_s000_cv.json", "safety.png", "summary.md"]
+    modes = {f: oct(stat.S_IMODE((out / f).stat().st_mode)) for f in files}
+    assert modes == {f: "0o644" for f in files}
