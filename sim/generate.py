@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Callable
 
 from sim.common.errors import one_line
+from sim.common.jobs import MAX_WORKERS
 from sim.common.jobs import run_jobs as run_on_workers
 from sim.common.outputs import OutputError, check_out_dir
 from sim.common.seeds import SeedsAction
@@ -210,7 +211,6 @@ def run_jobs(jobs: list[ShardJob], workers: int = 1, *, plans: list[ShardPlan] |
 
 MAX_DURATION_S = 86400.0   # one simulated day per shard
 MAX_SEED = 2**31 - 1       # SUMO's --seed is a C int
-MAX_WORKERS = 256
 
 
 def _print_summary(summaries: list[ShardSummary], wall_s: float) -> None:
@@ -263,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"parallel processes, 1..{MAX_WORKERS} (default 1)")
     p.add_argument("--ray", action="store_true",
                    help="run the shard jobs as Ray tasks: a local Ray instance with --workers "
-                        "CPUs (pip install '.[ray]'); same shard bytes as the process pool")
+                        "CPUs, listening on 127.0.0.1 only and shut down at the end (pip "
+                        "install '.[ray]'); same shard bytes as the process pool")
     p.add_argument("--ray-address", default=None, metavar="HOST:PORT",
                    help="join this Ray cluster instead (implies --ray); --out must then be a "
                         "folder every node sees at the same path (docs/dataset.md)")

@@ -27,6 +27,8 @@ def test_parse_seeds_ranges_and_lists():
     (["--predictors", "fmnet"], "needs a path"),
     (["--scenarios", "no_such_scenario"], "unknown scenario"),
     (["--seeds", "4..2"], "--seeds"),
+    (["--workers", "0"], "--workers: must be in 1..256, got 0"),
+    (["--workers", "257"], "--workers: must be in 1..256, got 257"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, args, needle):
     rc = main(["--out", str(tmp_path / "o"), *args])

@@ -241,10 +241,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "(e.g. uni@fmnet=runs/a mtp@fmnet=runs/b; docs/predictors.md)")
     p.add_argument("--out", type=Path, required=True, help="results folder (created); runs/ in it holds one result file per run, "
                         "which a re-run of the same command skips")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="parallel processes (or local Ray CPUs), 1..256 (default 1)")
     p.add_argument("--ray", action="store_true",
                    help="run on Ray instead of local processes (a local instance with --workers "
-                        "CPUs, or the cluster of --ray-address)")
+                        "CPUs, listening on 127.0.0.1 only and shut down at the end, or the "
+                        "cluster of --ray-address); the same runs.parquet rows")
     p.add_argument("--ray-address", default=None,
                    help="Ray cluster to join (e.g. HEAD_IP:6379 after `ray start --head`); "
                         "implies --ray. Every node needs this repo; --out is written by this "
@@ -267,12 +269,13 @@ RESULT_FILES = ("runs.parquet", "predictions.parquet", "summary.md")
 
 def _check_inputs(args) -> list[int]:
     """The seeds, once every input is checked (module docstring); raises BatchInputError."""
+    from sim.common.jobs import MAX_WORKERS
     from sim.common.outputs import OutputError, check_out_dir, check_out_file
     from sim.common.workers import JobError
 
     seeds = parse_seeds(args.seeds)
-    if args.workers < 1:
-        raise BatchInputError(f"--workers: must be >= 1, got {args.workers}")
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise BatchInputError(f"--workers: must be in 1..{MAX_WORKERS}, got {args.workers}")
     if not args.duration > 0 or not args.warmup >= 1:
         raise BatchInputError("--duration must be > 0 and --warmup >= 1")
     if args.run_timeout is not None and not args.run_timeout > 0:

@@ -33,8 +33,10 @@ from typing import Any, Callable, Iterator
 
 from sim.common.workers import ONE_THREAD_ENV, JobError, die_with_parent
 
-__all__ = ["JobOutcome", "RAY_MISSING", "check_ray_address", "ray_session", "run_jobs"]
+__all__ = ["JobOutcome", "MAX_WORKERS", "RAY_MISSING", "check_ray_address", "ray_session",
+           "run_jobs"]
 
+MAX_WORKERS = 256  # workers at a time (the commands' --workers bound)
 RAY_MISSING = "--ray needs Ray: pip install '.[ray]'"
 LOOPBACK = "127.0.0.1"
 _POLL_S = 0.2
