@@ -16,7 +16,10 @@ Every `TrainConfig` field is one option (derived from the dataclass; help in fie
 each run), and options given as well override it. The config and its options live in
 predictor/train_config.py, the torchrun plumbing in predictor/distributed.py.
 
-The run folder, its checkpoints and the checks of an exact resume live in predictor/train_run.py.
+The run folder, its checkpoints and the checks of an exact resume live in predictor/train_run.py;
+`--precision bf16` / `--channels-last` in predictor/train_speed.py; the plateau verdict written
+into run.json at the end ("plateau": plateaued true/false with its numbers) and
+`--lr-decays-per-run` in predictor/plateau.py; the curve plots in predictor/train_curves.py.
 """
 
 from __future__ import annotations
@@ -36,12 +39,15 @@ from predictor.data import (STATE_DIM, RasterSampleDataset, ResumableBatchSample
 from predictor.distributed import Dist, mean_over_ranks, setup_distributed
 from predictor.models.checkpoint import CheckpointError
 from predictor.models.losses import ade_loss, mtp_loss
+from predictor.plateau import lr_step_size, record_plateau
 from predictor.train_config import (TrainConfig, TrainError, config_from_args, config_parser,
                                     load_config)
 from sim.dataset import ShardError, Splits, split_shards
 from predictor.train_run import (TrainRun, check_resume, claim_run_dir, init_weights,
                                  load_run_checkpoint, save_run, truncate_metrics, unwrap,
                                  write_run_json)
+from predictor.train_curves import plot_loss_curve
+from predictor.train_speed import autocast, prepare_batch, prepare_model
 from sim.common.outputs import OutputError
 from sim.types import HORIZON, ActorType
 
@@ -143,30 +149,6 @@ def evaluate(model: torch.nn.Module, loader, device, *, amp: bool = False) -> di
     return out
 
 
-def plot_loss_curve(metrics_path: Path, png_path: Path) -> None:
-    """Train loss and val / CV ADE against iteration from metrics.jsonl, as a PNG (Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [json.loads(line) for line in metrics_path.read_text().splitlines() if line.strip()]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    tr = [r for r in rows if r.get("loss") is not None]
-    ax.plot([r["iteration"] for r in tr], [r["loss"] for r in tr], label="train loss (ADE, m)", lw=1)
-    va = [r for r in rows if r.get("val_ade") is not None]
-    if va:
-        ax.plot([r["iteration"] for r in va], [r["val_ade"] for r in va], "o-", label="val ADE (m)")
-        ax.plot([r["iteration"] for r in va], [r["cv_ade"] for r in va], "--", label="CV val ADE (m)")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("metres")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(png_path, dpi=100)
-    plt.close(fig)
-
-
 # ----------------------------------------------------------------------------- training
 
 def _datasets(cfg: TrainConfig, splits: Splits, raster_cfg, progress: bool = True):
@@ -208,11 +190,13 @@ def _setup(cfg: TrainConfig, dist: Dist, resume: bool, progress: bool = True):
     train_ds, val_ds = _datasets(cfg, splits, raster_cfg, progress and dist.is_main)
     size_px = int(raster_cfg.size_px)
     torch.manual_seed(cfg.seed)
-    model = build_run_model(cfg, raster_cfg, size_px).to(dist.device)
+    model = prepare_model(build_run_model(cfg, raster_cfg, size_px).to(dist.device),
+                          channels_last=cfg.channels_last)
     if cfg.init and not resume:
         init_weights(model, cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
+    step = lr_step_size(cfg.iterations, cfg.lr_decay_every, cfg.lr_decays_per_run)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=step, gamma=cfg.lr_decay)
     use_amp = cfg.amp and dist.device.startswith("cuda")
     if dist.is_main and cfg.amp and not use_amp:
         print("predictor.train: note: --amp needs cuda; training in float32", file=sys.stderr)
@@ -257,7 +241,7 @@ def _loaders(cfg: TrainConfig, dist: Dist, run: TrainRun, train_ds, val_ds):
 def _loss(run: TrainRun, b, cfg: TrainConfig, use_amp: bool, device: str) -> torch.Tensor:
     """The paper's masked ADE, or for an MTP / spread head `mtp_loss` (best-matching mode's
     ADE or NLL + mode_loss_weight x its classification)."""
-    with torch.autocast(device_type=torch.device(device).type, enabled=use_amp):
+    with autocast(device, precision=cfg.precision, amp=use_amp):
         if not _is_modal(run.model):
             pred = run.model(b.raster, b.state)  # (B, 60, 2)
         else:
@@ -271,7 +255,7 @@ def _loss(run: TrainRun, b, cfg: TrainConfig, use_amp: bool, device: str) -> tor
 
 
 def _step(run: TrainRun, batch, device: str, use_amp: bool, cfg: TrainConfig) -> torch.Tensor:
-    b = batch_to_device(batch, device)
+    b = prepare_batch(batch_to_device(batch, device), channels_last=cfg.channels_last)
     loss = _loss(run, b, cfg, use_amp, device)
     run.opt.zero_grad(set_to_none=True)
     run.scaler.scale(loss).backward()
@@ -314,13 +298,15 @@ def train(cfg: TrainConfig, *, resume: bool = False, device: str | None = None,
             if dist.is_main:
                 with open(out / "metrics.jsonl", "a") as f:
                     f.write(json.dumps(row) + "\n")
-                bar.set_postfix(loss=f"{row['loss']:.3f}",
+                bar.set_postfix(loss=f"{row['loss']:.3f}", samples_s=f"{row['samples_per_s']:.0f}",
                                 **({"val_ade": f"{row['val_ade']:.3f}"} if row.get("val_ade") else {}))
             if is_val and dist.is_main:
                 plot_loss_curve(out / "metrics.jsonl", out / "loss_curve.png")
             t_log = time.perf_counter()  # throughput excludes validation and logging
     bar.close()
     del batches
+    if dist.is_main and (out / "metrics.jsonl").is_file():
+        row["plateau"] = record_plateau(out, iterations=cfg.iterations).as_json()
     if dist.world_size > 1:
         torch.distributed.barrier()
     state = {k: v.detach().cpu().clone() for k, v in unwrap(run.model).state_dict().items()}
@@ -381,6 +367,8 @@ def main(argv=None) -> int:
     m = result["metrics"]
     if m.get("val_ade") is not None:
         print(f"val ADE {m['val_ade']:.3f} m (CV {m['cv_ade']:.3f} m) on {m['val_samples']} samples")
+    if m.get("plateau"):
+        print(f"plateaued: {str(m['plateau']['plateaued']).lower()} ({m['plateau']['reason']})")
     return 0
 
 

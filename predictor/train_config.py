@@ -69,6 +69,7 @@ RANGES = {
     "raster_min_tl_px": Range(0, 50), "iterations": Range(1, MAX_COUNT),
     "batch": Range(1, 65536), "lr": Range(0, 1, lo_open=True),
     "lr_decay": Range(0, 1, lo_open=True), "lr_decay_every": Range(1, MAX_COUNT),
+    "lr_decays_per_run": Range(1, MAX_COUNT),
     "workers": Range(0, 256), "seed": Range(0, MAX_SEED), "max_samples": Range(1, MAX_COUNT),
     "val_max_samples": Range(1, MAX_COUNT), "val_every": Range(1, MAX_COUNT),
     "log_every": Range(1, MAX_COUNT), "stride": Range(1, 1000), "modes": Range(1, 64),
@@ -108,11 +109,20 @@ class TrainConfig:
     lr: float = _field(default=1e-4, metadata=_cli("Adam learning rate"))
     lr_decay: float = _field(default=0.9, metadata=_cli("StepLR factor"))
     lr_decay_every: int = _field(default=20_000, metadata=_cli("iterations between lr decays"))
+    lr_decays_per_run: int | None = _field(default=None, metadata=_cli(
+        "lr decays (x lr_decay) spread over the run: one every iterations // K iterations, "
+        "overriding --lr-decay-every; not given: every --lr-decay-every iterations (the paper's "
+        "20,000); the iterations may not change on --resume"))
     val_seeds: tuple[int, ...] = _field(default=(), metadata=_cli("e.g. '8 9' or 8,9 or 8..9"))
     test_seeds: tuple[int, ...] = _field(default=(), metadata=_cli("seeds held out for test"))
     test_scenarios: tuple[str, ...] = _field(default=(), metadata=_cli("scenarios held out whole"))
     workers: int = _field(default=2, metadata=_cli("DataLoader workers per process"))
     amp: bool = _field(default=False, metadata=_cli("mixed precision (cuda only)"))
+    precision: str = _field(default="fp32", metadata=_cli(
+        "training step precision: fp32, or bf16 = autocast to bfloat16 (cpu or cuda; weights, "
+        "optimizer and validation stay float32; not with --amp)", choices=["fp32", "bf16"]))
+    channels_last: bool = _field(default=False, metadata=_cli(
+        "channels-last (NHWC) weights and rasters in the training step (same values)"))
     seed: int = _field(default=0, metadata=_cli("seed of the weights and the sample order"))
     max_samples: int | None = _field(default=None, metadata=_cli("seeded subset of train samples"))
     val_max_samples: int = _field(default=2048, metadata=_cli(
@@ -151,6 +161,13 @@ class TrainConfig:
             raise TrainError(f"spread: {self.spread!r} (valid: none, laplace, gaussian)")
         if self.head_form not in ("paper", "legacy"):
             raise TrainError(f"head_form: {self.head_form!r} (valid: paper, legacy)")
+        if self.precision not in ("fp32", "bf16"):
+            raise TrainError(f"precision: {self.precision!r} (valid: fp32, bf16)")
+        if self.precision == "bf16" and self.amp:
+            raise TrainError("precision: bf16 and amp (float16) exclude each other; pick one")
+        if self.lr_decays_per_run is not None and self.lr_decays_per_run > self.iterations:
+            raise TrainError(f"lr_decays_per_run: {self.lr_decays_per_run} decays do not fit "
+                             f"in {self.iterations} iterations")
 
     def as_json(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}

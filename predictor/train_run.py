@@ -29,7 +29,7 @@ RESUME_KEYS = ("actor_type", "arch", "fusion", "raster", "raster_size", "raster_
                "raster_min_tl_px", "batch", "lr", "lr_decay", "lr_decay_every", "val_seeds",
                "test_seeds", "test_scenarios", "seed", "max_samples", "val_max_samples",
                "val_every", "stride", "init", "modes", "spread", "mode_loss_weight", "mode_relax",
-               "head_form")
+               "head_form", "precision", "channels_last", "lr_decays_per_run")
 RUN_FILES = ("last.pt", "best.pt", "run.json", "metrics.jsonl", "loss_curve.png")  # of one run
 
 
@@ -127,6 +127,10 @@ def check_resume(run_json: Path, cfg: TrainConfig) -> None:
     if diff:
         k = diff[0]
         raise TrainError(f"--resume: {k} was {old.get(k)!r} in {run_json}, now {new.get(k)!r}")
+    if cfg.lr_decays_per_run is not None and old.get("iterations") != cfg.iterations:
+        raise TrainError(f"--resume: iterations was {old.get('iterations')!r} in {run_json}, now "
+                         f"{cfg.iterations}: with --lr-decays-per-run the lr schedule follows "
+                         f"the iterations, so they may not change")
 
 
 def write_run_json(out: Path, cfg: TrainConfig, splits: Splits, raster_cfg, size_px: int,

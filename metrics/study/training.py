@@ -83,6 +83,9 @@ def _started(run: Path) -> bool:
 
 # TrainConfig fields that do not change what a finished run learned
 _NOT_IN_RESULT = frozenset({"raster_cache", "workers", "log_every"})
+# TrainConfig fields added after runs were committed: a done.json without one was trained with
+# the default (float32 NCHW, the --lr-decay-every schedule), so its absence matches the default
+_ADDED_LATER = {"precision": "fp32", "channels_last": False, "lr_decays_per_run": None}
 
 
 def _check_done(done_json: Path, config: dict) -> None:
@@ -90,10 +93,11 @@ def _check_done(done_json: Path, config: dict) -> None:
     _NOT_IN_RESULT); otherwise ValueError naming the first field that differs: a study rerun
     with another preset, --iterations or code default must not mix old runs into its tables."""
     try:
-        old = json.loads(done_json.read_text())["config"]
+        old = _ADDED_LATER | json.loads(done_json.read_text())["config"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{done_json} is not readable ({type(e).__name__}: {e}); remove the run "
                          f"folder to retrain it") from None
+    config = _ADDED_LATER | config
     for k in sorted((set(old) | set(config)) - _NOT_IN_RESULT):
         if old.get(k) != config.get(k):
             raise ValueError(f"{done_json.parent} was trained with {k}={old.get(k)!r}, this study "
@@ -122,10 +126,19 @@ def train_run(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path, log
         cmd.append("--overwrite")
     start = time.perf_counter()
     _run(cmd, log)
+    plateau = _plateau(out)
     write_text_atomic(out / "done.json", json.dumps({"wall_s": time.perf_counter() - start,
-                                                     "command": cmd[1:], "config": tcfg.as_json()},
-                                                    indent=2) + "\n")
+                                                     "command": cmd[1:], "config": tcfg.as_json(),
+                                                     "plateau": plateau}, indent=2) + "\n")
     return out
+
+
+def _plateau(run: Path) -> dict | None:
+    """The plateau verdict predictor.train wrote into RUN/run.json (predictor.plateau), if any."""
+    try:
+        return json.loads((run / "run.json").read_text()).get("plateau")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Path:
