@@ -112,7 +112,7 @@ class TrainConfig:
     lr_decays_per_run: int | None = _field(default=None, metadata=_cli(
         "lr decays (x lr_decay) spread over the run: one every iterations // K iterations, "
         "overriding --lr-decay-every; not given: every --lr-decay-every iterations (the paper's "
-        "20,000); the iterations may not change on --resume"))
+        "20,000); the iterations may not change on --resume", metavar="K"))
     val_seeds: tuple[int, ...] = _field(default=(), metadata=_cli("e.g. '8 9' or 8,9 or 8..9"))
     test_seeds: tuple[int, ...] = _field(default=(), metadata=_cli("seeds held out for test"))
     test_scenarios: tuple[str, ...] = _field(default=(), metadata=_cli("scenarios held out whole"))

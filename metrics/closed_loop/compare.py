@@ -71,14 +71,15 @@ def _pairs(rows: dict, predictor: str, ref: str, metric: str, scenario: str | No
     return np.asarray(out, float)
 
 
-def paired_table(rows: dict, ref: str, *, seed: int) -> list[dict]:
-    """[{scenario, predictor, metric, n, mean, lo, hi}] for every predictor != ref."""
+def paired_table(rows: dict, ref: str, *, seed: int, metrics=None) -> list[dict]:
+    """[{scenario, predictor, metric, n, mean, lo, hi}] for every predictor != ref and every
+    column of `metrics` ((column, label, better) rows; default METRICS)."""
     out = []
     predictors = [p for p in dict.fromkeys(rows["predictor"]) if p != ref]
     scenarios = list(dict.fromkeys(rows["scenario"])) + [None]
     for sc in scenarios:
         for p in predictors:
-            for m, _, _ in METRICS:
+            for m, _, _ in (METRICS if metrics is None else metrics):
                 d = _pairs(rows, p, ref, m, sc)
                 mean, lo, hi = bootstrap_mean_ci(d, seed=seed)
                 out.append({"scenario": sc or "all", "predictor": p, "metric": m,
