@@ -28,7 +28,7 @@ from sim.common.errors import one_line
 from sim.common.jobs import MAX_WORKERS
 from sim.common.jobs import run_jobs as run_on_workers
 from sim.common.outputs import OutputError, check_out_dir
-from sim.common.seeds import SeedsAction
+from sim.common.seeds import MAX_SEED, SeedsAction
 from sim.common.workers import JobError
 from sim.dataset import ShardWriter, is_complete
 from sim.dataset.counts import ShardCounts
@@ -210,7 +210,6 @@ def run_jobs(jobs: list[ShardJob], workers: int = 1, *, plans: list[ShardPlan] |
 
 
 MAX_DURATION_S = 86400.0   # one simulated day per shard
-MAX_SEED = 2**31 - 1       # SUMO's --seed is a C int
 
 
 def _print_summary(summaries: list[ShardSummary], wall_s: float) -> None:
@@ -290,9 +289,6 @@ def _check_args(args) -> str:
         return f"--duration must be between {DT_S:g} and {MAX_DURATION_S:g} s, got {d}"
     if not 1 <= args.workers <= MAX_WORKERS:
         return f"--workers must be in 1..{MAX_WORKERS}, got {args.workers}"
-    bad = [s for s in args.seeds if not 0 <= s <= MAX_SEED]
-    if bad:
-        return f"--seeds must be in 0..{MAX_SEED}, got {bad[0]}"
     return ""
 
 
