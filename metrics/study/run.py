@@ -40,7 +40,8 @@ import sys
 from pathlib import Path
 
 from metrics.study.modal import MTP_MODES, MTP_ROW
-from metrics.study.training import ensure_data, train_config, train_run, train_social_lstm
+from metrics.study.training import ensure_data, model_fields, train_config, train_run, \
+    train_social_lstm
 
 __all__ = ["PRESETS", "StudyConfig", "StudyRun", "study_runs", "train_config", "main"]
 
@@ -293,8 +294,10 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
         f"Computed verdicts, preset `{preset}`", f"python -m metrics.study {' '.join(argv)}",
         verdicts, claims, context_subsets.verdict_section(subset_verdicts),
         raster_size=cfg.raster_size))
+    models = model_fields(cfg, plan, data, runs)  # what each run trained as: head form, ...
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
                                                        "config": dataclasses.asdict(cfg),
+                                                       "models": models,
                                                        "verdicts": verdicts, "claims": claims,
                                                        "table2": table2,
                                                        "multimodal": json_rows(modal),

@@ -1,8 +1,9 @@
 """The training driver of `python -m metrics.study` (`metrics.study.run`): the dataset the study
 needs (`ensure_data`), one `predictor.train` child process per run (`train_config`,
 `train_run`: a finished run is reused only when it was trained with the same config, an
-interrupted one resumes) and the Social-LSTM baseline (`train_social_lstm`). Every child runs with
-one OpenMP thread, its output appended to the study log.
+interrupted one resumes), the model each run trained as (`model_fields`, into the study JSON) and
+the Social-LSTM baseline (`train_social_lstm`). Every child runs with one OpenMP thread, its output
+appended to the study log.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from sim.common.outputs import write_text_atomic
 if TYPE_CHECKING:
     from metrics.study.run import StudyConfig, StudyRun
 
-__all__ = ["ensure_data", "train_config", "train_run", "train_social_lstm"]
+__all__ = ["ensure_data", "train_config", "train_run", "model_fields", "MODEL_FIELDS",
+           "train_social_lstm"]
 
 
 def _run(cmd: list[str], log: Path) -> None:
@@ -131,6 +133,16 @@ def train_run(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path, log
                                                      "command": cmd[1:], "config": tcfg.as_json(),
                                                      "plateau": plateau}, indent=2) + "\n")
     return out
+
+
+MODEL_FIELDS = ("arch", "fusion", "head_form", "modes", "spread", "raster")
+
+
+def model_fields(cfg: StudyConfig, plan: list[StudyRun], data: Path, runs: Path) -> dict:
+    """Run name -> the `MODEL_FIELDS` of its TrainConfig (the head form included): the model every
+    RasterNet row was trained as (`train_run` reuses a finished run only with this config)."""
+    return {r.name: {k: getattr(train_config(cfg, r, data, runs), k) for k in MODEL_FIELDS}
+            for r in plan}
 
 
 def _plateau(run: Path) -> dict | None:
