@@ -1,7 +1,11 @@
-"""Colours of the predictors in recordings and plots (`sim.rerun` takes them from here).
+"""Colours of the predictors in Rerun recordings: their trajectories and their ADE / FDE / latency
+series. `metrics.replay` and `metrics.closed_loop.run` look a label's colour up here and hand it to
+the `sim.rerun` log functions; `sim.rerun` itself knows no predictor names (it imports nothing from
+`metrics`).
 
-`predictor_rgb(label)`: fixed colours for the built-in predictor names, a stable hashed one from
-EXTRA_RGB for any other label. RGB tuples of ints in 0..255.
+`predictor_rgb(label)`: a fixed colour for the built-in names of PREDICTOR_RGB (a spec's name before
+"=", so "fmnet=PATH" is coloured as "fmnet"), a stable hashed one from EXTRA_RGB for any other
+label. RGB tuples of ints in 0..255.
 """
 
 from __future__ import annotations
