@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 
 __all__ = ["PAPER_RASTER_PX", "RESOLUTION_ROWS", "metres_per_px", "display_label",
-           "relabel_markdown"]
+           "relabel_markdown", "ukf_row_note"]
 
 PAPER_RASTER_PX = 300  # the paper's raster side (px)
 RESOLUTION_ROWS = {"RasterNet 0.1 m": 0.1, "RasterNet 0.2 m (paper)": 0.2, "RasterNet 0.3 m": 0.3}
@@ -46,3 +46,22 @@ def relabel_markdown(text: str, raster_size: int | None) -> str:
     """Every markdown table cell of `text` that holds a resolution row's label, relabelled by
     `display_label` (idempotent: a relabelled cell no longer matches)."""
     return _CELL.sub(lambda m: f"| {display_label(m.group(1) + m.group(2), raster_size)} ", text)
+
+
+def ukf_row_note(study: dict) -> str:
+    """What the study JSON's UKF row is: the rollout decay it recorded (`ukf_rollout`), or, for a
+    JSON written before the decay existed, the plain CTRA rollout (acceleration and yaw rate held
+    for the whole horizon) - not what `ukf` predicts today."""
+    rec = study.get("ukf_rollout")
+    if rec is None:
+        return ("UKF row: the plain CTRA rollout (acceleration and yaw rate held over 6 s); this "
+                "JSON predates the rollout decay fitted on validation data "
+                "(docs/results/ukf_fit.md), under which today's `ukf` predictor is a different "
+                "(stronger) baseline: re-run the study for its row.")
+    taus = "; ".join(f"{t}: tau_a {_tau(a)}, tau_w {_tau(w)}"
+                     for t, (a, w) in rec["decay_tau_s"].items())
+    return f"UKF row: the CTRA rollout with fitted decay ({taus}; docs/results/ukf_fit.md)."
+
+
+def _tau(v) -> str:
+    return "inf (none)" if v is None else f"{v:g} s"

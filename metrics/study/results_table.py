@@ -22,6 +22,7 @@ import json
 import sys
 from pathlib import Path
 
+from metrics.study.labels import ukf_row_note
 from sim.common.outputs import write_text_atomic
 
 __all__ = ["BEGIN", "END", "table_markdown", "replace_block", "main"]
@@ -96,7 +97,7 @@ def _markdown(study: dict, source: str) -> str:
              f"table; its interval resamples actors and seeds. Verdict: `metrics.study.paper` "
              f"from that interval and the paper's Table II difference by the rounding rule "
              f"(docs/results/study_verdicts.md). Written from `{source}` by "
-             f"`python -m metrics.study.results_table`.")
+             f"`python -m metrics.study.results_table`. {ukf_row_note(study)}")
     return "\n".join(lines) + "\n\n" + scale + "\n"
 
 

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from metrics.study import paper_record as rec
-from metrics.study.labels import relabel_markdown
+from metrics.study.labels import relabel_markdown, ukf_row_note
 from metrics.study.paper import FULL_ROW
 from metrics.study.verdict_pages import VERDICT_HEADING, replace_section, unpaired_rows, \
     upgrade_row, verdict_page, verdict_section
@@ -44,6 +44,7 @@ Returns the page's path. Raises ValueError naming the file for a JSON that is no
                 "rows and the claims between rows are *unpaired bounds* from its summary rows "
                 "(training seed 0 only; wider than a paired interval). A fresh `python -m "
                 "metrics.study` run writes all of them paired.")
+    note = f"{note} {ukf_row_note(study)}".strip()
     order = list(dict.fromkeys(r["row"] for r in verdicts))
     verdicts.sort(key=lambda r: (r["actor_type"], order.index(r["row"]),
                                  rec.METRICS.index(r["metric"])))

@@ -40,6 +40,7 @@ import sys
 from pathlib import Path
 
 from metrics.study.modal import MTP_MODES, MTP_ROW
+from predictor.baselines.ukf_rollout import decay_record
 from metrics.study.training import ensure_data, model_fields, train_config, train_run, \
     train_social_lstm
 
@@ -298,6 +299,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
                                                        "config": dataclasses.asdict(cfg),
                                                        "models": models,
+                                                       "ukf_rollout": {"decay_tau_s": decay_record()},
                                                        "verdicts": verdicts, "claims": claims,
                                                        "table2": table2,
                                                        "multimodal": json_rows(modal),

@@ -27,6 +27,7 @@ Physical limits (the DEFAULT preset; each is a property of the actor, none repla
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -36,7 +37,8 @@ from predictor.predictors import reject_arg
 from sim.types import DT_S, HORIZON, ActorType, PredictionContext, Tracks, wrap_angle
 
 __all__ = ["UKFRolloutConfig", "TypeLimits", "LIMITS", "TypeDecay", "DECAY", "DEFAULT",
-           "PURE_MODEL", "NO_DECAY", "UKFRolloutPredictor", "ctra_state", "rollout"]
+           "PURE_MODEL", "NO_DECAY", "UKFRolloutPredictor", "ctra_state", "rollout",
+           "decay_record"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +80,14 @@ DECAY = {ActorType.PEDESTRIAN: TypeDecay(0.0, 0.0),
          ActorType.VEHICLE: TypeDecay(np.inf, np.inf),
          ActorType.EGO: TypeDecay(np.inf, np.inf)}
 
+
+
+def decay_record() -> dict[str, list[float | None]]:
+    """`DECAY` of the VRU types as JSON: {type label: [accel tau s, yaw-rate tau s]}, None for
+    no decay (inf). What a result file records of the rollout it scored."""
+    return {t.label: [None if math.isinf(v) else v
+                      for v in (DECAY[t].accel_tau_s, DECAY[t].yaw_rate_tau_s)]
+            for t in (ActorType.PEDESTRIAN, ActorType.BICYCLE)}
 
 @dataclasses.dataclass(frozen=True)
 class UKFRolloutConfig:
