@@ -27,6 +27,7 @@ import numpy as np
 from sim.scenario.netbuild import NetBuildError, check_net_file, sumo_home
 from sim.scenario.spec import DemandSpec, Scenario
 from sim.types import DT_S
+from sim.world.vru_motion import VruMotionSpec
 
 __all__ = [
     "DemandError",
@@ -64,6 +65,7 @@ class SumoInputs:
     route_files: tuple[Path, ...]
     additional_files: tuple[Path, ...]
     sumo_args: tuple[str, ...]
+    vru_motion: "VruMotionSpec | None" = None  # the opt-in motion layer (sim.world.vru_motion)
 
     def command(self, binary: str = "sumo") -> list[str]:
         """The full SUMO command line (for libsumo.start / traci.start / subprocess)."""
@@ -79,9 +81,25 @@ def _speed_factor(dev: float) -> str:
     return f"normc(1,{dev:g},0.2,2)"
 
 
+def _bike_optional(demand: DemandSpec) -> dict[str, str]:
+    """The bicycle vType attributes that are written only when set (unset: SUMO's defaults,
+    and the file keeps the bytes it had before these fields existed)."""
+    out = {}
+    for attr, value in (("desiredMaxSpeed", demand.bike_desired_max_speed_mps),
+                        ("accel", demand.bike_accel_mps2), ("decel", demand.bike_decel_mps2),
+                        ("sigma", demand.bike_sigma)):
+        if value is not None:
+            out[attr] = f"{value:g}"
+    if demand.bike_speed_factor_mean is not None:
+        out["speedFactor"] = (f"normc({demand.bike_speed_factor_mean:g},"
+                              f"{demand.bike_speed_dev:g},0.2,2)")
+    return out
+
+
 def write_vtypes(demand: DemandSpec, path: Path) -> Path:
     """Write the vType additional file: compliant and red-walking pedestrians (mixed by a
-    vTypeDistribution), a sublane bicycle and a passenger car."""
+    vTypeDistribution), a sublane bicycle (its `desiredMaxSpeed`, `accel`, `decel`, `sigma` and
+    speedFactor mean only when set) and a passenger car."""
     root = ET.Element("additional")
     ped = {"vClass": "pedestrian", "speedFactor": _speed_factor(demand.ped_speed_dev),
            "jmCrossingGap": f"{demand.jm_crossing_gap_m:g}",
@@ -98,7 +116,8 @@ def write_vtypes(demand: DemandSpec, path: Path) -> Path:
         "maxSpeed": f"{demand.bike_max_speed_mps:g}",
         "speedFactor": _speed_factor(demand.bike_speed_dev),
         "latAlignment": demand.bike_lat_alignment, "minGapLat": f"{demand.bike_min_gap_lat_m:g}",
-        "maxSpeedLat": f"{demand.bike_max_speed_lat_mps:g}", "laneChangeModel": "SL2015"}
+        "maxSpeedLat": f"{demand.bike_max_speed_lat_mps:g}", "laneChangeModel": "SL2015",
+        **_bike_optional(demand)}
     q = demand.bike_red_violation_prob
     if q == 0:  # one vType (the file stays as it was before red-running bicycles existed)
         ET.SubElement(root, "vType", {"id": BIKE_TYPE, **bike})
@@ -260,8 +279,9 @@ def build_demand(scenario: Scenario, net_file: Path, *, seed: int, workdir: Path
                           " demand", DemandWarning, stacklevel=2)
             continue
         routes.append(path)
+    motion = scenario.vru_motion if scenario.vru_motion.enabled else None
     return SumoInputs(net_file=net_file, route_files=tuple(routes), additional_files=(vtypes,),
-                      sumo_args=sumo_args(scenario, seed=seed))
+                      sumo_args=sumo_args(scenario, seed=seed), vru_motion=motion)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import json
 import sys
+import typing
 from pathlib import Path
 
 from sim.common.checked import Checked, CheckedError, from_table, read_toml, spec
@@ -31,6 +32,7 @@ from sim.common.errors import one_line
 from sim.scenario.extra_args import check_extra_args
 from sim.scenario.plain import ConnectionSpec, CrossingSpec, EdgeSpec, NodeSpec, PlainSpec
 from sim.tracking.config import TRACKER_DEFAULT, TrackerConfig
+from sim.world.vru_motion import VRU_MOTION_OFF, VruMotionSpec
 
 __all__ = [
     "DEFAULT_SCENARIO",
@@ -51,6 +53,7 @@ __all__ = [
     "ScenarioError",
     "SpiderSpec",
     "SumoSpec",
+    "VruMotionSpec",
     "die_on_scenario_error",
     "list_scenarios",
     "load_scenario",
@@ -190,6 +193,17 @@ class DemandSpec(Checked):
         "right", "center", "left", "arbitrary", "nice", "compact"))
     bike_min_gap_lat_m: float = spec(0.3, ge=0, le=5)
     bike_max_speed_lat_mps: float = spec(1.0, gt=0, le=10)
+    # Bicycle vType attributes that are written only when set (None: SUMO's own default, and
+    # the vType file, Scenario.to_dict() and so the shard identity stay as they were before).
+    bike_desired_max_speed_mps: float | None = spec(None, gt=0, le=20)
+    bike_accel_mps2: float | None = spec(None, gt=0, le=10)
+    bike_decel_mps2: float | None = spec(None, gt=0, le=10)
+    bike_sigma: float | None = spec(None, ge=0, le=1)
+    bike_speed_factor_mean: float | None = spec(None, ge=0.2, le=2)
+
+    OPTIONAL_FIELDS: typing.ClassVar[tuple[str, ...]] = (
+        "bike_desired_max_speed_mps", "bike_accel_mps2", "bike_decel_mps2", "bike_sigma",
+        "bike_speed_factor_mean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,7 +238,8 @@ DEFAULT_SUMO = SumoSpec()
 
 @dataclasses.dataclass(frozen=True)
 class Scenario(Checked):
-    """One scenario: network, demand, SUMO options and tracker settings; duration in seconds."""
+    """One scenario: network, demand, SUMO options, tracker settings, the closed-loop ego's
+    route and the opt-in VRU motion layer (`[vru_motion]`); duration in seconds."""
 
     name: str
     description: str = ""
@@ -235,6 +250,7 @@ class Scenario(Checked):
     sumo: SumoSpec = DEFAULT_SUMO
     tracker: TrackerConfig = TRACKER_DEFAULT
     ego: EgoSpec = EgoSpec()
+    vru_motion: VruMotionSpec = VRU_MOTION_OFF
 
     def _cross_check(self):
         if not self.name or any(c in self.name for c in "/\\ \t"):
@@ -242,8 +258,16 @@ class Scenario(Checked):
                                 f"{self.name!r}", field="name")
 
     def to_dict(self) -> dict:
-        """A JSON-ready dict of every field (paths as strings)."""
-        return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+        """A JSON-ready dict of every field (paths as strings), less what is unset and leaves
+        every byte as before: the optional `[demand]` fields that are None and a `[vru_motion]`
+        table that is not enabled (so existing shards keep their identity key)."""
+        d = json.loads(json.dumps(dataclasses.asdict(self), default=str))
+        for name in DemandSpec.OPTIONAL_FIELDS:
+            if d["demand"].get(name) is None:
+                d["demand"].pop(name, None)
+        if not self.vru_motion.enabled:
+            d.pop("vru_motion")
+        return d
 
     def content_hash(self) -> str:
         """sha256 hex of all fields plus the bytes of `network.net_file` when set."""

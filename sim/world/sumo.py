@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.types import ActorStates, ActorType, SignalStates, sumo_angle_to_heading
+from sim.world.vru_motion import HALF_STEP_S, VruMotion
 
 __all__ = ["SumoWorld", "WorldError", "WorldTick"]
 
@@ -60,7 +61,9 @@ class SumoWorld:
     `SumoWorld(inputs, seed=...)` starts SUMO with `inputs` (a `sim.scenario.demand.SumoInputs`: net file,
     route files, additional files, extra options). Each `step()` advances 0.1 s and returns a
     `WorldTick`. Use as a context manager or call `close()`. Raises WorldError on SUMO failures.
-    `max_teleports` bounds SUMO teleports (jams) before the run is declared broken.
+    `max_teleports` bounds SUMO teleports (jams) before the run is declared broken. When
+    `inputs.vru_motion` is set (a `VruMotionSpec`), SUMO runs 0.05 s half-steps and the motion
+    layer moves pedestrians and bicycles between them (sim.world.vru_motion).
 
     Implements `sim.types.World`: `frame`, `t_s`, `teleports` (SUMO's starting teleports so far),
     `collisions` (always 0: SUMO resolves collisions itself with its --collision.action, and the
@@ -80,7 +83,10 @@ class SumoWorld:
         self.collisions = 0
         self._meta: dict[str, tuple[int, float, float]] = {}  # id -> (type, length, width)
         self._signal_rows: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # by state lengths
+        self._lane_length: dict[str, float] = {}  # lane id -> m (the motion layer's guard)
         self._traci = _libsumo()
+        motion = getattr(inputs, "vru_motion", None)
+        self._motion = None if motion is None else VruMotion(motion, seed=self.seed)
         self._start()
         _ACTIVE.append(self)
         self._tls_ids = tuple(self._traci.trafficlight.getIDList())
@@ -109,6 +115,8 @@ class SumoWorld:
                             ("--no-warnings", "true")):
             if flag not in cmd:
                 cmd += [flag, value]
+        if self._motion is not None:  # two half-steps a tick: SUMO's plan, then the layer's move
+            cmd[cmd.index("--step-length") + 1] = f"{HALF_STEP_S:g}"
         return cmd
 
     def _start(self) -> None:
@@ -122,9 +130,10 @@ class SumoWorld:
             raise WorldError(f"SUMO failed to start on {self.inputs.net_file}: "
                              f"{self._sumo_error() or e}") from None
         step = self._traci.simulation.getDeltaT()
-        if abs(step - 0.1) > 1e-9:
+        want = 0.1 if self._motion is None else HALF_STEP_S
+        if abs(step - want) > 1e-9:
             self.close()
-            raise WorldError(f"SUMO step length is {step} s; the harness runs at 0.1 s")
+            raise WorldError(f"SUMO step length is {step} s; the harness runs at {want:g} s")
 
     def _sumo_error(self) -> str:
         """Last error line SUMO wrote to its error log ('' if none)."""
@@ -157,20 +166,58 @@ class SumoWorld:
 
     def step(self) -> WorldTick:
         """Advance one 0.1 s tick; return ground truth. Raises WorldError on SUMO errors."""
+        self._advance()
+        if self._motion is not None:  # SUMO's own half-step was the plan; now the layer's
+            self._move_vrus()
+            self._advance()
+            self._motion.sync({a: r[_VAR_POSITION] for domain in (self._traci.person,
+                                                                   self._traci.vehicle)
+                               for a, r in domain.getAllSubscriptionResults().items()
+                               if a in self._motion.actors and _VAR_POSITION in r})
+        self.frame += 1
+        return WorldTick(self.frame, self.t_s, self._read_actors(), self._read_signals())
+
+    def _advance(self) -> None:
+        """One SUMO step: count teleports, subscribe the actors that departed in it."""
         sim = self._traci.simulation
         try:
             self._traci.simulationStep()
         except Exception as e:
             raise WorldError(f"SUMO step failed at t={self.t_s:.1f}s: "
                              f"{str(e).strip() or self._sumo_error()}") from None
-        self.frame += 1
         self.teleports += sim.getStartingTeleportNumber()
         if self.teleports > self.max_teleports:
             raise WorldError(f"{self.teleports} SUMO teleports by t={self.t_s:.1f}s (limit "
                              f"{self.max_teleports}): the demand jams the network {self.net_file}")
         self._subscribe_new(self._traci.vehicle, sim.getDepartedIDList())
         self._subscribe_new(self._traci.person, sim.getDepartedPersonIDList())
-        return WorldTick(self.frame, self.t_s, self._read_actors(), self._read_signals())
+
+    def _move_vrus(self) -> None:
+        """Hand the plan (every VRU's state after SUMO's half-step) to the motion layer, which
+        moves them with moveToXY for the next half-step (sim.world.vru_motion)."""
+        t, motion, spec = self._traci, self._motion, self._motion.spec
+        people = t.person.getAllSubscriptionResults()
+        vehicles = t.vehicle.getAllSubscriptionResults()
+        bike = int(ActorType.BICYCLE)
+        bikes = {a: r for a, r in vehicles.items() if self._meta.get(a, (0,))[0] == bike}
+        motion.forget([a for a in motion.actors if a not in people and a not in bikes])
+        for domain, results, person, on in ((t.person, people, True, spec.pedestrians),
+                                            (t.vehicle, bikes, False, spec.bicycles)):
+            if not on:
+                continue
+            plans = {a: (*r[_VAR_POSITION][:2], r[_VAR_ANGLE], r[_VAR_SPEED])
+                     for a, r in results.items() if _VAR_POSITION in r}
+            motion.command(domain, sorted(plans), plans, person=person,
+                           where=lambda a, d=domain: self._where(d, a))
+
+    def _where(self, domain, actor_id: str) -> tuple[str, float]:
+        """(edge id, metres to the nearer end of its lane) of a person or vehicle."""
+        lane = domain.getLaneID(actor_id)
+        length = self._lane_length.get(lane)
+        if length is None:
+            length = self._lane_length[lane] = self._traci.lane.getLength(lane) if lane else 0.0
+        pos = domain.getLanePosition(actor_id)
+        return domain.getRoadID(actor_id), min(pos, length - pos)
 
     def _subscribe_new(self, domain, ids) -> None:
         for actor_id in ids:

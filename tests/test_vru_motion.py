@@ -1,0 +1,152 @@
+"""sim.world.vru_motion: the layer's kinematics on synthetic plans (no SUMO), its `[vru_motion]`
+table, the optional bicycle vType fields of `[demand]`, and one real-SUMO run with the layer on."""
+
+import dataclasses
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from sim.scenario.demand import write_vtypes
+from sim.scenario.spec import DemandSpec, ScenarioError, load_scenario, load_scenario_file
+from sim.world.vru_motion import (HALF_STEP_S, VruMotion, VruMotionSpec,
+                                  check_vru_motion_determinism)
+
+ON = VruMotionSpec(enabled=True)
+QUIET = dataclasses.replace(ON, ped_speed_dev=0.0, ped_speed_noise=0.0, ped_heading_noise_rad=0.0)
+
+
+def _walk(layer, actor, plan_speed, ticks, lateral_hop_m=0.0):
+    """Feed one walker a plan of `plan_speed` m/s east for `ticks` ticks (one lateral hop of
+    `lateral_hop_m` in the first); return the positions (ticks, 2)."""
+    out = []
+    for k in range(ticks):
+        a = layer.actors[actor]
+        plan = a.pos_m + np.array([plan_speed * HALF_STEP_S, lateral_hop_m if k == 0 else 0.0])
+        out.append(layer.step_actor(a, plan, person=True)[0])
+    return np.array(out)
+
+
+def test_the_same_seed_gives_the_same_positions():
+    check_vru_motion_determinism()
+    a, b = VruMotion(ON, seed=3), VruMotion(ON, seed=4)
+    for layer in (a, b):
+        layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True)
+    assert not np.array_equal(_walk(a, "p", 1.3, 50), _walk(b, "p", 1.3, 50))
+
+
+def test_a_start_from_standstill_is_smooth_and_a_stop_is_immediate():
+    layer = VruMotion(QUIET, seed=0)
+    layer.start("p", (0.0, 0.0), 0.0, 0.0, person=True)
+    speed = np.diff(np.r_[[[0.0, 0.0]], _walk(layer, "p", 1.3, 30)], axis=0)[:, 0] / 0.1
+    assert speed[0] < 0.3 * 1.3                      # no instant start
+    t80 = (np.argmax(speed >= 0.8 * 1.3) + 1) * 0.1
+    assert 0.5 <= t80 <= 1.5                         # tau 0.6 s: 80 % after ~1 s
+    assert np.all(np.diff(speed) >= -1e-9)           # monotone ramp, no overshoot
+    assert speed[-1] == pytest.approx(1.3, rel=1e-2)
+    still = _walk(layer, "p", 0.0, 5)                # the plan stops (a red light): so do we
+    assert np.allclose(still, still[0])
+
+
+def test_a_sideways_hop_of_the_plan_becomes_a_slow_drift():
+    layer = VruMotion(QUIET, seed=0)
+    layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True)
+    path = _walk(layer, "p", 1.3, 40, lateral_hop_m=0.8)
+    assert abs(path[0, 1]) <= QUIET.ped_max_lat_speed_mps * 0.1 + 1e-9
+    assert np.all(np.abs(np.diff(path[:, 1])) <= QUIET.ped_max_lat_speed_mps * 0.1 + 1e-9)
+
+
+def test_heading_wander_bends_the_path_and_the_offset_stays_small():
+    layer = VruMotion(ON, seed=1)
+    layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True)
+    path = _walk(layer, "p", 1.3, 600)
+    d = np.diff(path[::4], axis=0)                   # 0.4 s steps, as metrics.realism
+    turn = np.diff(np.arctan2(d[:, 1], d[:, 0]))
+    assert np.mean(np.abs(turn) < 1e-3) < 0.4        # few exactly straight steps
+    assert np.max(np.abs(path[:, 1])) < 3.0          # the wander relaxes (offset_tau_s)
+    assert np.max(np.degrees(np.abs(turn))) < 60
+
+
+def test_vru_motion_table_is_checked_and_left_out_of_the_identity_when_off(tmp_path):
+    base = load_scenario("urban_grid")
+    assert "vru_motion" not in base.to_dict()
+    assert not any(k in base.to_dict()["demand"] for k in DemandSpec.OPTIONAL_FIELDS)
+    on = dataclasses.replace(base, vru_motion=ON)
+    assert on.to_dict()["vru_motion"]["enabled"] is True
+    assert on.content_hash() != base.content_hash()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[vru_motion]\nenabled = true\nped_accel_tau_s = -1\n')
+    with pytest.raises(ScenarioError) as e:
+        load_scenario_file(bad)
+    assert str(e.value) == f"{bad}: vru_motion.ped_accel_tau_s: must be >= 0, got -1"
+    typo = tmp_path / "typo.toml"
+    typo.write_text('name = "x"\n[vru_motion]\nenable = true\n')
+    with pytest.raises(ScenarioError, match=r"vru_motion\.enable: unknown key"):
+        load_scenario_file(typo)
+
+
+def test_bicycle_vtype_fields_are_written_only_when_set(tmp_path):
+    plain = ET.parse(write_vtypes(DemandSpec(), tmp_path / "a.xml")).getroot()
+    bike = plain.find("vType[@id='bike']").attrib
+    assert not {"desiredMaxSpeed", "accel", "decel", "sigma"} & set(bike)
+    assert bike["speedFactor"] == "normc(1,0.15,0.2,2)"
+    set_ = DemandSpec(bike_desired_max_speed_mps=3.8, bike_accel_mps2=2, bike_decel_mps2=3,
+                      bike_sigma=0.3, bike_speed_factor_mean=1.1, bike_speed_dev=0.3,
+                      bike_max_speed_mps=12)
+    bike = ET.parse(write_vtypes(set_, tmp_path / "b.xml")).getroot().find(
+        "vType[@id='bike']").attrib
+    assert (bike["desiredMaxSpeed"], bike["accel"], bike["decel"], bike["sigma"]) == \
+        ("3.8", "2", "3", "0.3")
+    assert bike["speedFactor"] == "normc(1.1,0.3,0.2,2)" and bike["maxSpeed"] == "12"
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("bike_desired_max_speed_mps", 0, "must be > 0, got 0"),
+    ("bike_accel_mps2", 11, "must be <= 10, got 11"),
+    ("bike_sigma", 1.5, "must be <= 1, got 1.5"),
+    ("bike_speed_factor_mean", 0.1, "must be >= 0.2, got 0.1"),
+])
+def test_bicycle_vtype_fields_have_bounds(tmp_path, field, value, message):
+    path = tmp_path / "x.toml"
+    path.write_text(f'name = "x"\n[demand]\n{field} = {value}\n')
+    with pytest.raises(ScenarioError) as e:
+        load_scenario_file(path)
+    assert str(e.value) == f"{path}: demand.{field}: {message}"
+
+
+def _zero_heading_share(actors_per_tick) -> float:
+    """Share of 0.4 s pedestrian steps (both moving) with a heading change below 1e-3 rad."""
+    tracks: dict[str, list] = {}
+    for actors in actors_per_tick:
+        for i in np.flatnonzero(actors.actor_type == 1):  # ActorType.PEDESTRIAN
+            tracks.setdefault(actors.actor_ids[i], []).append(actors.xy_m[i])
+    zero, n = 0, 0
+    for xy in tracks.values():
+        d = np.diff(np.array(xy)[::4], axis=0)
+        moving = np.hypot(d[:, 0], d[:, 1]) > 0.08
+        turn = np.abs(np.diff(np.arctan2(d[:, 1], d[:, 0])))
+        ok = moving[:-1] & moving[1:]
+        zero += int(np.sum(np.minimum(turn, 2 * math.pi - turn)[ok] < 1e-3))
+        n += int(ok.sum())
+    return zero / max(n, 1)
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_real_sumo_run_with_the_layer_bends_pedestrian_paths(tmp_path):
+    from sim.plan import SumoPlan
+    from sim.world.sumo import SumoWorld
+
+    base = load_scenario("urban_grid")
+    runs = {}
+    for name, scenario in (("off", base), ("on", dataclasses.replace(base, vru_motion=ON)),
+                           ("on_again", dataclasses.replace(base, vru_motion=ON))):
+        plan = SumoPlan(scenario)
+        inputs = plan.demand(plan.build_net(), seed=0, workdir=tmp_path / name, end_s=60)
+        with SumoWorld(inputs, seed=0) as world:
+            runs[name] = [world.step().actors for _ in range(600)]
+    on, again = runs["on"], runs["on_again"]
+    assert all(np.array_equal(a.xy_m, b.xy_m) for a, b in zip(on, again))  # same seed, same run
+    off_share, on_share = _zero_heading_share(runs["off"]), _zero_heading_share(on)
+    assert off_share > 0.8 and on_share < 0.5, (off_share, on_share)
