@@ -10,8 +10,8 @@ import pytest
 
 from sim.scenario.demand import write_vtypes
 from sim.scenario.spec import DemandSpec, ScenarioError, load_scenario, load_scenario_file
-from sim.world.vru_motion import (HALF_STEP_S, VruMotion, VruMotionSpec,
-                                  check_vru_motion_determinism)
+from sim.scenario.motion import VruMotionSpec
+from sim.world.vru_motion import HALF_STEP_S, VruMotion, check_vru_motion_determinism
 
 ON = VruMotionSpec(enabled=True)
 QUIET = dataclasses.replace(ON, ped_speed_dev=0.0, ped_speed_noise=0.0, ped_heading_noise_rad=0.0)

@@ -27,7 +27,7 @@ import numpy as np
 from sim.scenario.netbuild import NetBuildError, check_net_file, sumo_home
 from sim.scenario.spec import DemandSpec, Scenario
 from sim.types import DT_S
-from sim.world.vru_motion import VruMotionSpec
+from sim.scenario.motion import VruMotionSpec
 
 __all__ = [
     "DemandError",

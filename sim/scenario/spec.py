@@ -32,7 +32,7 @@ from sim.common.errors import one_line
 from sim.scenario.extra_args import check_extra_args
 from sim.scenario.plain import ConnectionSpec, CrossingSpec, EdgeSpec, NodeSpec, PlainSpec
 from sim.tracking.config import TRACKER_DEFAULT, TrackerConfig
-from sim.world.vru_motion import VRU_MOTION_OFF, VruMotionSpec
+from sim.scenario.motion import VRU_MOTION_OFF, VruMotionSpec
 
 __all__ = [
     "DEFAULT_SCENARIO",

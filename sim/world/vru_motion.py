@@ -45,10 +45,9 @@ import math
 
 import numpy as np
 
-from sim.common.checked import Checked, spec
+from sim.scenario.motion import VruMotionSpec
 
-__all__ = ["HALF_STEP_S", "VRU_MOTION_OFF", "ActorMotion", "VruMotion", "VruMotionSpec",
-           "check_vru_motion_determinism"]
+__all__ = ["HALF_STEP_S", "ActorMotion", "VruMotion", "check_vru_motion_determinism"]
 
 DT_S = 0.1                 # one tick
 HALF_STEP_S = DT_S / 2     # SUMO's step length while the layer is on
@@ -58,34 +57,6 @@ _LAT_DEAD_BAND_M = 0.03    # lateral plan error per half-step that the layer ign
 _MAX_PLAN_STEP_M = 1.5     # a longer half-step plan (a teleport, a re-insertion) is SUMO's alone
 _LANE_END_M = 1.5          # pedestrians this close to a lane end are left to SUMO for the tick
 _MIN_PLAN_SPEED = 0.05     # m/s: below this the plan stands (waiting at a light, jammed)
-
-
-@dataclasses.dataclass(frozen=True)
-class VruMotionSpec(Checked):
-    """The `[vru_motion]` table. Speeds in m/s, times in s, angles in rad; `*_dev` and
-    `*_speed_noise` are relative (0.1 = 10 % of the speed)."""
-
-    enabled: bool = False
-    pedestrians: bool = True
-    bicycles: bool = False     # measured broken (docs/results/realism.md): riders slow down
-    ped_speed_dev: float = spec(0.15, ge=0, le=0.5)
-    bike_speed_dev: float = spec(0.0, ge=0, le=0.5)
-    ped_speed_noise: float = spec(0.12, ge=0, le=0.5)
-    bike_speed_noise: float = spec(0.08, ge=0, le=0.5)
-    speed_tau_s: float = spec(2.0, gt=0, le=60)
-    ped_accel_tau_s: float = spec(0.6, ge=0, le=10)
-    bike_accel_tau_s: float = spec(0.6, ge=0, le=10)
-    ped_heading_noise_rad: float = spec(0.25, ge=0, le=1.5)
-    bike_heading_noise_rad: float = spec(0.06, ge=0, le=1.5)
-    heading_tau_s: float = spec(1.5, gt=0, le=60)
-    offset_tau_s: float = spec(4.0, gt=0, le=60)
-    ped_max_lat_speed_mps: float = spec(0.4, gt=0, le=5)
-    bike_max_lat_speed_mps: float = spec(0.8, gt=0, le=5)
-    ped_stop_rate_per_min: float = spec(0.0, ge=0, le=60)
-    ped_stop_mean_s: float = spec(3.0, gt=0, le=600)
-
-
-VRU_MOTION_OFF = VruMotionSpec()
 
 
 @dataclasses.dataclass
