@@ -21,7 +21,7 @@ ROOM_LEVEL = {
             "import_tracks": 9},
     "metrics": {"scoring": 0, "closed_loop": 1, "figure6": 1, "evaluate": 1, "study": 2,
                 "batch": 2, "replay": 2, "architecture": 2, "tracker_consistency": 2,
-                "pedestrian_models": 2, "realism": 2, "sensitivity": 3, "demo": 4},
+                "pedestrian_models": 2, "realism": 2, "compare_offline": 2, "sensitivity": 3, "demo": 4},
 }
 # The reviewed exceptions to MAX_LINES (at most three), each with its reason.
 LONG_MODULES = {
