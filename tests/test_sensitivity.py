@@ -7,7 +7,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from metrics.closed_loop.sensitivity import LEVELS, Level, level_specs, main, sweep_specs
-from metrics.closed_loop.sensitivity_causes import classify
+from metrics.closed_loop.sensitivity_causes import causes_markdown, classify, summarise_vru
 from metrics.closed_loop.sensitivity_page import SCORES, axis_curve, verdict, write_page
 from predictor.predictors import make_predictors, spec_label
 
@@ -104,6 +104,27 @@ def test_cause_classifier_takes_the_first_cause_that_fits():
     assert classify([_tick()], 5) == "yielded_late"
     assert classify([_tick()], None) == "not_yielded"
     assert classify([_tick(miss_1s_m=float("nan"))], 20) == "not_yielded"  # yielded after it
+
+
+def test_causes_page_counts_causes_and_places_the_collisions():
+    moving = [_tick(frame=f, mode="yield", yielding_to=True, hit_ego_speed_mps=float("nan"))
+              for f in (10, 11)] + [_tick(frame=f, hit=True, hit_ego_speed_mps=v, mode="yield",
+                                          yielding_to=True) for f, v in ((12, 0.0), (13, 3.0))]
+    beside = [_tick(lat_m=3.0, mode="cruise", yielding_to=False, hit_ego_speed_mps=float("nan"))]
+    ids = {"run_id": "right_hook_s000_oracle", "scenario": "right_hook", "seed": 0}
+    vrus = [summarise_vru(moving, 9, vru="p0", **ids), summarise_vru(beside, None, vru="p1", **ids)]
+    assert [v["cause"] for v in vrus] == ["yielded_late", "beside_path"]
+    assert [v["in_path_moving_ticks"] for v in vrus] == [4, 0]
+    assert vrus[0]["hit_at"]["frame"] == 12 and vrus[1]["hit_at"] is None
+    assert vrus[0]["max_hit_ego_speed_mps"] == 3.0 and np.isnan(vrus[1]["max_hit_ego_speed_mps"])
+    run = {"run_id": ids["run_id"], "vrus": vrus, "rerun_conflicts": 2, "row_conflicts": 2,
+           "rerun_vru_collisions": 1, "row_vru_collisions": 1, "at_fault_vru_collisions": 1,
+           "vru_encounters": 3, "vru_in_corridor": 2, "online_ade_m": 0.05, "fill_frac": 0.0}
+    text = causes_markdown([run])
+    assert "| right_hook | 1 | 3.0 | 0 | 2 | 0 | 0 | 1 | 1 | 0 | yielded_late 1 |" in text
+    assert "never in the ego's path while it moved (>= 0.5 m/s): 1 of 2" in text
+    assert "| right_hook_s000_oracle | p0 | yielded_late | 0.0 | 3.0 | +5.0 | +0.0 | yield | yes | " \
+        "yes |" in text
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):

@@ -1,6 +1,6 @@
 """Why does the oracle still have conflicts and collisions? (issue 24 item 2, measurement only.)
 
-`python -m metrics.closed_loop.sensitivity_causes out/sensitivity/runs.parquet --out DIR` re-runs
+`python -m metrics.closed_loop.sensitivity_causes out/sensitivity --out DIR` re-runs
 every oracle run of a sweep (same RunSpec, so the same episode: the re-run's conflict and
 collision counts are checked against the row) with `CauseRecorder`, which logs per tick, for each
 VRU that is a conflict (env definition: gap <= 1.5 m to the ego's box or constant-velocity TTC
@@ -21,7 +21,10 @@ cause that fits:
    look far enough (its corridor / timing test missed it).
 
 Writes DIR/causes.md (counts per cause, per scenario, with the scenarios' exposure:
-VRU encounters per run) and DIR/causes.json (one record per conflicting VRU).
+VRU encounters per run; per conflicting VRU how many of its ticks it was in the ego's path while
+the ego moved; per collision where the VRU was, the planner's mode, whether it was yielding to
+that VRU and whether the hit counts as at fault) and DIR/causes.json (one record per oracle run,
+its conflicting VRUs in it).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CauseRecorder", "classify", "CAUSES", "main"]
+__all__ = ["CauseRecorder", "classify", "summarise_vru", "causes_markdown", "CAUSES", "main"]
 
 CAUSES = ("ego_stopped", "replay_diverged", "beside_path", "yielded_late", "not_yielded")
 STOPPED_MPS = 0.5
@@ -72,7 +75,8 @@ class CauseRecorder:
         if not vrus.num:
             return
         gap, ttc = vru_safety(ego, vrus)
-        hit_ids = {e["id"] for e in env.collision_events if e["is_vru"]}
+        hit_speed = {e["id"]: e["ego_speed_mps"] for e in env.collision_events if e["is_vru"]}
+        hit_ids = set(hit_speed)
         lon, lat = rotate_to_actor((vrus.xy_m - ego.xy_m)[None], [ego.heading_rad])[0].T
         for k in np.flatnonzero((gap <= 1.5) | (ttc < 1.0) | np.isin(vrus.actor_ids, list(hit_ids))):
             a = vrus.actor_ids[k]
@@ -83,7 +87,10 @@ class CauseRecorder:
                 "lat_m": float(lat[k]), "half_corridor_m": float(ego.width_m / 2 + 0.5 +
                                                                vrus.width_m[k] / 2),
                 "rear_m": float(-ego.length_m / 2), "miss_1s_m": miss,
-                "type": int(vrus.actor_type[k]), "hit": bool(a in hit_ids)})
+                "type": int(vrus.actor_type[k]), "hit": bool(a in hit_ids),
+                "hit_ego_speed_mps": float(hit_speed.get(a, float("nan"))),
+                "mode": str(plan_result.mode),
+                "yielding_to": bool(plan_result.mode == "yield" and plan_result.conflict_id == a)})
 
     def close(self) -> None:
         pass
@@ -95,12 +102,34 @@ def classify(ticks: list[dict], yielded_frame: int | None) -> str:
         return "ego_stopped"
     if any(np.isfinite(t["miss_1s_m"]) and t["miss_1s_m"] > DIVERGED_M for t in ticks):
         return "replay_diverged"
-    if not any(abs(t["lat_m"]) <= t["half_corridor_m"] and t["lon_m"] >= t["rear_m"]
-               for t in ticks):
+    if not any(_in_path(t) for t in ticks):
         return "beside_path"
     if yielded_frame is not None and yielded_frame <= ticks[-1]["frame"]:
         return "yielded_late"
     return "not_yielded"
+
+
+def summarise_vru(ticks: list[dict], yielded_frame: int | None, **ids) -> dict:
+    """One VRU's record of causes.json from its recorded ticks (`CauseRecorder.events`): `ids`
+    (run_id, scenario, seed, vru) plus its cause, whether it was hit / a conflict (env definition),
+    the test that fired, its number of ticks and of ticks in the path while the ego moved, the
+    largest 1 s-ahead miss (m), smallest gap (m), highest ego speed (m/s), and the first tick and
+    the first hit tick (`_brief`, None when never hit), and the ego's highest speed just before
+    a tick that reported the hit (m/s, nan when never hit: SUMO reports a collision on every tick
+    of an overlap, and the score counts it at fault when any is above `ScoreConfig.moving_mps`)."""
+    return {**ids, "cause": classify(ticks, yielded_frame),
+            "hit": any(t["hit"] for t in ticks),
+            "conflict": any(t["gap_m"] <= 1.5 or t["ttc_s"] < 1.0 for t in ticks),
+            "ticks": len(ticks), "trigger": _trigger(ticks),
+            "max_miss_1s_m": float(np.nanmax([t["miss_1s_m"] for t in ticks] + [0.0])),
+            "min_gap_m": min(t["gap_m"] for t in ticks),
+            "max_ego_speed_mps": max(t["ego_speed_mps"] for t in ticks),
+            "in_path_moving_ticks": sum(_in_path(t) and t["ego_speed_mps"] >= STOPPED_MPS
+                                        for t in ticks),
+            "first": _brief(ticks[0]),
+            "hit_at": next((_brief(t) for t in ticks if t["hit"]), None),
+            "max_hit_ego_speed_mps": max((t["hit_ego_speed_mps"] for t in ticks if t["hit"]),
+                                         default=float("nan"))}
 
 
 def _diagnose(row: dict, duration_s: float, warmup_s: float) -> dict:
@@ -109,16 +138,8 @@ def _diagnose(row: dict, duration_s: float, warmup_s: float) -> dict:
     spec = RunSpec(row["scenario"], int(row["seed"]), row["predictor_spec"], duration_s, warmup_s)
     rec = CauseRecorder()
     result = run_closed_loop(spec, recorder=rec)
-    vrus = []
-    for a, ticks in rec.events.items():
-        env_conflict = any(t["gap_m"] <= 1.5 or t["ttc_s"] < 1.0 for t in ticks)
-        vrus.append({"run_id": spec.run_id, "scenario": spec.scenario, "seed": spec.seed,
-                     "vru": str(a), "cause": classify(ticks, rec.yielded.get(a)),
-                     "hit": any(t["hit"] for t in ticks), "conflict": env_conflict,
-                     "ticks": len(ticks), "trigger": _trigger(ticks),
-                     "max_miss_1s_m": float(np.nanmax([t["miss_1s_m"] for t in ticks] + [0.0])),
-                     "min_gap_m": min(t["gap_m"] for t in ticks),
-                     "max_ego_speed_mps": max(t["ego_speed_mps"] for t in ticks)})
+    vrus = [summarise_vru(ticks, rec.yielded.get(a), run_id=spec.run_id, scenario=spec.scenario,
+                          seed=spec.seed, vru=str(a)) for a, ticks in rec.events.items()]
     m = result.metrics
     return {"run_id": spec.run_id, "vrus": vrus, "rerun_conflicts": m["conflicts"],
             "row_conflicts": int(row["conflicts"]), "rerun_vru_collisions": m["vru_collisions"],
@@ -128,48 +149,107 @@ def _diagnose(row: dict, duration_s: float, warmup_s: float) -> dict:
             "online_ade_m": float(m["ade_all_m"]), "fill_frac": float(m["oracle_fill_frac"])}
 
 
+def _in_path(t: dict) -> bool:
+    """The VRU is in the ego's path at this tick (cause 3's test)."""
+    return abs(t["lat_m"]) <= t["half_corridor_m"] and t["lon_m"] >= t["rear_m"]
+
+
+def _brief(t: dict) -> dict:
+    """The fields of one tick that say where the VRU was and what the planner did."""
+    keys = ("frame", "ego_speed_mps", "gap_m", "ttc_s", "lon_m", "lat_m", "mode", "yielding_to",
+            "hit_ego_speed_mps")
+    return {k: t.get(k) for k in keys}
+
+
 def _trigger(ticks: list[dict]) -> str:
     gap = any(t["gap_m"] <= 1.5 for t in ticks)
     ttc = any(t["ttc_s"] < 1.0 for t in ticks)
     return "both" if gap and ttc else "gap" if gap else "ttc" if ttc else "hit only"
 
 
-def _markdown(runs: list[dict]) -> str:
+def causes_markdown(runs: list[dict]) -> str:
+    """causes.md: the per-scenario cause counts, the per-run totals, the per-VRU table and where
+    each collision happened."""
     vrus = [v for r in runs for v in r["vrus"] if v["conflict"] or v["hit"]]
     lines = ["# Oracle conflicts and collisions by cause (measured)", "",
              f"{len(runs)} oracle runs re-run with the cause recorder; re-run counts equal to the "
              f"sweep's rows in {sum(r['rerun_conflicts'] == r['row_conflicts'] for r in runs)} "
              f"of {len(runs)} runs (conflicts) and "
              f"{sum(r['rerun_vru_collisions'] == r['row_vru_collisions'] for r in runs)} (VRU "
-             "collisions). Causes: metrics/closed_loop/sensitivity_causes.py.", "",
-             "| scenario | runs | VRU encounters / run | runs without one | conflicting VRUs | "
+             "collisions). Causes (the first that fits, in this order): "
+             "metrics/closed_loop/sensitivity_causes.py.", ""]
+    lines += _scenario_lines(runs, vrus) + [""] + _run_lines(runs) + [""]
+    lines += _vru_lines(vrus) + _collision_lines(vrus) + [""]
+    return "\n".join(lines) + "\n"
+
+
+def _scenario(run_id: str) -> str:
+    return run_id.rsplit("_s", 1)[0]
+
+
+def _scenario_lines(runs: list[dict], vrus: list[dict]) -> list[str]:
+    lines = ["| scenario | runs | VRU encounters / run | runs without one | conflicting VRUs | "
              + " | ".join(CAUSES) + " | collisions (causes) |", "|---|" + "---|" * (5 + len(CAUSES))]
-    for sc in [*dict.fromkeys(r["run_id"].rsplit("_s", 1)[0] for r in runs), "all"]:
-        rs = [r for r in runs if sc == "all" or r["run_id"].rsplit("_s", 1)[0] == sc]
-        vs = [v for v in vrus if sc == "all" or v["scenario"] == sc]
+    for sc in [*dict.fromkeys(_scenario(r["run_id"]) for r in runs), "all"]:
+        rs = [r for r in runs if sc in ("all", _scenario(r["run_id"]))]
+        vs = [v for v in vrus if sc in ("all", v["scenario"])]
         count = collections.Counter(v["cause"] for v in vs)
         hits = collections.Counter(v["cause"] for v in vs if v["hit"])
         enc = np.mean([r["vru_encounters"] for r in rs]) if rs else float("nan")
         lines.append(f"| {sc} | {len(rs)} | {enc:.1f} | {sum(r['vru_encounters'] == 0 for r in rs)} "
                      f"| {len(vs)} | " + " | ".join(str(count[c]) for c in CAUSES) + " | "
                      + (", ".join(f"{c} {n}" for c, n in hits.items()) or "0") + " |")
-    lines += ["", "| run | oracle online ADE (m) | held steps | VRU encounters | conflicts | "
-              "VRU collisions (at fault) |", "|---|---|---|---|---|---|"]
+    return lines
+
+
+def _run_lines(runs: list[dict]) -> list[str]:
+    lines = ["| run | oracle online ADE (m) | held steps | VRU encounters | conflicts | "
+             "VRU collisions (at fault) |", "|---|---|---|---|---|---|"]
     for r in runs:
         lines.append(f"| {r['run_id']} | {r['online_ade_m']:.2f} | {r['fill_frac']:.3f} | "
                      f"{r['vru_encounters']} | {r['rerun_conflicts']} | "
                      f"{r['rerun_vru_collisions']} ({r['at_fault_vru_collisions']}) |")
+    return lines
+
+
+def _vru_lines(vrus: list[dict]) -> list[str]:
     trig = collections.Counter(v["trigger"] for v in vrus)
-    lines += ["", "Which test fired (per conflicting VRU): "
-              + ", ".join(f"{k} {n}" for k, n in trig.most_common()) + ".", "",
-              "| run | VRU | cause | test | hit | conflict ticks | min gap (m) | max ego speed "
-              "(m/s) | max 1 s-ahead miss (m) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["Which test fired (per conflicting VRU): "
+             + (", ".join(f"{k} {n}" for k, n in trig.most_common()) or "none") + ".", "",
+             f"Conflicting VRUs never in the ego's path while it moved (>= {STOPPED_MPS:g} m/s): "
+             f"{sum(v['in_path_moving_ticks'] == 0 for v in vrus)} of {len(vrus)}.", "",
+             "| run | VRU | cause | test | hit | conflict ticks | in path, moving | min gap (m) | "
+             "max ego speed (m/s) | max 1 s-ahead miss (m) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for v in vrus:
         lines.append(f"| {v['run_id']} | {v['vru']} | {v['cause']} | {v['trigger']} | "
-                     f"{'yes' if v['hit'] else ''} | {v['ticks']} | {v['min_gap_m']:.2f} | "
-                     f"{v['max_ego_speed_mps']:.1f} | {v['max_miss_1s_m']:.2f} |")
-    lines.append("")
-    return "\n".join(lines) + "\n"
+                     f"{'yes' if v['hit'] else ''} | {v['ticks']} | {v['in_path_moving_ticks']} | "
+                     f"{v['min_gap_m']:.2f} | {v['max_ego_speed_mps']:.1f} | "
+                     f"{v['max_miss_1s_m']:.2f} |")
+    return lines
+
+
+def _collision_lines(vrus: list[dict]) -> list[str]:
+    from metrics.scoring.closed_loop import ScoreConfig
+
+    hits = [v for v in vrus if v["hit_at"] is not None]
+    if not hits:
+        return []
+    moving = ScoreConfig().moving_mps
+    lines = ["", "Collisions: where the VRU was at the first hit tick (ego frame: lon ahead of "
+             "the ego's centre, lat left), the ego's speed then and its highest at any tick of "
+             "the overlap, what the planner was doing, and whether it counts as at fault (ego "
+             f"faster than {moving:g} m/s just before a hit tick: metrics.scoring.closed_loop).",
+             "", "| run | VRU | cause | ego speed (m/s) | max ego speed in overlap (m/s) | lon (m) | "
+             "lat (m) | planner mode | yielding to it | at fault |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for v in hits:
+        h = v["hit_at"]
+        lines.append(f"| {v['run_id']} | {v['vru']} | {v['cause']} | "
+                     f"{h['hit_ego_speed_mps']:.1f} | {v['max_hit_ego_speed_mps']:.1f} | "
+                     f"{h['lon_m']:+.1f} | {h['lat_m']:+.1f} | {h['mode']} | "
+                     f"{'yes' if h['yielding_to'] else 'no'} | "
+                     f"{'yes' if v['max_hit_ego_speed_mps'] > moving else 'no'} |")
+    return lines
 
 
 def main(argv=None) -> int:
@@ -198,7 +278,7 @@ def main(argv=None) -> int:
     runs = [_diagnose(r.metrics, args.duration, args.warmup) for _, r in found]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "causes.json").write_text(json.dumps(runs, indent=1) + "\n")
-    md = _markdown(runs)
+    md = causes_markdown(runs)
     (args.out / "causes.md").write_text(md)
     print(md)
     return 0

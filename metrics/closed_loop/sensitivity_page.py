@@ -176,6 +176,16 @@ def _placed(place: Path, rows: dict, seed: int) -> tuple[dict, list[str]]:
     return placed, lines
 
 
+def _causes_line(out: Path) -> str:
+    """The link to causes.md when `metrics.closed_loop.sensitivity_causes` wrote it here."""
+    if (out / "causes.md").is_file():
+        return ("Why the oracle still has conflicts and collisions, measured per VRU: "
+                "[causes.md](causes.md) (`python -m metrics.closed_loop.sensitivity_causes`).")
+    return ("No causes.md here yet: `python -m metrics.closed_loop.sensitivity_causes SWEEP_OUT "
+            "--out THIS_FOLDER` (same scenarios, seeds, duration and warm-up) writes it; re-run the "
+            "sweep (finished runs are skipped) to link it.")
+
+
 def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
                place: Path | None = None) -> Path:
     """Write out/sensitivity.md and out/sensitivity.png from a sweep's runs.parquet; returns the
@@ -203,6 +213,7 @@ def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
     for m in ("at_fault_vru_collisions", "vru_collisions", "conflicts", "vru_encounters",
               "hard_brakes"):
         lines.append(f"- {m}: {sum(float(rows[m][i]) for i in ref):g} over {len(ref)} runs")
+    lines += ["", _causes_line(out)]
     if place_lines:
         lines += ["", f"## Other predictors from {place}", "",
                   "Paired with that batch's own oracle on this sweep's (scenario, seed) pairs "
