@@ -11,6 +11,7 @@ import pytest
 from sim.scenario.demand import write_vtypes
 from sim.scenario.spec import DemandSpec, ScenarioError, load_scenario, load_scenario_file
 from sim.scenario.motion import VruMotionSpec
+from sim.types import ActorType
 from sim.world.vru_motion import HALF_STEP_S, VruMotion, check_vru_motion_determinism
 
 ON = VruMotionSpec(enabled=True)
@@ -32,13 +33,13 @@ def test_the_same_seed_gives_the_same_positions():
     check_vru_motion_determinism()
     a, b = VruMotion(ON, seed=3), VruMotion(ON, seed=4)
     for layer in (a, b):
-        layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True)
+        layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True, free_mps=1.3)
     assert not np.array_equal(_walk(a, "p", 1.3, 50), _walk(b, "p", 1.3, 50))
 
 
 def test_a_start_from_standstill_is_smooth_and_a_stop_is_immediate():
     layer = VruMotion(QUIET, seed=0)
-    layer.start("p", (0.0, 0.0), 0.0, 0.0, person=True)
+    layer.start("p", (0.0, 0.0), 0.0, 0.0, person=True, free_mps=1.3)
     speed = np.diff(np.r_[[[0.0, 0.0]], _walk(layer, "p", 1.3, 30)], axis=0)[:, 0] / 0.1
     assert speed[0] < 0.3 * 1.3                      # no instant start
     t80 = (np.argmax(speed >= 0.8 * 1.3) + 1) * 0.1
@@ -51,7 +52,7 @@ def test_a_start_from_standstill_is_smooth_and_a_stop_is_immediate():
 
 def test_a_sideways_hop_of_the_plan_becomes_a_slow_drift():
     layer = VruMotion(QUIET, seed=0)
-    layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True)
+    layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True, free_mps=1.3)
     path = _walk(layer, "p", 1.3, 40, lateral_hop_m=0.8)
     assert abs(path[0, 1]) <= QUIET.ped_max_lat_speed_mps * 0.1 + 1e-9
     assert np.all(np.abs(np.diff(path[:, 1])) <= QUIET.ped_max_lat_speed_mps * 0.1 + 1e-9)
@@ -59,7 +60,7 @@ def test_a_sideways_hop_of_the_plan_becomes_a_slow_drift():
 
 def test_heading_wander_bends_the_path_and_the_offset_stays_small():
     layer = VruMotion(ON, seed=1)
-    layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True)
+    layer.start("p", (0.0, 0.0), 0.0, 1.3, person=True, free_mps=1.3)
     path = _walk(layer, "p", 1.3, 600)
     d = np.diff(path[::4], axis=0)                   # 0.4 s steps, as metrics.realism
     turn = np.diff(np.arctan2(d[:, 1], d[:, 0]))
@@ -115,11 +116,12 @@ def test_bicycle_vtype_fields_have_bounds(tmp_path, field, value, message):
     assert str(e.value) == f"{path}: demand.{field}: {message}"
 
 
-def _zero_heading_share(actors_per_tick) -> float:
-    """Share of 0.4 s pedestrian steps (both moving) with a heading change below 1e-3 rad."""
+def _zero_heading_share(actors_per_tick, kind: ActorType) -> float:
+    """Share of 0.4 s steps of actors of `kind` (both steps moving) with a heading change below
+    1e-3 rad."""
     tracks: dict[str, list] = {}
     for actors in actors_per_tick:
-        for i in np.flatnonzero(actors.actor_type == 1):  # ActorType.PEDESTRIAN
+        for i in np.flatnonzero(actors.actor_type == int(kind)):
             tracks.setdefault(actors.actor_ids[i], []).append(actors.xy_m[i])
     zero, n = 0, 0
     for xy in tracks.values():
@@ -134,7 +136,7 @@ def _zero_heading_share(actors_per_tick) -> float:
 
 @pytest.mark.sumo
 @pytest.mark.slow
-def test_real_sumo_run_with_the_layer_bends_pedestrian_paths(tmp_path):
+def test_real_sumo_run_with_the_layer_bends_pedestrian_and_bicycle_paths(tmp_path):
     from sim.plan import SumoPlan
     from sim.world.sumo import SumoWorld
 
@@ -148,5 +150,27 @@ def test_real_sumo_run_with_the_layer_bends_pedestrian_paths(tmp_path):
             runs[name] = [world.step().actors for _ in range(600)]
     on, again = runs["on"], runs["on_again"]
     assert all(np.array_equal(a.xy_m, b.xy_m) for a, b in zip(on, again))  # same seed, same run
-    off_share, on_share = _zero_heading_share(runs["off"]), _zero_heading_share(on)
-    assert off_share > 0.8 and on_share < 0.5, (off_share, on_share)
+    shares = {(name, kind.name): _zero_heading_share(runs[name], kind) for name in ("off", "on")
+              for kind in (ActorType.PEDESTRIAN, ActorType.BICYCLE)}
+    # measured on urban_grid seed 0 x 60 s (SUMO 1.28): pedestrians 0.93 off, 0.39 on;
+    # bicycles 0.72 off, 0.07 on; the bounds leave a margin on both sides of each
+    assert shares["off", "PEDESTRIAN"] > 0.85 and shares["on", "PEDESTRIAN"] < 0.55, shares
+    assert shares["off", "BICYCLE"] > 0.6 and shares["on", "BICYCLE"] < 0.3, shares
+
+
+def test_docs_table_lists_every_vru_motion_field_with_its_default():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    section = doc.split("## `[vru_motion]`")[1].split("\n## ")[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if line.startswith("| `") and len(cells) == 4:
+            for key, default in zip(cells[0].split(", "), cells[2].split(", ")):
+                rows[key.strip("`")] = default
+    fields = {f.name: f.default for f in dataclasses.fields(VruMotionSpec)}
+    assert set(rows) == set(fields)
+    for name, default in fields.items():
+        assert rows[name] == (str(default).lower() if isinstance(default, bool)
+                              else f"{default:g}"), name

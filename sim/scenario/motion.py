@@ -20,14 +20,11 @@ class VruMotionSpec(Checked):
 
     enabled: bool = False
     pedestrians: bool = True
-    bicycles: bool = False     # measured broken (docs/results/realism.md): riders slow down
+    bicycles: bool = True
     ped_speed_dev: float = spec(0.15, ge=0, le=0.5)
-    bike_speed_dev: float = spec(0.0, ge=0, le=0.5)
     ped_speed_noise: float = spec(0.12, ge=0, le=0.5)
-    bike_speed_noise: float = spec(0.08, ge=0, le=0.5)
     speed_tau_s: float = spec(2.0, gt=0, le=60)
     ped_accel_tau_s: float = spec(0.6, ge=0, le=10)
-    bike_accel_tau_s: float = spec(0.6, ge=0, le=10)
     ped_heading_noise_rad: float = spec(0.25, ge=0, le=1.5)
     bike_heading_noise_rad: float = spec(0.06, ge=0, le=1.5)
     heading_tau_s: float = spec(1.5, gt=0, le=60)

@@ -210,14 +210,16 @@ class SumoWorld:
             motion.command(domain, sorted(plans), plans, person=person,
                            where=lambda a, d=domain: self._where(d, a))
 
-    def _where(self, domain, actor_id: str) -> tuple[str, float]:
-        """(edge id, metres to the nearer end of its lane) of a person or vehicle."""
+    def _where(self, domain, actor_id: str) -> tuple[str, float, float]:
+        """(edge id, metres to the nearer end of its lane, the lane's SUMO angle in degrees at
+        the actor's lane position) of a person or vehicle."""
         lane = domain.getLaneID(actor_id)
         length = self._lane_length.get(lane)
         if length is None:
             length = self._lane_length[lane] = self._traci.lane.getLength(lane) if lane else 0.0
         pos = domain.getLanePosition(actor_id)
-        return domain.getRoadID(actor_id), min(pos, length - pos)
+        angle = self._traci.lane.getAngle(lane, pos) if lane else 0.0
+        return domain.getRoadID(actor_id), min(pos, length - pos), angle
 
     def _subscribe_new(self, domain, ids) -> None:
         for actor_id in ids:
