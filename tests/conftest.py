@@ -1,11 +1,20 @@
 """Shared fixtures. `tiny_dataset` runs the real generator once per test run: the pytest-xdist
-workers share it (the first to arrive makes it under a file lock, the others wait and read it)."""
+workers share it (the first to arrive makes it under a file lock, the others wait and read it).
+A test that takes `tiny_dataset` is marked `slow` here (the generator run costs seconds even
+shared), so `make test-fast` (-m "not slow") never starts it."""
 
 import subprocess
 import sys
 
 import pytest
 from filelock import FileLock
+
+
+def pytest_collection_modifyitems(items):
+    """Every test that reads `tiny_dataset` is slow: it waits for a real SUMO run."""
+    for item in items:
+        if "tiny_dataset" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
 
 
 def _make_tiny_dataset(out):
@@ -30,6 +39,18 @@ def tiny_dataset(tmp_path_factory, worker_id):
             _make_tiny_dataset(out)
             done.touch()
     return out
+
+
+@pytest.fixture(scope="module")
+def toy_data_dir(tmp_path_factory):
+    """Three toy shards built in code (tests.test_data.write_toy_shard, seeds 0, 1, 2: train, val,
+    test of tests.train_fixtures.TOY_RUN), once per test module."""
+    from tests.test_data import write_toy_shard
+
+    d = tmp_path_factory.mktemp("toy_data")
+    for seed in (0, 1, 2):
+        write_toy_shard(d, seed=seed)
+    return d
 
 
 @pytest.fixture

@@ -21,7 +21,7 @@ ROOM_LEVEL = {
             "import_tracks": 9},
     "metrics": {"scoring": 0, "closed_loop": 1, "figure6": 1, "evaluate": 1, "study": 2,
                 "batch": 2, "replay": 2, "architecture": 2, "tracker_consistency": 2,
-                "pedestrian_models": 2, "realism": 2, "compare_offline": 2, "sensitivity": 3, "demo": 4},
+                "pedestrian_models": 2, "realism": 2, "compare_offline": 2, "demo": 3},
 }
 # The reviewed exceptions to MAX_LINES (at most three), each with its reason.
 LONG_MODULES = {
@@ -143,6 +143,16 @@ def test_rooms_import_in_order():
             elif levels[dst[1]] > levels[src[1]]:
                 bad.append(f"{m} imports {t} (a higher room)")
     assert not bad, "\n".join(bad)
+
+
+def test_room_level_names_the_rooms_that_exist():
+    """ROOM_LEVEL lists every room (subpackage or top-level module) of sim and metrics, and no
+    room that is gone (a stale entry would let a new module of that name in unordered)."""
+    for pkg, levels in ROOM_LEVEL.items():
+        rooms = {p.stem for p in (ROOT / pkg).glob("*.py") if p.stem != "__init__"}
+        rooms |= {p.parent.name for p in (ROOT / pkg).glob("*/__init__.py")}
+        assert set(levels) == rooms, (f"{pkg}: stale {sorted(set(levels) - rooms)}, "
+                                      f"missing {sorted(rooms - set(levels))}")
 
 
 def test_few_top_level_modules():

@@ -20,28 +20,11 @@ from predictor.train import (TrainConfig, TrainError, build_parser, config_from_
                              raster_config_for, train)
 from sim.dataset import Shard
 from sim.types import HORIZON, ActorType
-from tests.test_data import TINY, write_toy_shard
+from tests.test_data import TINY
+from tests.train_fixtures import toy_train_config as _cfg
 
 
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("toy_data")
-    for seed in (0, 1, 2):
-        write_toy_shard(d, seed=seed)
-    return d
-
-
-@pytest.fixture(autouse=True)
-def _one_thread(one_torch_thread):
-    yield
-
-
-def _cfg(data_dir, out, **kw) -> TrainConfig:
-    base = dict(data_dir=str(data_dir), out_dir=str(out), raster_size=TINY, iterations=6, batch=4,
-                val_every=3, log_every=1, workers=0, val_seeds=(1,), test_seeds=(2,),
-                val_max_samples=16, lr=1e-3)
-    base.update(kw)
-    return TrainConfig(**base)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _args(cfg: TrainConfig) -> list[str]:
@@ -56,9 +39,9 @@ def _rows(out):
     return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_end_to_end_run_and_predictor(data_dir, tmp_path, capsys):
+def test_end_to_end_run_and_predictor(toy_data_dir, tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(_args(_cfg(data_dir, out))) == 0
+    assert main(_args(_cfg(toy_data_dir, out))) == 0
     assert "val ADE" in capsys.readouterr().out
     for f in ("run.json", "metrics.jsonl", "loss_curve.png", "last.pt", "best.pt"):
         assert (out / f).is_file(), f
@@ -76,9 +59,13 @@ def test_end_to_end_run_and_predictor(data_dir, tmp_path, capsys):
     # The predictor reproduces the model on a dataset item, mapped back to the world frame.
     pred = RasterNetPredictor(out)
     assert pred.name == "fmnet" and pred.actor_type == "pedestrian"
-    assert isinstance(make_predictor(f"fmnet={out / 'last.pt'}"), RasterNetPredictor)
-    shard = Shard.open(data_dir / "toy_s2")
-    ds = RasterSampleDataset([shard], ActorType.PEDESTRIAN, raster_config_for(_cfg(data_dir, out)))
+    assert pred.checkpoint_path == out / "best.pt"  # a run folder serves its best checkpoint
+    last = make_predictor(f"fmnet={out / 'last.pt'}")  # a checkpoint file serves itself
+    assert isinstance(last, RasterNetPredictor) and last.checkpoint_path == out / "last.pt"
+    last_sd, want = last.model.state_dict(), load_checkpoint(out / "last.pt").model.state_dict()
+    assert all(torch.equal(v, want[k]) for k, v in last_sd.items())
+    shard = Shard.open(toy_data_dir / "toy_s2")
+    ds = RasterSampleDataset([shard], ActorType.PEDESTRIAN, raster_config_for(_cfg(toy_data_dir, out)))
     frame, aid = int(ds.frame[5]), ds.actor_id[5]
     ctx = shard.context(frame)
     ids = [aid, *[a for a in ctx.tracks.actor_ids if a != aid]]  # any actor type is accepted
@@ -93,33 +80,35 @@ def test_end_to_end_run_and_predictor(data_dir, tmp_path, capsys):
     np.testing.assert_allclose(world[:1], expect, atol=1e-4)
 
 
-def test_same_seed_same_curve_and_resume_is_exact(data_dir, tmp_path):
-    full = train(_cfg(data_dir, tmp_path / "a", iterations=8, val_every=4), progress=False)
-    again = train(_cfg(data_dir, tmp_path / "b", iterations=8, val_every=4), progress=False)
+@pytest.mark.slow
+def test_same_seed_same_curve_and_resume_is_exact(toy_data_dir, tmp_path):
+    full = train(_cfg(toy_data_dir, tmp_path / "a", iterations=8, val_every=4), progress=False)
+    again = train(_cfg(toy_data_dir, tmp_path / "b", iterations=8, val_every=4), progress=False)
     assert [r["loss"] for r in _rows(tmp_path / "a")] == [r["loss"] for r in _rows(tmp_path / "b")]
-    train(_cfg(data_dir, tmp_path / "c", iterations=4, val_every=4), progress=False)
-    resumed = train(_cfg(data_dir, tmp_path / "c", iterations=8, val_every=4), resume=True,
+    train(_cfg(toy_data_dir, tmp_path / "c", iterations=4, val_every=4), progress=False)
+    resumed = train(_cfg(toy_data_dir, tmp_path / "c", iterations=8, val_every=4), resume=True,
                     progress=False)
     for k, v in full["state_dict"].items():
         assert torch.equal(v, again["state_dict"][k]), k
         assert torch.equal(v, resumed["state_dict"][k]), k
     assert [r["loss"] for r in _rows(tmp_path / "c")] == [r["loss"] for r in _rows(tmp_path / "a")]
     with pytest.raises(TrainError, match="--resume: seed"):
-        train(_cfg(data_dir, tmp_path / "c", iterations=9, seed=5), resume=True, progress=False)
+        train(_cfg(toy_data_dir, tmp_path / "c", iterations=9, seed=5), resume=True, progress=False)
 
 
-def test_resumed_checkpoint_holds_the_uninterrupted_random_state(data_dir, tmp_path):
+@pytest.mark.slow
+def test_resumed_checkpoint_holds_the_uninterrupted_random_state(toy_data_dir, tmp_path):
     """A resumed run's last.pt holds the same RNG state as an uninterrupted run's, so a second
     resume continues the same stream (issue 14: data loaders must not draw from the global RNG
     when they start, or every resume shifts it by one draw)."""
-    train(_cfg(data_dir, tmp_path / "a", iterations=8, val_every=4), progress=False)
-    train(_cfg(data_dir, tmp_path / "c", iterations=4, val_every=4), progress=False)
-    train(_cfg(data_dir, tmp_path / "c", iterations=8, val_every=4), resume=True, progress=False)
+    train(_cfg(toy_data_dir, tmp_path / "a", iterations=8, val_every=4), progress=False)
+    train(_cfg(toy_data_dir, tmp_path / "c", iterations=4, val_every=4), progress=False)
+    train(_cfg(toy_data_dir, tmp_path / "c", iterations=8, val_every=4), resume=True, progress=False)
     rng = [load_checkpoint(tmp_path / d / "last.pt").extra["train_state"]["rng"]["torch"]
            for d in ("a", "c")]
     assert torch.equal(rng[0], rng[1])
     # The study's way: the whole config as JSON to the CLI gives the same run.
-    cfg = _cfg(data_dir, tmp_path / "d", iterations=8, val_every=4)
+    cfg = _cfg(toy_data_dir, tmp_path / "d", iterations=8, val_every=4)
     (tmp_path / "d.json").write_text(json.dumps(cfg.as_json()))
     assert main(["--config", str(tmp_path / "d.json"), "--no-progress"]) == 0
     assert [r["loss"] for r in _rows(tmp_path / "d")] == [r["loss"] for r in _rows(tmp_path / "a")]
@@ -154,23 +143,23 @@ def test_options_are_the_config_fields(tmp_path, capsys):
     assert "--val-seeds" in capsys.readouterr().err
 
 
-def test_init_other_arch_refused_and_bad_input_is_one_line(data_dir, tmp_path, capsys):
+def test_init_other_arch_refused_and_bad_input_is_one_line(toy_data_dir, tmp_path, capsys):
     src = tmp_path / "src"
-    train(_cfg(data_dir, src, iterations=3), progress=False)
-    cfg = _cfg(data_dir, tmp_path / "ft", arch="alexnet", fusion="concat", iterations=2)
+    train(_cfg(toy_data_dir, src, iterations=3), progress=False)
+    cfg = _cfg(toy_data_dir, tmp_path / "ft", arch="alexnet", fusion="concat", iterations=2)
     with pytest.raises(SystemExit) as e:
         main(_args(cfg) + ["--init", str(src / "best.pt")])
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and len(err.splitlines()) == 1
     assert "checkpoint arch 'fmnet' differs from --arch 'alexnet'" in err
-    ok = _cfg(data_dir, tmp_path / "ft2", iterations=2)  # same arch: fine-tunes
+    ok = _cfg(toy_data_dir, tmp_path / "ft2", iterations=2)  # same arch: fine-tunes
     assert main(_args(ok) + ["--init", str(src / "best.pt")]) == 0
     with pytest.raises(SystemExit) as e:
         main(_args(_cfg(tmp_path / "nowhere", tmp_path / "x")))
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and "nowhere" in err and len(err.splitlines()) == 1
     with pytest.raises(SystemExit):
-        main(_args(_cfg(data_dir, src)))  # an existing run is not overwritten
+        main(_args(_cfg(toy_data_dir, src)))  # an existing run is not overwritten
     assert "already holds a run" in capsys.readouterr().err
 
 
@@ -190,14 +179,14 @@ def _ddp_worker(rank: int, world: int, port: int, cfg: TrainConfig, out_dir: str
 
 
 @pytest.mark.slow
-def test_ddp_two_ranks_end_identical(data_dir, tmp_path):
-    cfg = _cfg(data_dir, tmp_path / "ddp", iterations=4, val_every=2)
+def test_ddp_two_ranks_end_identical(toy_data_dir, tmp_path):
+    cfg = _cfg(toy_data_dir, tmp_path / "ddp", iterations=4, val_every=2)
     torch.multiprocessing.spawn(_ddp_worker, args=(2, _free_port(), cfg, str(tmp_path)), nprocs=2)
     w0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
     w1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
     for k in w0:
         assert torch.equal(w0[k], w1[k]), k
-    init = _cfg(data_dir, tmp_path / "one", iterations=1)
+    init = _cfg(toy_data_dir, tmp_path / "one", iterations=1)
     assert any(not torch.equal(w0[k], v) for k, v in _initial_weights(init).items())
     run = json.loads((tmp_path / "ddp" / "run.json").read_text())
     assert run["world_size"] == 2 and (tmp_path / "ddp" / "best.pt").is_file()
@@ -236,29 +225,29 @@ def test_cli_on_generated_sumo_data(tmp_path):
     assert pred.shape == (min(5, ctx.tracks.num_actors), HORIZON, 2) and np.isfinite(pred).all()
 
 
-def test_head_form_defaults_to_paper_is_recorded_and_guards_resume_and_init(data_dir, tmp_path,
+def test_head_form_defaults_to_paper_is_recorded_and_guards_resume_and_init(toy_data_dir, tmp_path,
                                                                             capsys):
     """New runs get the paper's fusion head; --head-form legacy the shipped models' head; the
     checkpoint config records it; a run.json from before head forms resumes only as legacy."""
     assert TrainConfig("d", "o").head_form == "paper"
     paper, legacy = tmp_path / "paper", tmp_path / "legacy"
-    assert main(_args(_cfg(data_dir, paper, iterations=2, val_every=2))) == 0
-    assert main(_args(_cfg(data_dir, legacy, iterations=2, val_every=2))
+    assert main(_args(_cfg(toy_data_dir, paper, iterations=2, val_every=2))) == 0
+    assert main(_args(_cfg(toy_data_dir, legacy, iterations=2, val_every=2))
                 + ["--head-form", "legacy"]) == 0
     a, b = load_checkpoint(paper / "best.pt"), load_checkpoint(legacy / "best.pt")
     assert a.config["head_form"] == "paper" and b.config["head_form"] == "legacy"
     assert set(a.model.state_dict()) - set(b.model.state_dict()) == {"head.fc.weight", "head.fc.bias"}
     assert json.loads((legacy / "run.json").read_text())["config"]["head_form"] == "legacy"
     with pytest.raises(SystemExit) as e:  # fine-tuning a legacy checkpoint into a paper head
-        main(_args(_cfg(data_dir, tmp_path / "ft", iterations=2)) + ["--init", str(legacy / "best.pt")])
+        main(_args(_cfg(toy_data_dir, tmp_path / "ft", iterations=2)) + ["--init", str(legacy / "best.pt")])
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and "head_form 'legacy' differs from --head-form 'paper'" in err
     run = json.loads((legacy / "run.json").read_text())
     del run["config"]["head_form"]  # as written before head forms existed
     (legacy / "run.json").write_text(json.dumps(run))
     with pytest.raises(TrainError, match="--resume: head_form was 'legacy'"):
-        train(_cfg(data_dir, legacy, iterations=3, val_every=2), resume=True, progress=False)
-    train(_cfg(data_dir, legacy, iterations=3, val_every=2, head_form="legacy"), resume=True,
+        train(_cfg(toy_data_dir, legacy, iterations=3, val_every=2), resume=True, progress=False)
+    train(_cfg(toy_data_dir, legacy, iterations=3, val_every=2, head_form="legacy"), resume=True,
           progress=False)
     assert load_checkpoint(legacy / "last.pt").config["head_form"] == "legacy"
 
@@ -273,8 +262,8 @@ def test_head_form_defaults_to_paper_is_recorded_and_guards_resume_and_init(data
     ("--mode-loss-weight", "inf", "mode_loss_weight: must be in [0, 100]"),
     ("--seed", "-1", "seed: must be in [0, 2147483647]"),
 ])
-def test_numeric_options_refused_with_their_bound(data_dir, tmp_path, capsys, flag, value, needle):
-    args = _args(_cfg(data_dir, tmp_path / "run"))
+def test_numeric_options_refused_with_their_bound(toy_data_dir, tmp_path, capsys, flag, value, needle):
+    args = _args(_cfg(toy_data_dir, tmp_path / "run"))
     i = args.index(flag) if flag in args else len(args)
     args[i:i + 2] = [f"{flag}={value}"]  # '=': argparse reads '-1e-3' as an option otherwise
     with pytest.raises(SystemExit) as e:
@@ -294,9 +283,9 @@ def test_help_shows_every_numeric_bound(capsys):
         assert f"in {bounds}" in text, name
 
 
-def test_val_seed_without_a_shard_is_an_error_not_a_run_without_validation(data_dir, tmp_path,
+def test_val_seed_without_a_shard_is_an_error_not_a_run_without_validation(toy_data_dir, tmp_path,
                                                                             capsys):
-    args = _args(_cfg(data_dir, tmp_path / "run"))
+    args = _args(_cfg(toy_data_dir, tmp_path / "run"))
     args[args.index("--val-seeds") + 1] = "7"
     with pytest.raises(SystemExit) as e:
         main(args)

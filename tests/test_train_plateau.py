@@ -15,27 +15,15 @@ from predictor.train import TrainConfig, TrainError, main, train
 from predictor.train_curves import main as curves_main
 from predictor.train_curves import plot_val_curves
 from predictor.train_speed import autocast, prepare_batch, prepare_model
-from tests.test_data import TINY, write_toy_shard
+from tests.train_fixtures import toy_train_config
 
 
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("toy_data")
-    for seed in (0, 1, 2):
-        write_toy_shard(d, seed=seed)
-    return d
-
-
-@pytest.fixture(autouse=True)
-def _one_thread(one_torch_thread):
-    yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _cfg(data_dir, out, **kw) -> TrainConfig:
-    base = dict(data_dir=str(data_dir), out_dir=str(out), raster_size=TINY, iterations=8, batch=4,
-                val_every=2, log_every=1, workers=0, val_seeds=(1,), test_seeds=(2,),
-                val_max_samples=16, lr=1e-3)
-    return TrainConfig(**(base | kw))
+    """The shared toy run, 8 iterations with a validation point every 2."""
+    return toy_train_config(data_dir, out, **({"iterations": 8, "val_every": 2} | kw))
 
 
 # ----------------------------------------------------------------------------- criterion
@@ -90,25 +78,27 @@ def test_lr_step_size():
 
 # ----------------------------------------------------------------------------- in a run
 
-def test_scaled_schedule_decays_within_the_run_and_guards_resume(data_dir, tmp_path):
-    cfg = _cfg(data_dir, tmp_path / "a", lr_decays_per_run=4, lr_decay=0.5)
+@pytest.mark.slow
+def test_scaled_schedule_decays_within_the_run_and_guards_resume(toy_data_dir, tmp_path):
+    cfg = _cfg(toy_data_dir, tmp_path / "a", lr_decays_per_run=4, lr_decay=0.5)
     train(cfg, progress=False)
     rows = [json.loads(line) for line in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
     assert [r["lr"] for r in rows] == pytest.approx([1e-3 * 0.5 ** (i // 2) for i in range(1, 9)])
-    default = _cfg(data_dir, tmp_path / "b", lr_decay=0.5)  # the paper's 20k: constant here
+    default = _cfg(toy_data_dir, tmp_path / "b", lr_decay=0.5)  # the paper's 20k: constant here
     train(default, progress=False)
     rows = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
     assert {r["lr"] for r in rows} == {1e-3}
     with pytest.raises(TrainError, match="iterations was 8 .* may not change"):
-        train(_cfg(data_dir, tmp_path / "a", lr_decays_per_run=4, lr_decay=0.5, iterations=12),
+        train(_cfg(toy_data_dir, tmp_path / "a", lr_decays_per_run=4, lr_decay=0.5, iterations=12),
               resume=True, progress=False)
     with pytest.raises(TrainError, match="lr_decays_per_run: 9 decays do not fit in 8"):
-        _cfg(data_dir, tmp_path / "c", lr_decays_per_run=9)
+        _cfg(toy_data_dir, tmp_path / "c", lr_decays_per_run=9)
 
 
-def test_run_records_its_plateau_verdict(data_dir, tmp_path, capsys):
+@pytest.mark.slow
+def test_run_records_its_plateau_verdict(toy_data_dir, tmp_path, capsys):
     out = tmp_path / "run"
-    cfg = _cfg(data_dir, out, iterations=16, val_every=1)
+    cfg = _cfg(toy_data_dir, out, iterations=16, val_every=1)
     argv = ["--config", str(tmp_path / "cfg.json"), "--no-progress"]
     (tmp_path / "cfg.json").write_text(json.dumps(cfg.as_json()))
     assert main(argv) == 0
@@ -118,30 +108,31 @@ def test_run_records_its_plateau_verdict(data_dir, tmp_path, capsys):
     expect = plateau_of(its, ade, iterations=16)
     assert doc == expect.as_json() and isinstance(doc["plateaued"], bool)
     assert f"plateaued: {str(expect.plateaued).lower()}" in capsys.readouterr().out
-    short = _cfg(data_dir, tmp_path / "short")  # val every 2 of 8: 1 point in (6, 8]
+    short = _cfg(toy_data_dir, tmp_path / "short")  # val every 2 of 8: 1 point in (6, 8]
     result = train(short, progress=False)
     assert result["metrics"]["plateau"]["plateaued"] is False
     assert json.loads((tmp_path / "short" / "run.json").read_text())["plateau"][
         "points_in_quarter"] == 1
 
 
-def test_bf16_channels_last_step_trains_and_is_recorded(data_dir, tmp_path):
-    cfg = _cfg(data_dir, tmp_path / "bf", precision="bf16", channels_last=True)
+@pytest.mark.slow
+def test_bf16_channels_last_step_trains_and_is_recorded(toy_data_dir, tmp_path):
+    cfg = _cfg(toy_data_dir, tmp_path / "bf", precision="bf16", channels_last=True)
     result = train(cfg, progress=False)
     rows = [json.loads(line) for line in (tmp_path / "bf" / "metrics.jsonl").read_text().splitlines()]
     assert all(math.isfinite(r["loss"]) and r["samples_per_s"] > 0 for r in rows)
     assert all(v.dtype == torch.float32 for v in result["state_dict"].values()
                if v.is_floating_point())  # weights stay float32
-    ref = train(_cfg(data_dir, tmp_path / "fp"), progress=False)
+    ref = train(_cfg(toy_data_dir, tmp_path / "fp"), progress=False)
     assert any(not torch.equal(v, ref["state_dict"][k]) for k, v in result["state_dict"].items())
     run = json.loads((tmp_path / "bf" / "run.json").read_text())["config"]
     assert run["precision"] == "bf16" and run["channels_last"] is True
     with pytest.raises(TrainError, match="--resume: precision was 'bf16'"):
-        train(_cfg(data_dir, tmp_path / "bf", iterations=10), resume=True, progress=False)
+        train(_cfg(toy_data_dir, tmp_path / "bf", iterations=10), resume=True, progress=False)
     with pytest.raises(TrainError, match="bf16 and amp"):
-        _cfg(data_dir, tmp_path / "x", precision="bf16", amp=True)
+        _cfg(toy_data_dir, tmp_path / "x", precision="bf16", amp=True)
     with pytest.raises(TrainError, match="precision: 'fp16'"):
-        _cfg(data_dir, tmp_path / "x", precision="fp16")
+        _cfg(toy_data_dir, tmp_path / "x", precision="fp16")
 
 
 def test_autocast_and_layout_helpers():
@@ -161,11 +152,12 @@ def test_autocast_and_layout_helpers():
     assert b.raster.is_contiguous(memory_format=torch.channels_last) and torch.equal(b.raster, x)
 
 
-def test_overlaid_val_curves(data_dir, tmp_path, capsys):
+@pytest.mark.slow
+def test_overlaid_val_curves(toy_data_dir, tmp_path, capsys):
     runs = {}
     for seed in (0, 1):
         runs[f"seed {seed}"] = tmp_path / f"s{seed}"
-        train(_cfg(data_dir, runs[f"seed {seed}"], seed=seed, iterations=16, val_every=1),
+        train(_cfg(toy_data_dir, runs[f"seed {seed}"], seed=seed, iterations=16, val_every=1),
               progress=False)
     verdicts = plot_val_curves(runs, tmp_path / "curves.png", title="pedestrian")
     assert (tmp_path / "curves.png").stat().st_size > 1000 and set(verdicts) == set(runs)
