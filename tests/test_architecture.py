@@ -100,6 +100,7 @@ def test_markdown_puts_the_paper_beside_ours_with_computed_verdicts():
     assert "torch CPU NCHW" in nchw and "ADE ours: not given" in nchw
 
 
+@pytest.mark.slow
 def test_cli_writes_table_and_csv(tmp_path, capsys):
     argv = ["--archs", "fmnet_concat,fmnet_spatial,mobilenet_v2_0.5", "--input-size", "64", "--batch", "2",
             "--repeats", "1", "--warmup", "0", "--device", "cpu", "--threads", "1", "--out", str(tmp_path)]
@@ -127,6 +128,7 @@ def test_cli_help_and_bad_values(capsys):
     assert "must be >= 1" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_bad_value_in_a_subprocess_has_no_traceback():
     bad = subprocess.run([sys.executable, "-m", "metrics.architecture", "--repeats", "0"],
                          capture_output=True, text=True, timeout=120)
@@ -163,6 +165,7 @@ def test_default_layout_is_the_projects_channels_last_on_cpu():
         BenchConfig(layout="nhwc")
 
 
+@pytest.mark.slow
 def test_cli_onnx_column_beside_torch(tmp_path):
     """The onnxruntime latency column and its ratio line are written beside torch's."""
     argv = ["--archs", "fmnet_spatial,mobilenet_v2_0.5", "--input-size", "64", "--batch", "2",
@@ -208,6 +211,7 @@ def test_fusion_comparison_is_computed_from_the_rows():
 
 
 @pytest.mark.parametrize("head_form", ["paper", "legacy"])
+@pytest.mark.slow
 def test_cli_head_columns_and_head_forms(tmp_path, head_form):
     argv = ["--archs", "fmnet_concat,fmnet_spatial", "--input-size", "64", "--batch", "2",
             "--repeats", "1", "--warmup", "0", "--device", "cpu", "--threads", "1", "--no-onnx",

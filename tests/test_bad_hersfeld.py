@@ -107,6 +107,7 @@ def shard(tmp_path_factory):
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_a_20_s_shard_has_pedestrian_and_bicycle_samples_and_every_signal(shard):
     from sim.dataset import Shard
     from sim.types import ActorType
@@ -125,6 +126,7 @@ def test_a_20_s_shard_has_pedestrian_and_bicycle_samples_and_every_signal(shard)
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_a_vru_raster_there_is_not_empty(shard):
     from predictor import raster as R
     from sim.dataset import Shard
@@ -140,6 +142,7 @@ def test_a_vru_raster_there_is_not_empty(shard):
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_same_seed_same_bytes(shard, tmp_path):
     again = _gen(tmp_path)
     files = json.loads((shard / "meta.json").read_text())["files"]
@@ -148,6 +151,7 @@ def test_same_seed_same_bytes(shard, tmp_path):
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_context_subsets_label_the_imported_map_with_its_oddities(shard):
     """Crosswalks of one joined signal share a link index there, and some junction shapes are
     invalid polygons: the study's context subsets (metrics.study.context_subsets) still label every

@@ -136,9 +136,11 @@ def test_end_to_end_tiny_batch(tmp_path):
         assert runs[k] == pytest.approx([want, want], rel=1e-9), k
     for i in range(2):
         assert runs["distance_m"][i] == pytest.approx(runs["mean_speed_mps"][i] * runs["sim_s"][i])
-        assert runs["rtf"][i] > 0
-        assert 0 < runs["latency_median_ms"][i] <= runs["latency_p99_ms"][i] < 1000
-        assert len(runs["latencies_s"][i]) == 21
+        assert runs["wall_s"][i] > 0 and runs["rtf"][i] == pytest.approx(8.0 / runs["wall_s"][i])
+        lat_s = np.array(runs["latencies_s"][i])  # one per predict call, each timed by the predictor
+        assert len(lat_s) == 21 and (lat_s > 0).all() and lat_s.max() < 1.0
+        assert runs["latency_median_ms"][i] == pytest.approx(np.median(lat_s) * 1e3)
+        assert runs["latency_p99_ms"][i] == pytest.approx(np.quantile(lat_s, 0.99) * 1e3)
         assert math.isnan(runs["oracle_fill_frac"][i]) and math.isnan(runs["ade_pedestrian_m"][i])
     preds = pq.read_table(out / "predictions.parquet")
     assert preds.num_rows == 0  # no 6 s future complete within 8 s for these VRUs
@@ -159,8 +161,13 @@ def test_end_to_end_tiny_batch(tmp_path):
     for e in ("world/actors/gt", "world/actors/tracked", "world/predictions/cv"):
         assert any(k.startswith(e) for k in entities), e
     assert any(k.startswith("rasters/") for k in entities)  # VRUs near the ego as images
-    for png in ("ade_by_type.png", "safety.png", "latency.png"):
-        assert (out / png).stat().st_size > 1000
+    import cv2
+
+    # figsize (in) x 120 dpi; a plot with bars and text is not one flat colour
+    for png, hw in (("ade_by_type.png", (420, 720)), ("safety.png", (360, 1080)),
+                    ("latency.png", (360, 600))):
+        img = cv2.imread(str(out / png))
+        assert img is not None and img.shape == (*hw, 3) and img.std() > 10, png
 
 
 TINY = dict(duration_s=3.0, warmup_s=2.0)

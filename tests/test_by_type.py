@@ -137,6 +137,7 @@ def test_folder_without_runs_and_models_of_different_heads_are_refused(tmp_path)
         find_runs(bad)
 
 
+@pytest.mark.slow
 def test_onnx_runs_one_network_per_type(folder):
     pytest.importorskip("onnxruntime")
     routed = make_predictor(f"fmnet_onnx={folder}")

@@ -122,6 +122,7 @@ def _assert_clear(code, stderr: str):
     assert "Traceback" not in stderr
 
 
+@pytest.mark.slow
 @FAST
 @given(text=scenario_texts())
 def test_random_scenario_files(tmp_path_factory, monkeypatch, text):
@@ -424,6 +425,7 @@ def test_generate_refuses_an_empty_or_binary_scenario_naming_it(tmp_path, monkey
     assert not (tmp_path / "o").exists()  # no empty_file_s000
 
 
+@pytest.mark.slow
 def test_scenario_cannot_make_sumo_or_netgenerate_write_outside_out(tmp_path):
     """`sumo.extra_args = ["--fcd-output", ...]` and `network.extra_args =
     ["--plain-output-prefix", ...]` are refused before anything runs (the real command, in a

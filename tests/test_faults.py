@@ -20,7 +20,7 @@ import pytest
 from sim.dataset import SHARD_FILES, Shard, ShardError
 from sim.dataset.identity import check_shard
 
-pytestmark = pytest.mark.sumo
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]  # ~15 generate subprocesses
 
 DURATION = "8"
 NAME = "urban_grid_s000"

@@ -86,6 +86,7 @@ def _class(shard, frame: int, tls: str, link: int) -> int:
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_cases_are_bicyclists_approaching_a_line_at_its_red_onset(short_shard):
     _, shard = short_shard
     cases = find_red_onset_cases(shard)
@@ -114,6 +115,7 @@ def test_cases_are_bicyclists_approaching_a_line_at_its_red_onset(short_shard):
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_the_counterfactual_input_shows_only_the_changed_links_green(short_shard):
     from metrics.figure6.scores import shown_green
     from predictor.raster import Rasterizer, get_preset, scaled
@@ -149,6 +151,7 @@ def _write_run(run_dir, raster: str, *, seed: int):
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_figure_command_writes_png_rrd_and_report(short_shard, tmp_path):
     from metrics.figure6.run import main
     from sim.rerun import read_recording
@@ -178,6 +181,7 @@ def test_figure_command_writes_png_rrd_and_report(short_shard, tmp_path):
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_swapped_models_are_refused_before_writing(short_shard, tmp_path):
     data, _ = short_shard
     full = _write_run(tmp_path / "full", "paper", seed=1)

@@ -12,7 +12,7 @@ from sim.dataset import Shard, list_shards
 from sim.types import ActorType
 from tests.sumo_fixtures import grid_net
 
-pytestmark = pytest.mark.sumo
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]  # every test runs python -m sim.generate
 
 
 def _gen(*args, timeout=600):
@@ -79,7 +79,6 @@ def test_bad_input_one_line(tmp_path, args, needle):
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.slow
 def test_killed_run_leaves_no_half_shard(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sim.generate", "--no-progress", "--scenario",
                              "urban_grid", "--seeds", "5", "--duration", "600", "--out",
@@ -122,7 +121,6 @@ def test_user_net_demand_scales_with_the_network(tmp_path):
     assert job_shard_name(ShardJob("", 7, 5.0, tmp_path, net=gz)) == "town_s007"
 
 
-@pytest.mark.slow
 def test_ray_makes_the_same_shard_bytes_as_the_process_pool(dataset, tmp_path):
     """`--ray` (a local Ray instance, 2 CPUs) against the `--workers 2` process pool."""
     pytest.importorskip("ray")

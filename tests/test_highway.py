@@ -136,6 +136,7 @@ def test_every_env_ticks_0_1_s_of_motion(env_id):
     assert (_heading_error(travel, mid_heading) < 0.25).all()
 
 
+@pytest.mark.slow
 def test_same_seed_same_world_other_seed_other_world():
     check_highway_determinism("intersection-v1", seed=3, ticks=40)
     with HighwayWorld("intersection-v1", seed=4) as world:
@@ -172,6 +173,7 @@ def test_crashed_and_departed_vehicles_leave_the_world():
     assert actors.num == 1 and actors.xy_m[0, 1] == pytest.approx(-8.0, abs=0.01)
 
 
+@pytest.mark.slow
 def test_highway_shard_opens_and_rasterizes(tmp_path):
     raster = pytest.importorskip("predictor.raster")
     from sim.dataset import Shard

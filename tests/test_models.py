@@ -145,7 +145,8 @@ def test_bad_build_arguments():
         build_model("fmnet", state_dim=STATE_DIM, horizon=0)
 
 
-@pytest.mark.parametrize("arch,fusion", CASES)
+@pytest.mark.parametrize("arch,fusion", [  # alexnet: 57M weights initialised twice, seconds
+    pytest.param(a, f, marks=pytest.mark.slow if a == "alexnet" else ()) for a, f in CASES])
 def test_learned_colours_and_config_round_trip(arch, fusion):
     model = build_model(arch, fusion=fusion, in_channels=8, state_dim=STATE_DIM, horizon=12, input_size=64).eval()
     adapter = model.input_adapter

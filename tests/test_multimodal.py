@@ -190,6 +190,7 @@ def test_heads_shapes_and_the_unimodal_head_is_unchanged():
         build_model("resnet18", state_dim=5, input_size=64, modes=0)
 
 
+@pytest.mark.slow
 def test_checkpoint_records_the_head(tmp_path):
     mtp = build_model("alexnet", state_dim=5, input_size=64, modes=2, spread="gaussian")
     ckpt = load_checkpoint(save_checkpoint(tmp_path / "m.pt", mtp))
@@ -211,6 +212,7 @@ def test_mtp_loss_trains_the_best_mode_and_classifies_it():
     assert logits.grad[0, 0] < 0 < logits.grad[0, 1]  # pushed towards the best mode
 
 
+@pytest.mark.slow
 def test_mtp_head_learns_two_futures_that_one_mode_averages():
     """Half the samples go left, half right, from the same input: M = 1 (ADE loss) learns the
     mean (straight on, ~1.5 m ADE); M = 2 (MTP loss, relaxed winner-takes-all so that the mode

@@ -152,6 +152,7 @@ def test_sumo_args_carry_the_realism_options():
     assert pairs["--pedestrian.model"] == "striping"
 
 
+@pytest.mark.slow
 def test_demand_deterministic_per_seed(tmp_path):
     net = build_network(SMALL, cache_dir=tmp_path / "nets")
     first = check_demand_deterministic(SMALL, net, seed=3, workdir=tmp_path / "s3")

@@ -26,7 +26,9 @@ def _inputs(batch, size=64, state_dim=9, seed=0):
     return torch.rand(batch, 3, size, size, generator=g), torch.randn(batch, state_dim, generator=g)
 
 
-@pytest.mark.parametrize("arch,fusion,head_form", [(a, f, "paper") for a, f in CASES]
+@pytest.mark.parametrize("arch,fusion,head_form",  # alexnet's 57M-weight export: seconds
+                         [pytest.param(a, f, "paper", marks=pytest.mark.slow if a == "alexnet" else ())
+                          for a, f in CASES]
                          + [("fmnet", "spatial", "legacy"), ("fmnet", "concat", "legacy")])
 def test_every_network_exports_and_matches_torch_at_any_batch(arch, fusion, head_form):
     torch.manual_seed(0)
@@ -42,6 +44,7 @@ def test_every_network_exports_and_matches_torch_at_any_batch(arch, fusion, head
     assert runner.arch == model.arch  # attributes of the torch model pass through
 
 
+@pytest.mark.slow
 def test_matrix_pool_equals_adaptive_pooling_and_exports():
     """AlexNet's 6 x 6 adaptive pool does not divide 8 x 8 (300 px) or 1 x 1 maps: the export
     uses the equivalent matrix form, which must equal PyTorch's windows."""

@@ -68,6 +68,7 @@ def test_zebra_jupedsim_differs_from_zebra_only_in_the_pedestrian_model():
 
 
 @pytest.mark.sumo
+@pytest.mark.slow
 def test_jupedsim_pedestrians_walk_through_libsumo(tmp_path):
     """The shard path (libsumo, perception, tracker, writer) with --pedestrian.model jupedsim."""
     from sim.dataset import Shard

@@ -108,6 +108,7 @@ def _runs_parquet(path, values: dict) -> None:
     pq.write_table(pa.table(cols), path / "runs.parquet")
 
 
+@pytest.mark.slow
 def test_compare_pairs_against_any_label_with_baselines(tmp_path, capsys):
     from metrics.closed_loop.compare import METRICS, main
 

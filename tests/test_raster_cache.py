@@ -38,6 +38,7 @@ def _same_samples(a, b) -> None:
             assert x.numpy().tobytes() == y.numpy().tobytes(), f"sample {i} differs"
 
 
+@pytest.mark.slow
 def test_cached_samples_are_byte_identical_and_shared_across_seeds(shards, tmp_path, monkeypatch):
     monkeypatch.setattr(rc, "CHUNK_ROWS", 8)  # several chunks: the 2-process build runs
     cfg = scaled(PAPER, TINY)
@@ -82,6 +83,7 @@ def test_other_settings_other_folder_and_mismatch_refused(shards, tmp_path):
     assert rc.cache_identity([tampered, shards[1]], PED, cfg, stride=2)["shards"] != a["shards"]
 
 
+@pytest.mark.slow
 def test_resume_after_killed_and_damaged_build(shards, tmp_path):
     cfg = scaled(PAPER, TINY)
     root = tmp_path / "cache"
@@ -127,6 +129,7 @@ def _cfg(data_dir, out, **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
+@pytest.mark.slow
 def test_training_from_the_cache_equals_training_on_the_fly(shards, tmp_path, one_torch_thread):
     data = shards[0].parent
     plain = train(_cfg(data, tmp_path / "plain"), device="cpu", progress=False)

@@ -100,6 +100,7 @@ def _write(out, name, rows):
     return write_recorded_shard(data, out, name, seed=0, source={"test": name})[0]
 
 
+@pytest.mark.slow
 def test_command_on_a_synthetic_shard_gives_the_exact_figures(tmp_path, capsys):
     data = tmp_path / "data"
     _write(data, "straight", {"p": (ActorType.PEDESTRIAN, _straight()),

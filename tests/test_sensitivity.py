@@ -71,6 +71,7 @@ def _runs_table(path):
     pq.write_table(pa.table(rows), path)
 
 
+@pytest.mark.slow
 def test_page_on_a_hand_built_table(tmp_path):
     _runs_table(tmp_path / "runs.parquet")
     page = write_page(tmp_path / "runs.parquet", tmp_path / "page", levels={"noise": LEVELS["noise"]},

@@ -90,6 +90,7 @@ def test_scene_from_rows_grid_and_errors():
 
 
 @pytest.mark.parametrize("teacher_forcing", [False, True])
+@pytest.mark.slow
 def test_overfits_a_tiny_set(teacher_forcing):
     rows = walkers(4, 24, seed=1, turn=0.3)
     result = sl.fit(rows, TINY, epochs=40, seed=0, stride=4, batch_size=16,
@@ -100,6 +101,7 @@ def test_overfits_a_tiny_set(teacher_forcing):
     assert last["nll"] < first["nll"] - 1.0
 
 
+@pytest.mark.slow
 def test_standalone_api_other_rates_and_lengths():
     cfg = dataclasses.replace(TINY, dt_s=0.25, obs_len=5, pred_len=7)
     rows = walkers(6, 30, seed=2, dt_s=0.25, frame_step=3)
@@ -240,6 +242,7 @@ def test_training_cli_on_shards(tmp_path, capsys):
     assert rc == 2 and "need --val-seeds" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_training_cli_options_and_the_deprecated_alias(tmp_path, capsys):
     """--split-seeds still works (with a warning) and trains exactly as --train-seeds; the
     bucketed, scheduled, early-stopped run keeps its best epoch."""
@@ -265,6 +268,7 @@ def test_training_cli_options_and_the_deprecated_alias(tmp_path, capsys):
     assert len(logs) == 4 or logs[-1]["epoch"] - best == 1  # ran out, or stopped by patience
 
 
+@pytest.mark.slow
 def test_module_entry_point_help():
     import subprocess
     import sys

@@ -29,6 +29,7 @@ FOLD = {"train": ["biwi_eth_train", "crowds_zara01_train", "students001_train"],
         "val": ["biwi_eth_val", "crowds_zara01_val"], "test": ["biwi_hotel"]}
 
 
+@pytest.mark.slow
 def test_training_cli_on_text_scenes(tmp_path, capsys):
     write_fold(tmp_path / "hotel", FOLD, seed=70)
     out = tmp_path / "run"
@@ -71,6 +72,7 @@ def test_training_cli_scene_errors(tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_docs_leave_one_out_example_runs_as_written(tmp_path, monkeypatch, capsys):
     """The docs example, unchanged but for fewer epochs, on synthetic sets laid out as the ETH/UCY
     download (datasets/<set>/{train,val,test}/*.txt; univ's test holds two files): it trains on

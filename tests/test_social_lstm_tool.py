@@ -112,6 +112,7 @@ def test_scenes_are_never_mixed():
         sl.as_scenes(a, scene=column)
 
 
+@pytest.mark.slow
 def test_validation_selects_the_best_epoch_and_patience_stops():
     train = [crowd_rows(6, 40, seed=s) for s in (10, 11)]
     val = [crowd_rows(6, 40, seed=12)]

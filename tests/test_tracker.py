@@ -87,6 +87,7 @@ def test_residual_and_mean_wrap_heading():
 # --------------------------------------------------------------------------- UKF vs filterpy
 
 
+@pytest.mark.slow
 def test_merwe_points_match_filterpy():
     from filterpy.kalman import MerweScaledSigmaPoints
 
