@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from predictor.models import (
     register_model,
     save_checkpoint,
 )
+from predictor.models.checkpoint import git_revision
 from predictor.models.fmnet import fmnet
 
 CASES = [(a, "concat") for a in MODEL_NAMES] + [("fmnet", "spatial")]
@@ -241,7 +243,8 @@ def test_checkpoint_round_trip_is_bit_exact(tmp_path):
     assert _state_bytes(model) == _state_bytes(loaded.model)
     assert loaded.config == model.config() and loaded.extra == {"epoch": 3, "note": "x"}
     assert loaded.optimizer_state["param_groups"][0]["lr"] == 1e-3
-    assert isinstance(loaded.git_rev, str)
+    assert re.fullmatch(r"([0-9a-f]{40}(-dirty)?)?", loaded.git_rev)  # '' outside a git checkout
+    assert bool(loaded.git_rev) == bool(git_revision())
 
 
 def test_checkpoint_of_another_arch_is_refused(tmp_path):

@@ -7,6 +7,7 @@ import json
 import os
 import socket
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -45,6 +46,8 @@ def test_end_to_end_run_and_predictor(toy_data_dir, tmp_path, capsys):
     assert "val ADE" in capsys.readouterr().out
     for f in ("run.json", "metrics.jsonl", "loss_curve.png", "last.pt", "best.pt"):
         assert (out / f).is_file(), f
+    curve = cv2.imread(str(out / "loss_curve.png"))  # 7 x 4 in at 100 dpi, lines and labels
+    assert curve is not None and curve.shape == (400, 700, 3) and curve.std() > 10
     run = json.loads((out / "run.json").read_text())
     assert [r["seed"] for r in run["splits"]["train"]] == [0]
     assert [r["seed"] for r in run["splits"]["val"]] == [1]
