@@ -152,7 +152,7 @@ def test_real_sumo_run_with_the_layer_bends_pedestrian_and_bicycle_paths(tmp_pat
     assert all(np.array_equal(a.xy_m, b.xy_m) for a, b in zip(on, again))  # same seed, same run
     shares = {(name, kind.name): _zero_heading_share(runs[name], kind) for name in ("off", "on")
               for kind in (ActorType.PEDESTRIAN, ActorType.BICYCLE)}
-    # measured on urban_grid seed 0 x 60 s (SUMO 1.28): pedestrians 0.93 off, 0.39 on;
+    # measured on urban_grid seed 0 x 60 s (SUMO 1.28): pedestrians 0.93 off, 0.37 on;
     # bicycles 0.72 off, 0.07 on; the bounds leave a margin on both sides of each
     assert shares["off", "PEDESTRIAN"] > 0.85 and shares["on", "PEDESTRIAN"] < 0.55, shares
     assert shares["off", "BICYCLE"] > 0.6 and shares["on", "BICYCLE"] < 0.3, shares

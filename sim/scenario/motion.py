@@ -25,7 +25,7 @@ class VruMotionSpec(Checked):
     ped_speed_noise: float = spec(0.12, ge=0, le=0.5)
     speed_tau_s: float = spec(2.0, gt=0, le=60)
     ped_accel_tau_s: float = spec(0.6, ge=0, le=10)
-    ped_heading_noise_rad: float = spec(0.25, ge=0, le=1.5)
+    ped_heading_noise_rad: float = spec(0.32, ge=0, le=1.5)
     bike_heading_noise_rad: float = spec(0.06, ge=0, le=1.5)
     heading_tau_s: float = spec(1.5, gt=0, le=60)
     offset_tau_s: float = spec(4.0, gt=0, le=60)

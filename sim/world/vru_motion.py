@@ -25,16 +25,20 @@ Per actor, with dt = 0.1 s:
   starts) to the walker's own free speed: SUMO's walking speed for it times a per-walker factor
   (a normal draw, `ped_speed_dev`) times an Ornstein-Uhlenbeck wander (`ped_speed_noise`,
   correlation time `speed_tau_s`); it drops at once to a slower plan (a red light, a jam, a
-  leader), so a walker stops where SUMO stops it. SUMO is told the walker's next speed with
-  `person.setSpeed` (at least `_CREEP` x its free speed, so a standing walker's plan shows when
-  it may go). Bicycles keep SUMO's speed: their car-following already accelerates smoothly;
+  leader), so a walker stops where SUMO stops it. SUMO is told the walker's free speed with
+  `person.setSpeed`, also while it stands (its plan then shows when it may go, and striping
+  judges gaps at unsignalised crossings by it: a standing walker told a creeping speed waited
+  there for minutes, measured on zebra). Bicycles keep SUMO's speed: their car-following already
+  accelerates smoothly;
 - heading wander: an OU angle psi (`*_heading_noise_rad`, `heading_tau_s`) bends the path; the
   lateral offset it builds relaxes with `offset_tau_s` per metre walked at 1 m/s (not while
   standing), so paths curve but stay where SUMO puts them (no exact-zero heading change);
 - lateral plan: the plan's sideways part (striping's stripe changes, its hops at lane transitions,
   sublane manoeuvres of bicycles) is followed at most at `*_max_lat_speed_mps` and at most at
-  `_LAT_PER_SPEED` x the forward speed: a hop becomes a gentle drift, a standing actor does not
-  slide sideways; a standing actor keeps its heading (SUMO reports a vehicle's or person's
+  `_LAT_MIN_MPS` + `_LAT_PER_SPEED` x the forward speed: a hop becomes a gentle drift, a
+  standing walker only steps aside slowly (a walking one ignores a small pull, `_LAT_DEAD_BAND_M`
+  per half-step; a standing one follows it, or two walkers facing each other stood for minutes,
+  measured on zebra); a standing actor keeps its heading (SUMO reports a vehicle's or person's
   position at its front, so a turned heading would move the box centroid);
 - standing (optional, pedestrians): at `ped_stop_rate_per_min` a walking pedestrian stops for an
   exponential time of mean `ped_stop_mean_s` and then starts smoothly again.
@@ -71,12 +75,13 @@ _KEEP_ROUTE = 1            # moveToXY: map onto the actor's route
 _LAT_DEAD_BAND_M = 0.03    # lateral plan error per half-step that the layer ignores (m)
 _MAX_PLAN_STEP_M = 1.5     # a longer half-step plan (a teleport, a re-insertion) is SUMO's alone
 _LANE_END_M = 1.5          # pedestrians this close to a lane end are left to SUMO for the tick
-_LAT_PER_SPEED = 0.35     # sideways speed at most this x the forward speed (about 19 deg)
+_LAT_PER_SPEED = 0.35     # sideways speed at most _LAT_MIN_MPS + this x the forward speed
+_LAT_MIN_MPS = 0.15       # m/s: a standing walker still steps aside (striping's dodging; without
+                          # it two walkers facing each other stood for minutes, measured on zebra)
 _RELAX_REF_MPS = 1.0       # the offset relaxes in offset_tau_s at this speed, slower when slower
 _BIKE_MIN_MPS = 1.0        # a bicycle slower than this, or in a junction, is SUMO's for the tick
 _MIN_PLAN_SPEED = 0.05     # m/s: below this the plan stands (waiting at a light, jammed)
-_CREEP = 0.2               # a standing walker's SUMO speed, x its free speed: how a start begins
-_BLOCKED = 0.8             # a plan slower than this x the commanded speed: SUMO holds it back
+_BLOCKED = 0.8             # a plan slower than this x the speed given to SUMO: SUMO holds it back
 
 
 @dataclasses.dataclass
@@ -133,7 +138,7 @@ class VruMotion:
         self.actors[actor_id] = ActorMotion(
             np.asarray(pos_m, dtype=np.float64)[:2].copy(),
             np.array([math.cos(heading_rad), math.sin(heading_rad)]), float(speed_mps), factor,
-            free_mps=free, cmd_mps=max(float(speed_mps), _CREEP * free),
+            free_mps=free, cmd_mps=free,
             heading_rad=float(heading_rad))
 
     def forget(self, ids) -> None:
@@ -161,8 +166,7 @@ class VruMotion:
             a.speed_mps = target                         # never faster than a slowing plan
         else:
             a.speed_mps += (target - a.speed_mps) * gain
-        ahead = a.speed_mps + (free - a.speed_mps) * gain  # where the ramp goes next tick
-        a.cmd_mps = max(ahead if not stopped else 0.0, _CREEP * a.free_mps)
+        a.cmd_mps = free
 
     def step_actor(self, a: ActorMotion, plan_m: np.ndarray, *, person: bool,
                    lane_dir=None) -> tuple[np.ndarray, float]:
@@ -183,8 +187,9 @@ class VruMotion:
         normal = np.array([-a.tangent[1], a.tangent[0]])
         self.update_speed(a, max(float(d @ a.tangent), 0.0) / HALF_STEP_S, person=person)
         lat_err = float(d @ normal)   # striping's pull to its stripe stays inside the dead band
-        lat_err = math.copysign(max(abs(lat_err) - _LAT_DEAD_BAND_M, 0.0), lat_err)
-        max_lat = min(max_lat, _LAT_PER_SPEED * a.speed_mps)   # no sideways steps when slow
+        band = _LAT_DEAD_BAND_M if a.speed_mps > _LAT_MIN_MPS else 0.0  # a standing walker dodges
+        lat_err = math.copysign(max(abs(lat_err) - band, 0.0), lat_err)
+        max_lat = min(max_lat, _LAT_MIN_MPS + _LAT_PER_SPEED * a.speed_mps)  # slow sideways when slow
         lat_plan = float(np.clip(lat_err, -max_lat * DT_S, max_lat * DT_S))
         base = a.speed_mps * DT_S * a.tangent + lat_plan * normal   # (2,) smoothed plan step
         relax = math.exp(-DT_S / s.offset_tau_s * min(1.0, a.speed_mps / _RELAX_REF_MPS))
