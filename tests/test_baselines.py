@@ -261,7 +261,8 @@ def test_registry_builtins_and_errors(tmp_path):
     for name in ("cv", "ukf", "oracle", "social_lstm"):
         assert name in names
     assert make_predictor("cv").name == "cv"
-    assert isinstance(make_predictor(" ukf "), UKFRolloutPredictor)
+    ukf = make_predictor(" ukf ")  # the spec is stripped
+    assert type(ukf) is UKFRolloutPredictor and ukf.name == "ukf"
     with pytest.raises(PredictorSpecError, match=r"unknown predictor 'nope' \(valid: .*cv.*ukf"):
         make_predictor("nope")
     with pytest.raises(PredictorSpecError, match="needs a path"):

@@ -32,7 +32,9 @@ class ShardBusy(JobError):
 
 
 def _holder(path: Path) -> str:
-    with contextlib.suppress(OSError, ValueError):
+    """The pid written in the lock file, or "?" (unreadable, or empty: its holder took the lock
+    and has not written its pid yet)."""
+    with contextlib.suppress(OSError, ValueError, IndexError):
         return str(int(path.read_text().split()[0]))
     return "?"
 
