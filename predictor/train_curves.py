@@ -2,6 +2,11 @@
 each validation) and several runs' validation curves overlaid, each labelled with its plateau
 verdict (predictor/plateau.py) — one plot per actor type, as the study commits them.
 
+A run folder is a `predictor.train` run (run.json + metrics.jsonl: validation points per
+iteration) or a `predictor.baselines.social_lstm` run (config.json + metrics.jsonl: one validation
+point per epoch; its unit is the epoch and its length the configured epochs, so the same plateau
+criterion reads "the last quarter of its epochs").
+
     python -m predictor.train_curves --runs runs/ped_a runs/ped_b --out ped_curves.png \
         [--title "pedestrian"] [--labels a b]
 """
@@ -16,7 +21,7 @@ from typing import Mapping
 
 from predictor.plateau import plateau_of, read_val_curve
 
-__all__ = ["plot_loss_curve", "plot_val_curves", "run_curve", "main"]
+__all__ = ["plot_loss_curve", "plot_val_curves", "run_curve", "run_unit", "main"]
 
 
 def _pyplot():
@@ -48,11 +53,36 @@ def plot_loss_curve(metrics_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
+def _social_lstm_curve(run_dir: Path) -> tuple[list[int], list[float], int]:
+    """(epochs, val ADE in m, configured epochs) of a Social-LSTM run folder."""
+    total = int(json.loads((run_dir / "config.json").read_text())["train"]["epochs"])
+    eps, ade = [], []
+    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict) and row.get("val_ade_m") is not None:
+            eps.append(int(row["epoch"]))
+            ade.append(float(row["val_ade_m"]))
+    return eps, ade, total
+
+
+def run_unit(run_dir: Path) -> str:
+    """'epoch' for a Social-LSTM run folder (config.json, no run.json), else 'iteration'."""
+    run_dir = Path(run_dir)
+    social = not (run_dir / "run.json").is_file() and (run_dir / "config.json").is_file()
+    return "epoch" if social else "iteration"
+
+
 def run_curve(run_dir: Path) -> tuple[list[int], list[float], int]:
     """(iterations, val ADE in m, the run's configured iterations) of a run folder (metrics.jsonl
-    and run.json). Raises ValueError naming the file when either is missing or unreadable."""
+    and run.json); for a Social-LSTM run folder epochs instead of iterations (`run_unit`).
+    Raises ValueError naming the folder when a file is missing or unreadable."""
     run_dir = Path(run_dir)
     try:
+        if run_unit(run_dir) == "epoch":
+            return _social_lstm_curve(run_dir)
         total = int(json.loads((run_dir / "run.json").read_text())["config"]["iterations"])
         its, ade = read_val_curve(run_dir / "metrics.jsonl")
     except (OSError, ValueError, KeyError, TypeError) as e:
@@ -68,14 +98,17 @@ def plot_val_curves(runs: Mapping[str, Path], png_path: Path, *, title: str = ""
         raise ValueError("plot_val_curves: no runs given")
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    verdicts = {}
+    verdicts, units = {}, set()
     for label, run_dir in runs.items():
         its, ade, total = run_curve(run_dir)
+        unit = run_unit(run_dir)
+        units.add(unit)
         v = verdicts[label] = plateau_of(its, ade, iterations=total)
         tag = "plateaued" if v.plateaued else "not plateaued"
-        ax.plot(its, ade, "o-", ms=3, lw=1, label=f"{label} ({tag}, {total} it)")
+        short = "epochs" if unit == "epoch" else "it"
+        ax.plot(its, ade, "o-", ms=3, lw=1, label=f"{label} ({tag}, {total} {short})")
         ax.axvline(v.quarter_start_iteration, color="0.85", lw=0.8, zorder=0)
-    ax.set_xlabel("iteration")
+    ax.set_xlabel(" / ".join(sorted(units)))
     ax.set_ylabel("validation ADE (m)")
     ax.set_title(title or "validation curves (grey: start of each run's last quarter)")
     ax.grid(alpha=0.3)

@@ -188,3 +188,29 @@ def test_study_reuses_runs_from_before_these_options_and_copies_the_verdict(tmp_
     assert _plateau(tmp_path) is None  # no run.json: no verdict
     (tmp_path / "run.json").write_text(json.dumps({"plateau": {"plateaued": True}}))
     assert _plateau(tmp_path) == {"plateaued": True}
+
+
+def test_social_lstm_run_folder_is_read_per_epoch(tmp_path, capsys):
+    """A predictor.baselines.social_lstm run folder (config.json, metrics.jsonl with one val row
+    per epoch) is a curve in epochs, judged against its configured epochs."""
+    from predictor.train_curves import run_curve, run_unit
+
+    run = tmp_path / "slstm"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"model": {}, "train": {"epochs": 8}}))
+    ade = [4.0, 3.0, 2.0, 1.5, 1.40, 1.39, 1.385, 1.38]  # the last quarter (epochs 7-8) gains < 2 %
+    (run / "metrics.jsonl").write_text("".join(
+        json.dumps({"epoch": i + 1, "nll": 1.0, "val_ade_m": a}) + "\n" for i, a in enumerate(ade))
+        + '{"epoch": 9, "nll": 1.0}\n{"cut sh')  # a row without validation, a cut-short line
+    assert run_unit(run) == "epoch" and run_unit(tmp_path) == "iteration"
+    eps, got, total = run_curve(run)
+    assert eps == list(range(1, 9)) and got == ade and total == 8
+    verdicts = plot_val_curves({"slstm": run}, tmp_path / "c.png")
+    v = verdicts["slstm"]
+    # 2 points in the last quarter (epochs > 6): fewer than the 4 the criterion needs
+    assert not v.plateaued and v.points_in_quarter == 2 and v.quarter_start_iteration == 6
+    assert curves_main(["--runs", str(run), "--out", str(tmp_path / "d.png")]) == 0
+    assert "slstm: plateaued false" in capsys.readouterr().out
+    (run / "config.json").write_text("{}")
+    with pytest.raises(ValueError, match="not a readable training run"):
+        run_curve(run)
