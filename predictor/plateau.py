@@ -87,18 +87,20 @@ def plateau_of(curve_iterations: Sequence[int], val_ade_m: Sequence[float], *, i
     return Plateau(ok, int(iterations), start, len(inside), b_ade, int(b_it), q_ade, g, gain, why)
 
 
-def read_val_curve(metrics_jsonl: Path) -> tuple[list[int], list[float]]:
+def read_val_curve(metrics_jsonl: Path, *, x_key: str = "iteration", ade_key: str = "val_ade"
+                   ) -> tuple[list[int], list[float]]:
     """(iterations, val ADE in m) of the rows of a run's metrics.jsonl that hold a val_ade;
-    blank or cut-short lines are skipped. Raises OSError if the file cannot be read."""
+    blank or cut-short lines are skipped. `x_key` / `ade_key` name the columns (a Social-LSTM
+    run: "epoch" / "val_ade_m"). Raises OSError if the file cannot be read."""
     its, ade = [], []
     for line in Path(metrics_jsonl).read_text().splitlines():
         try:
             row = json.loads(line)
         except json.JSONDecodeError:
             continue
-        if isinstance(row, dict) and row.get("val_ade") is not None:
-            its.append(int(row["iteration"]))
-            ade.append(float(row["val_ade"]))
+        if isinstance(row, dict) and row.get(ade_key) is not None:
+            its.append(int(row[x_key]))
+            ade.append(float(row[ade_key]))
     return its, ade
 
 

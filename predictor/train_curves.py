@@ -56,15 +56,7 @@ def plot_loss_curve(metrics_path: Path, png_path: Path) -> None:
 def _social_lstm_curve(run_dir: Path) -> tuple[list[int], list[float], int]:
     """(epochs, val ADE in m, configured epochs) of a Social-LSTM run folder."""
     total = int(json.loads((run_dir / "config.json").read_text())["train"]["epochs"])
-    eps, ade = [], []
-    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(row, dict) and row.get("val_ade_m") is not None:
-            eps.append(int(row["epoch"]))
-            ade.append(float(row["val_ade_m"]))
+    eps, ade = read_val_curve(run_dir / "metrics.jsonl", x_key="epoch", ade_key="val_ade_m")
     return eps, ade, total
 
 
