@@ -174,3 +174,31 @@ def test_docs_table_lists_every_vru_motion_field_with_its_default():
     for name, default in fields.items():
         assert rows[name] == (str(default).lower() if isinstance(default, bool)
                               else f"{default:g}"), name
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_real_sumo_walkers_that_turn_back_are_left_to_sumo(tmp_path):
+    """zebra's random walks include routes such as ZE, EZ (to a street's end and back). Moved by
+    the layer on such an edge, striping took the wrong end of it for the turn and put the
+    walker ~150 m away in one tick (32 of 200 walkers in 300 s, seed 0; this 100 s run has such
+    jumps without the guard). The world reports those edges (`_where`'s fourth value) and the
+    layer leaves them to SUMO: no walker jumps."""
+    from sim.plan import SumoPlan
+    from sim.world.sumo import SumoWorld
+
+    scenario = dataclasses.replace(load_scenario("zebra"), vru_motion=ON)
+    plan = SumoPlan(scenario)
+    inputs = plan.demand(plan.build_net(), seed=0, workdir=tmp_path, end_s=100)
+    last, jumps, flagged = {}, [], set()
+    with SumoWorld(inputs, seed=0) as world:
+        for _ in range(1000):
+            tick = world.step()
+            peds = tick.actors.actor_type == int(ActorType.PEDESTRIAN)
+            for aid, xy in zip(tick.actors.actor_ids[peds], tick.actors.xy_m[peds]):
+                if aid in last and np.hypot(*(xy - last[aid])) > 3.0:
+                    jumps.append((tick.frame, aid, last[aid].round(1), xy.round(1)))
+                last[aid] = xy
+            flagged |= {p for (p, _), hit in world._turns_back.items() if hit}
+    assert flagged, "no walk in this run turns back: the test would not exercise the guard"
+    assert not jumps, jumps

@@ -84,6 +84,7 @@ class SumoWorld:
         self._meta: dict[str, tuple[int, float, float]] = {}  # id -> (type, length, width)
         self._signal_rows: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # by state lengths
         self._lane_length: dict[str, float] = {}  # lane id -> m (the motion layer's guard)
+        self._turns_back: dict[tuple[str, str], bool] = {}  # (person, edge) -> its route turns
         self._traci = _libsumo()
         motion = getattr(inputs, "vru_motion", None)
         self._motion = None if motion is None else VruMotion(motion, seed=self.seed)
@@ -210,16 +211,37 @@ class SumoWorld:
             motion.command(domain, sorted(plans), plans, person=person,
                            where=lambda a, d=domain: self._where(d, a))
 
-    def _where(self, domain, actor_id: str) -> tuple[str, float, float]:
+    def _where(self, domain, actor_id: str) -> tuple[str, float, float, bool]:
         """(edge id, metres to the nearer end of its lane, the lane's SUMO angle in degrees at
-        the actor's lane position) of a person or vehicle."""
+        the actor's lane position, whether a person's walk turns back after this edge) of a
+        person or vehicle."""
         lane = domain.getLaneID(actor_id)
         length = self._lane_length.get(lane)
         if length is None:
             length = self._lane_length[lane] = self._traci.lane.getLength(lane) if lane else 0.0
         pos = domain.getLanePosition(actor_id)
         angle = self._traci.lane.getAngle(lane, pos) if lane else 0.0
-        return domain.getRoadID(actor_id), min(pos, length - pos), angle
+        edge = domain.getRoadID(actor_id)
+        turns = domain is self._traci.person and self._turns_back_after(actor_id, edge)
+        return edge, min(pos, length - pos), angle, turns
+
+    def _turns_back_after(self, person_id: str, edge: str) -> bool:
+        """True when the next edge of the person's walk is `edge` reversed (same junctions, the
+        other way: a route such as ZE, EZ that walks to a street's end and back). Cached per
+        (person, edge)."""
+        key = (person_id, edge)
+        hit = self._turns_back.get(key)
+        if hit is None:
+            hit = False
+            edges = list(self._traci.person.getEdges(person_id))
+            if edge in edges and not edge.startswith(":"):
+                i = edges.index(edge)
+                if i + 1 < len(edges):
+                    e, nxt = self._traci.edge, edges[i + 1]
+                    hit = (e.getFromJunction(nxt) == e.getToJunction(edge)
+                           and e.getToJunction(nxt) == e.getFromJunction(edge))
+            self._turns_back[key] = hit
+        return hit
 
     def _subscribe_new(self, domain, ids) -> None:
         for actor_id in ids:

@@ -46,7 +46,10 @@ Per actor, with dt = 0.1 s:
 Where SUMO moves the actor itself for the tick (two own half-steps, the layer only follows): a
 pedestrian on a walkingarea or crossing (internal edges, ':...') or within `_LANE_END_M` of a
 lane end (moving a person there crashed SUMO 1.28 with SIGSEGV in the next step; moving one on a
-crossing made more sideways steps, measured), a bicycle in a junction or slower than
+crossing made more sideways steps, measured), a pedestrian on an edge after which its walk turns
+back (the next edge is this one reversed, e.g. ZE then EZ on zebra: moved there, striping took
+the wrong end of the edge for the turn and put the walker ~150 m away at the lane end, 32 of 200
+zebra walkers in 300 s, measured), a bicycle in a junction or slower than
 `_BIKE_MIN_MPS` (starting from a stop line: at walking pace a small sideways move of a 1.6 m
 bicycle's centroid reads as a sharp turn), and any plan step over `_MAX_PLAN_STEP_M` (a
 teleport, a walkingarea snap).
@@ -219,8 +222,9 @@ class VruMotion:
         after SUMO's own half-step) with `domain.moveToXY` (libsumo person or vehicle domain);
         a pedestrian also gets its next walking speed (`domain.setSpeed`).
         `where(id)` gives (edge id, metres to the nearer end of its lane, the lane's SUMO angle
-        in degrees there). Actors without state are started, not moved; the module docstring
-        says which actors are left to SUMO for the tick."""
+        in degrees there, whether a person's walk turns back after this edge). Actors without
+        state are started, not moved; the module docstring says which actors are left to SUMO
+        for the tick."""
         for actor_id in ids:
             plan = plans.get(actor_id)
             if plan is None:
@@ -231,10 +235,10 @@ class VruMotion:
                 self.start(actor_id, (x, y), math.radians(90.0 - angle), speed, person=person,
                            free_mps=domain.getMaxSpeed(actor_id) if person else 0.0)
                 continue
-            edge, room_m, lane_deg = where(actor_id)
+            edge, room_m, lane_deg, turns_back = where(actor_id)
             jump = math.hypot(plan[0] - a.pos_m[0], plan[1] - a.pos_m[1]) > _MAX_PLAN_STEP_M
             slow_bike = not person and (edge.startswith(":") or plan[3] < _BIKE_MIN_MPS)
-            if jump or slow_bike or (person and _leave_to_sumo(edge, room_m)):
+            if jump or slow_bike or (person and (turns_back or _leave_to_sumo(edge, room_m))):
                 self._follow_sumo(a, plan, person=person)
             else:
                 lane_dir = np.array([math.sin(math.radians(lane_deg)),
