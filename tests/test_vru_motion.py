@@ -202,3 +202,42 @@ def test_real_sumo_walkers_that_turn_back_are_left_to_sumo(tmp_path):
             flagged |= {p for (p, _), hit in world._turns_back.items() if hit}
     assert flagged, "no walk in this run turns back: the test would not exercise the guard"
     assert not jumps, jumps
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_reduced_realism_of_urban_grid_with_the_layer_and_bicycle_vtypes(tmp_path):
+    """The reduced-size realism check of issue 21 (1 seed x 120 s of urban_grid instead of 4 x 300
+    s of three scenarios, so looser bounds): with the layer and the bicycle vType fields of
+    docs/results/realism.md the pedestrians' constant-velocity nADE is in a real band, their
+    paths bend and the bicycles start smoothly; the default world (layer off) fails the nADE
+    band. Measured here (seed 0, 120 s): on, pedestrians nADE 0.124, zero-heading 35 %, mean
+    divergence vs ETH/UCY 0.141; bicycles zero-heading 3 %, median start 1.9 s, mean divergence
+    vs SDD 0.215 (26 tracks); off, pedestrians nADE ~0.05."""
+    from pathlib import Path
+
+    from metrics.realism import measure
+    from metrics.scoring.realism_features import load_reference
+    from sim.generate import ShardJob, generate_shard
+
+    text = (Path(__file__).resolve().parents[1] / "scenarios" / "urban_grid.toml").read_text()
+    bikes = ("bike_desired_max_speed_mps = 3.8\nbike_max_speed_mps = 12.0\nbike_speed_dev = 0.3\n"
+             "bike_accel_mps2 = 2.0\nbike_decel_mps2 = 3.0\n")
+    on = text.replace('name = "urban_grid"', 'name = "urban_grid_on"').replace(
+        "[demand]\n", "[demand]\n" + bikes) + "\n[vru_motion]\nenabled = true\n"
+    assert on.count(bikes) == 1
+    rows = {}
+    for name, toml in (("on", on), ("off", text)):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(toml)
+        out = tmp_path / name
+        generate_shard(ShardJob(str(path), 0, 120.0, out, progress=False))
+        shards = [p for p in out.iterdir() if p.is_dir() and not p.name.startswith(".")]
+        rows[name] = {r["actor_type"]: r for r in measure(shards, load_reference())}
+    ped, bike = rows["on"]["pedestrian"], rows["on"]["bicycle"]
+    assert 0.09 <= ped["cv"]["nade"] <= 0.20, ped["cv"]  # real: 0.157 / 0.156
+    assert ped["zero_heading_share"] <= 0.45  # real: 17-29 %; the 4 x 300 s target: <= 40 %
+    assert ped["sources"]["pedestrian/eth_ucy"]["divergence"]["mean"] <= 0.22
+    assert bike["zero_heading_share"] <= 0.15 and bike["start_s"]["median"] >= 0.5
+    assert bike["sources"]["bicycle/stanford_drone"]["divergence"]["mean"] <= 0.30
+    assert rows["off"]["pedestrian"]["cv"]["nade"] < 0.08  # the default world is too easy
