@@ -210,8 +210,8 @@ def test_reduced_realism_of_urban_grid_with_the_layer_and_bicycle_vtypes(tmp_pat
     """The reduced-size realism check of issue 21 (1 seed x 120 s of urban_grid instead of 4 x 300
     s of three scenarios, so looser bounds): with the layer and the bicycle vType fields of
     docs/results/realism.md the pedestrians' constant-velocity nADE is in a real band, their
-    paths bend and the bicycles start smoothly; the default world (layer off) fails the nADE
-    band. Measured here (seed 0, 120 s): on, pedestrians nADE 0.124, zero-heading 35 %, mean
+    paths bend and the bicycles start within seconds (the vType's accel); the default world
+    (layer off) fails the nADE band. Measured here (seed 0, 120 s): on, pedestrians nADE 0.124, zero-heading 35 %, mean
     divergence vs ETH/UCY 0.141; bicycles zero-heading 3 %, median start 1.9 s, mean divergence
     vs SDD 0.215 (26 tracks); off, pedestrians nADE ~0.05."""
     from pathlib import Path
@@ -239,5 +239,7 @@ def test_reduced_realism_of_urban_grid_with_the_layer_and_bicycle_vtypes(tmp_pat
     assert ped["zero_heading_share"] <= 0.45  # real: 17-29 %; the 4 x 300 s target: <= 40 %
     assert ped["sources"]["pedestrian/eth_ucy"]["divergence"]["mean"] <= 0.22
     assert bike["zero_heading_share"] <= 0.15 and bike["start_s"]["median"] >= 0.5
+    # the vType fields' accel 2: without them SUMO's default gives 4.6 s (4 x 300 s, layer on)
+    assert bike["start_s"]["median"] <= 3.0, bike["start_s"]
     assert bike["sources"]["bicycle/stanford_drone"]["divergence"]["mean"] <= 0.30
     assert rows["off"]["pedestrian"]["cv"]["nade"] < 0.08  # the default world is too easy

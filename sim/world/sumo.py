@@ -84,7 +84,7 @@ class SumoWorld:
         self._meta: dict[str, tuple[int, float, float]] = {}  # id -> (type, length, width)
         self._signal_rows: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # by state lengths
         self._lane_length: dict[str, float] = {}  # lane id -> m (the motion layer's guard)
-        self._turns_back: dict[tuple[str, str], bool] = {}  # (person, edge) -> its route turns
+        self._turns_back: dict[tuple[str, str], bool] = {}  # (person, edge) -> walk turns back after it
         self._traci = _libsumo()
         motion = getattr(inputs, "vru_motion", None)
         self._motion = None if motion is None else VruMotion(motion, seed=self.seed)
@@ -202,6 +202,8 @@ class SumoWorld:
         bike = int(ActorType.BICYCLE)
         bikes = {a: r for a, r in vehicles.items() if self._meta.get(a, (0,))[0] == bike}
         motion.forget([a for a in motion.actors if a not in people and a not in bikes])
+        if len(self._turns_back) > 4 * max(len(people), 64):  # drop persons that left
+            self._turns_back = {k: v for k, v in self._turns_back.items() if k[0] in people}
         for domain, results, person, on in ((t.person, people, True, spec.pedestrians),
                                             (t.vehicle, bikes, False, spec.bicycles)):
             if not on:
@@ -226,20 +228,21 @@ class SumoWorld:
         return edge, min(pos, length - pos), angle, turns
 
     def _turns_back_after(self, person_id: str, edge: str) -> bool:
-        """True when the next edge of the person's walk is `edge` reversed (same junctions, the
-        other way: a route such as ZE, EZ that walks to a street's end and back). Cached per
-        (person, edge)."""
+        """True when, anywhere in the person's current walk, the edge after `edge` is `edge`
+        reversed (same junctions, the other way: ZE then EZ walks to a street's end and back,
+        EZ then ZE crosses at Z and walks back on the other side). The layer then leaves the
+        walker to SUMO on the whole edge, not only near the turn. Cached per (person, edge);
+        the entries of persons that left are dropped in `_move_vrus`."""
         key = (person_id, edge)
         hit = self._turns_back.get(key)
         if hit is None:
             hit = False
             edges = list(self._traci.person.getEdges(person_id))
-            if edge in edges and not edge.startswith(":"):
-                i = edges.index(edge)
-                if i + 1 < len(edges):
-                    e, nxt = self._traci.edge, edges[i + 1]
-                    hit = (e.getFromJunction(nxt) == e.getToJunction(edge)
-                           and e.getToJunction(nxt) == e.getFromJunction(edge))
+            if not edge.startswith(":"):
+                e = self._traci.edge
+                hit = any(cur == edge and (e.getFromJunction(nxt), e.getToJunction(nxt))
+                          == (e.getToJunction(edge), e.getFromJunction(edge))
+                          for cur, nxt in zip(edges, edges[1:]))
             self._turns_back[key] = hit
         return hit
 
