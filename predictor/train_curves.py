@@ -83,9 +83,10 @@ def run_curve(run_dir: Path) -> tuple[list[int], list[float], int]:
 
 
 def plot_val_curves(runs: Mapping[str, Path], png_path: Path, *, title: str = "") -> dict:
-    """Validation ADE (m) against iteration of every run in `runs` (label -> run folder) on one
-    axis, each label followed by its plateau verdict; writes `png_path` (Agg). Returns {label:
-    Plateau}. Raises ValueError for an empty `runs` or an unreadable run folder."""
+    """Validation ADE (m) against iteration (epoch for Social-LSTM runs, `run_unit`) of every run
+    in `runs` (label -> run folder) on one axis, each label followed by its plateau verdict
+    (for an epoch run the verdict's "iterations" are epochs); writes `png_path` (Agg). Returns
+    {label: Plateau}. Raises ValueError for an empty `runs` or an unreadable run folder."""
     if not runs:
         raise ValueError("plot_val_curves: no runs given")
     plt = _pyplot()
