@@ -7,7 +7,9 @@ shards: tracks resampled to 0.4 s and cut at gaps, tracks of at least 20 positio
 Jensen-Shannon divergence (bits) of speed, speed / track median, acceleration, yaw rate and the
 largest turn per track against every real source of the same actor type, and their mean; the
 normalised constant-velocity ADE / FDE; the share of zero-heading-change steps, of steps within
-5 % of the track's median speed and of tracks with a > 60 degree step; start / stop times at 10 Hz.
+5 % of the track's median speed and of tracks with a > 60 degree step; start / stop times at 10 Hz;
+and where the > 60 degree steps are: each one's position counted against the shard's map layers
+(within PLACE_BUFFER_M of a polygon, the first layer of PLACES that holds it, else "elsewhere").
 The real sources' own figures are printed beside them (statistics only: the provenance and the
 licences of the underlying data are in the JSON's `provenance` key).
 
@@ -26,11 +28,16 @@ from pathlib import Path
 import numpy as np
 
 from metrics.scoring.realism_features import (BIG_TURN_DEG, FEATURES, STEP_TICKS, TrackSet,
-                                              cut_tracks, js_divergence, load_reference, summarize)
+                                              big_turn_points, cut_tracks, js_divergence,
+                                              load_reference, summarize)
 from sim.common.errors import one_line
 from sim.types import ActorType
 
-__all__ = ["RealismError", "collect_tracks", "main", "markdown_tables", "measure", "plot"]
+__all__ = ["PLACES", "PLACE_BUFFER_M", "RealismError", "collect_tracks", "main", "markdown_tables",
+           "measure", "plot", "turn_places"]
+
+PLACES = ("walkingarea", "crosswalk", "sidewalk", "bike_lane", "road", "junction")
+PLACE_BUFFER_M = 0.5  # a point this close to a polygon counts as on it (positions are centroids)
 
 _FEATURE_TITLES = {"speed": "speed (m/s)", "speed_over_track_median": "speed / track median",
                    "accel": "accel (m/s²)", "yaw_rate": "yaw rate (rad/s)",
@@ -47,9 +54,19 @@ class RealismError(ValueError):
 def collect_tracks(shard_dir: Path, types: tuple[ActorType, ...]) -> dict[int, TrackSet]:
     """{actor type: TrackSet} of the ground truth of one shard folder (every frame, so the
     10 Hz tracks keep their full rate). Raises ShardError naming a damaged file."""
+    return _collect(shard_dir, types)[0]
+
+
+def _collect(shard_dir: Path, types: tuple[ActorType, ...]) -> tuple[dict[int, TrackSet], dict]:
+    """(collect_tracks' dict, {actor type: turn_places of its tracks}) of one shard folder."""
     from sim.dataset import Shard
 
     shard = Shard.open(shard_dir)
+    tracks = _shard_tracks(shard, types)
+    return tracks, {t: turn_places(shard.hdmap, ts) for t, ts in tracks.items()}
+
+
+def _shard_tracks(shard, types: tuple[ActorType, ...]) -> dict[int, TrackSet]:
     ids, kinds, frames, xy = [], [], [], []
     for f in shard.frames:
         g = shard.ground_truth(int(f))
@@ -71,6 +88,29 @@ def collect_tracks(shard_dir: Path, types: tuple[ActorType, ...]) -> dict[int, T
     return out
 
 
+def turn_places(hdmap, tracks: TrackSet) -> dict[str, int]:
+    """{place: count} of the > BIG_TURN_DEG steps of `tracks` (their 0.4 s positions) by map
+    layer of `hdmap` (sim.hdmap.HDMap): the first of PLACES whose polygons, grown by
+    PLACE_BUFFER_M, hold the step's position; "elsewhere" if none does."""
+    import shapely
+
+    points = [big_turn_points(p) for p in tracks.coarse]
+    points = np.concatenate(points) if points else np.zeros((0, 2))
+    counts = dict.fromkeys((*PLACES, "elsewhere"), 0)
+    left = shapely.points(points) if len(points) else np.zeros(0, dtype=object)
+    for name in PLACES:
+        layer = hdmap.layer(name)
+        if not len(left) or not layer.num:
+            continue
+        polys = np.array([shapely.Polygon(layer.polygon(i)) for i in range(layer.num)])
+        area = shapely.union_all(shapely.buffer(shapely.make_valid(polys), PLACE_BUFFER_M))
+        inside = shapely.contains(area, left)
+        counts[name] = int(inside.sum())
+        left = left[~inside]
+    counts["elsewhere"] = int(len(left))
+    return counts
+
+
 def _sources(reference: dict, t: ActorType) -> dict:
     return {k: v for k, v in reference["sources"].items() if k.split("/")[0] == t.label}
 
@@ -84,19 +124,25 @@ def measure(shards: list[Path], reference: dict, *, progress: bool = False) -> l
 
     types = tuple(t for t in ActorType if _sources(reference, t))
     per_scenario: dict[str, dict[int, TrackSet]] = {}
+    places: dict[str, dict[int, dict]] = {}
     count: dict[str, int] = {}
     for path in tqdm(shards, desc="shards", disable=not progress, unit="shard"):
         scenario = str(shard_meta(path)["scenario"])
-        got = collect_tracks(path, types)
+        got, got_places = _collect(path, types)
         have = per_scenario.setdefault(scenario, {int(t): TrackSet((), ()) for t in types})
+        where = places.setdefault(scenario, {int(t): {} for t in types})
         for t, ts in got.items():
             have[t] = have[t] + ts
+            where[t] = _add_counts(where[t], got_places[t])
         count[scenario] = count.get(scenario, 0) + 1
     groups = sorted(per_scenario.items())
     if len(groups) > 1:
         pooled = {int(t): TrackSet((), ()) for t in types}
-        for _, by_type in groups:
+        places["all"] = {int(t): {} for t in types}
+        for scenario, by_type in groups:
             pooled = {t: pooled[t] + by_type[t] for t in pooled}
+            places["all"] = {t: _add_counts(places["all"][t], places[scenario][t])
+                             for t in pooled}
         groups.append(("all", pooled))
         count["all"] = len(shards)
     rows = []
@@ -104,8 +150,13 @@ def measure(shards: list[Path], reference: dict, *, progress: bool = False) -> l
         for scenario, by_type in groups:
             if by_type[int(t)].num:
                 rows.append({"actor_type": t.label, "data": scenario, "shards": count[scenario],
-                             **summarize(by_type[int(t)], _sources(reference, t))})
+                             **summarize(by_type[int(t)], _sources(reference, t)),
+                             "big_turn_places": places[scenario][int(t)]})
     return rows
+
+
+def _add_counts(a: dict, b: dict) -> dict:
+    return {k: a.get(k, 0) + b.get(k, 0) for k in dict.fromkeys((*a, *b))}
 
 
 def _f(x, digits: int = 2, pct: bool = False) -> str:
@@ -152,10 +203,21 @@ def markdown_tables(rows: list[dict], reference: dict) -> str:
                 f"{_f(s['speed_med'])} / {_f(s['speed_p99'])} | {_f(cv['nADE'], 3)} | "
                 f"{_f(cv['nFDE'], 3)} | {_f(cv['ADE'])} / {_f(cv['FDE'])} | "
                 + " | ".join(_f(s[_REAL_KEYS[k]], pct=True) for k in _REAL_KEYS) + " | - | - |\n")
+    cols = (*PLACES, "elsewhere")
+    where = (f"| type | data | > {BIG_TURN_DEG:g}° steps | " + " | ".join(cols) + " |\n|---|---|---:|"
+             + "---:|" * len(cols) + "\n")
+    for r in rows:
+        c = r.get("big_turn_places", {})
+        n = sum(c.values())
+        where += (f"| {r['actor_type']} | {r['data']} | {n} | "
+                  + " | ".join(_f(c.get(k, 0) / n if n else math.nan, pct=True) for k in cols)
+                  + " |\n")
     return ("Jensen-Shannon divergence (bits; 0 = same distribution, 1 = disjoint) of each feature "
             "against each real source:\n\n" + div + "\nKinematics (CV = constant velocity, 8 "
             "positions observed, 12 = 4.8 s predicted; nADE = ADE / (mean speed x 4.8 s)):\n\n"
-            + kin)
+            + kin + f"\nWhere the > {BIG_TURN_DEG:g}° steps are (each step's position against the "
+            f"shard's map: within {PLACE_BUFFER_M:g} m of a polygon of the first layer that holds "
+            "it, in the order of the columns):\n\n" + where)
 
 
 def plot(rows: list[dict], reference: dict, path: Path) -> None:

@@ -146,3 +146,24 @@ def test_command_on_the_tiny_dataset(tiny_dataset, tmp_path):
         for s in x["sources"].values():
             assert all(0.0 < v < 1.0 for v in s["divergence"].values())
     assert "| pedestrian | urban_grid | eth_ucy |" in r.stdout
+
+
+def test_turn_places_counts_each_big_turn_by_the_first_map_layer_that_holds_it():
+    from sim.hdmap import Centerlines, HDMap, PolygonLayer, StopLines
+
+    def square(x0, y0, x1, y1):
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
+
+    layers = {"walkingarea": PolygonLayer.from_list(["w"], [square(15, -1, 17, 1)]),
+              "sidewalk": PolygonLayer.from_list(["s"], [square(-2, -2, 40, 2)])}
+    hdmap = HDMap(layers, Centerlines.from_list([], [], [], []), StopLines.empty())
+    leg = np.arange(0, 41)[:, None] * np.array([0.4, 0.0])  # 1 m/s east to (16, 0)
+    corner = np.r_[leg, leg[-1] + np.arange(1, 41)[:, None] * np.array([0.0, 0.4])]  # then north
+    far = corner + np.array([100.0, 0.0])  # the same turn off the map
+    tracks = rf.TrackSet((corner, far, rf.cut_tracks(np.arange(200), _straight(200)).coarse[0]),
+                         ())
+    assert rf.big_turn_points(corner).tolist() == [[16.0, 0.0]]
+    got = realism.turn_places(hdmap, tracks)
+    # the corner is on both the walkingarea and the sidewalk: the walkingarea comes first
+    assert got["walkingarea"] == 1 and got["sidewalk"] == 0 and got["elsewhere"] == 1
+    assert sum(got.values()) == 2 and list(got) == [*realism.PLACES, "elsewhere"]

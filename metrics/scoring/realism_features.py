@@ -31,7 +31,7 @@ from sim.types import DT_S, wrap_angle
 
 __all__ = ["BIG_TURN_DEG", "CRUISE_FRACTION", "FEATURES", "MIN_POSITIONS", "MOVING_MPS",
            "OBSERVED", "PREDICTED", "REFERENCE_PATH", "STEP_S", "STEP_TICKS", "STILL_MPS",
-           "ZERO_TURN_RAD", "CVScores", "Features", "TrackSet", "cut_tracks", "cv_scores",
+           "ZERO_TURN_RAD", "CVScores", "Features", "TrackSet", "big_turn_points", "cut_tracks", "cv_scores",
            "histogram", "js_divergence", "load_reference", "motion_shares", "start_stop_times",
            "step_features", "summarize"]
 
@@ -117,16 +117,34 @@ class Features:
         return getattr(self, name)
 
 
-def _track_features(p: np.ndarray, step_s: float) -> tuple:
+def _turns(p: np.ndarray, step_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(speed (T-1,) m/s, moving (T-2,) both steps of a turn faster than MOVING_MPS, turn (T-2,)
+    wrapped heading change in rad) of a track (T, 2) with one position every step_s."""
     d = np.diff(p, axis=0)  # (T-1, 2)
     speed = np.hypot(d[:, 0], d[:, 1]) / step_s
+    moving = (speed[:-1] > MOVING_MPS) & (speed[1:] > MOVING_MPS)
+    turn = wrap_angle(np.diff(np.arctan2(d[:, 1], d[:, 0])))
+    return speed, moving, turn
+
+
+def _track_features(p: np.ndarray, step_s: float) -> tuple:
+    speed, moving, turn = _turns(p, step_s)
     med = float(np.median(speed))
     ratio = speed / med if med > MOVING_MPS else np.zeros(0)
-    moving = (speed[:-1] > MOVING_MPS) & (speed[1:] > MOVING_MPS)
-    heading = np.arctan2(d[:, 1], d[:, 0])
-    turn = wrap_angle(np.diff(heading))[moving]  # rad per step
+    turn = turn[moving]  # rad per step
     max_turn = np.degrees(np.abs(turn)).max(initial=0.0) if len(turn) else None
     return speed, ratio, np.diff(speed) / step_s, turn / step_s, max_turn
+
+
+def big_turn_points(p: np.ndarray, step_s: float = STEP_S) -> np.ndarray:
+    """(K, 2) metres: where a track (T, 2), one position every step_s, turns by more than
+    BIG_TURN_DEG between two moving steps (the position between the two steps): the steps that
+    make `motion_shares`' "tracks with a > 60 degree step"."""
+    p = np.asarray(p, dtype=np.float64)
+    if len(p) < 3:
+        return np.zeros((0, 2))
+    _, moving, turn = _turns(p, step_s)
+    return p[1:-1][moving & (np.degrees(np.abs(turn)) > BIG_TURN_DEG)]
 
 
 def step_features(tracks: Sequence[np.ndarray], step_s: float = STEP_S) -> Features:
