@@ -34,7 +34,7 @@ from sim.common.errors import one_line
 from sim.types import ActorType
 
 __all__ = ["PLACES", "PLACE_BUFFER_M", "RealismError", "collect_tracks", "main", "markdown_tables",
-           "measure", "plot", "turn_places"]
+           "measure", "place_areas", "plot", "turn_places"]
 
 PLACES = ("walkingarea", "crosswalk", "sidewalk", "bike_lane", "road", "junction")
 PLACE_BUFFER_M = 0.5  # a point this close to a polygon counts as on it (positions are centroids)
@@ -63,7 +63,8 @@ def _collect(shard_dir: Path, types: tuple[ActorType, ...]) -> tuple[dict[int, T
 
     shard = Shard.open(shard_dir)
     tracks = _shard_tracks(shard, types)
-    return tracks, {t: turn_places(shard.hdmap, ts) for t, ts in tracks.items()}
+    areas = place_areas(shard.hdmap)
+    return tracks, {t: turn_places(areas, ts) for t, ts in tracks.items()}
 
 
 def _shard_tracks(shard, types: tuple[ActorType, ...]) -> dict[int, TrackSet]:
@@ -88,10 +89,25 @@ def _shard_tracks(shard, types: tuple[ActorType, ...]) -> dict[int, TrackSet]:
     return out
 
 
-def turn_places(hdmap, tracks: TrackSet) -> dict[str, int]:
-    """{place: count} of the > BIG_TURN_DEG steps of `tracks` (their 0.4 s positions) by map
-    layer of `hdmap` (sim.hdmap.HDMap): the first of PLACES whose polygons, grown by
-    PLACE_BUFFER_M, hold the step's position; "elsewhere" if none does."""
+def place_areas(hdmap) -> dict:
+    """{place: one shapely geometry} for each of PLACES that `hdmap` (sim.hdmap.HDMap) has: the
+    union of the layer's polygons grown by PLACE_BUFFER_M (built once per shard)."""
+    import shapely
+
+    areas = {}
+    for name in PLACES:
+        layer = hdmap.layer(name)
+        if layer.num:
+            polys = np.array([shapely.Polygon(layer.polygon(i)) for i in range(layer.num)])
+            areas[name] = shapely.union_all(shapely.buffer(shapely.make_valid(polys),
+                                                           PLACE_BUFFER_M))
+    return areas
+
+
+def turn_places(areas: dict, tracks: TrackSet) -> dict[str, int]:
+    """{place: count} of the > BIG_TURN_DEG steps of `tracks` (their 0.4 s positions) by the
+    `place_areas` of a map: the first of PLACES whose area holds the step's position;
+    "elsewhere" if none does."""
     import shapely
 
     points = [big_turn_points(p) for p in tracks.coarse]
@@ -99,12 +115,9 @@ def turn_places(hdmap, tracks: TrackSet) -> dict[str, int]:
     counts = dict.fromkeys((*PLACES, "elsewhere"), 0)
     left = shapely.points(points) if len(points) else np.zeros(0, dtype=object)
     for name in PLACES:
-        layer = hdmap.layer(name)
-        if not len(left) or not layer.num:
+        if not len(left) or name not in areas:
             continue
-        polys = np.array([shapely.Polygon(layer.polygon(i)) for i in range(layer.num)])
-        area = shapely.union_all(shapely.buffer(shapely.make_valid(polys), PLACE_BUFFER_M))
-        inside = shapely.contains(area, left)
+        inside = shapely.contains(areas[name], left)
         counts[name] = int(inside.sum())
         left = left[~inside]
     counts["elsewhere"] = int(len(left))

@@ -163,7 +163,7 @@ def test_turn_places_counts_each_big_turn_by_the_first_map_layer_that_holds_it()
     tracks = rf.TrackSet((corner, far, rf.cut_tracks(np.arange(200), _straight(200)).coarse[0]),
                          ())
     assert rf.big_turn_points(corner).tolist() == [[16.0, 0.0]]
-    got = realism.turn_places(hdmap, tracks)
+    got = realism.turn_places(realism.place_areas(hdmap), tracks)
     # the corner is on both the walkingarea and the sidewalk: the walkingarea comes first
     assert got["walkingarea"] == 1 and got["sidewalk"] == 0 and got["elsewhere"] == 1
     assert sum(got.values()) == 2 and list(got) == [*realism.PLACES, "elsewhere"]
