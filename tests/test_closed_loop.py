@@ -206,6 +206,28 @@ def test_replay_oracle_run_beats_cv_online():
     assert np.isfinite(oracle["fde_all_m"])
 
 
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_iterated_replay_oracle_removes_the_replay_divergence():
+    """right_hook seed 0: the bicyclists behind the cv planner's ego (the first pass) move
+    differently behind the oracle's (measured: mean gap 0.57 m, up to 47 m); one more pass,
+    bound to the recording behind the oracle's own ego, is a fixed point (gap 0)."""
+    one = run_closed_loop(RunSpec("right_hook", 0, "oracle", duration_s=60.0, warmup_s=20.0,
+                                  oracle_passes=1)).metrics
+    two = run_closed_loop(RunSpec("right_hook", 0, "oracle", duration_s=60.0, warmup_s=20.0,
+                                  oracle_passes=2)).metrics
+    assert one["oracle_passes_used"] == 1 and two["oracle_passes_used"] == 2
+    assert one["oracle_replay_gap_max_m"] > 5.0 and one["ade_all_m"] > 0.2
+    assert two["oracle_replay_gap_max_m"] == 0.0 and two["ade_all_m"] < 0.01
+
+
+def test_run_spec_refuses_oracle_passes_out_of_range():
+    for bad in (0, 11, True):
+        with pytest.raises(ValueError, match="oracle_passes"):
+            RunSpec("urban_grid", 0, "oracle", oracle_passes=bad)
+
+
 def _rows(values: dict) -> dict:
     """runs.parquet-like columns from {(scenario, seed, predictor): {metric: value}}."""
     from metrics.closed_loop.compare import METRICS

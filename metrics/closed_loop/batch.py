@@ -261,6 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="planner prediction rate (default: the predictor's own predict_hz, "
                         "10 Hz; 2 Hz for fmnet)")
     p.add_argument("--rrd-dir", type=Path, default=None, help="write one Rerun .rrd per run here")
+    p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
+                   help="oracle runs: passes the replayed truth is iterated over, 1..10; 1 is the "
+                        "one-pass replay behind the cv planner (default %(default)s; "
+                        "docs/closed_loop.md)")
     return p
 
 
@@ -283,6 +287,8 @@ def _check_inputs(args) -> list[int]:
     if args.predict_hz is not None and not (0 < args.predict_hz <= 10 and
                                             abs(10 / args.predict_hz - round(10 / args.predict_hz)) < 1e-9):
         raise BatchInputError(f"--predict-hz: must divide 10 Hz, got {args.predict_hz}")
+    if not 1 <= args.oracle_passes <= 10:
+        raise BatchInputError(f"--oracle-passes: must be in 1..10, got {args.oracle_passes}")
     if args.ray or args.ray_address is not None:
         try:
             import ray  # noqa: F401
@@ -323,7 +329,8 @@ def main(argv=None) -> int:
         print(f"metrics.batch: {one_line(e)}", file=sys.stderr)
         return 2
     specs = [RunSpec(sc, sd, p, args.duration, args.warmup, args.predict_hz,
-                     str(args.rrd_dir / f"{RunSpec(sc, sd, p).run_id}.rrd") if args.rrd_dir else None)
+                     str(args.rrd_dir / f"{RunSpec(sc, sd, p).run_id}.rrd") if args.rrd_dir else None,
+                     oracle_passes=args.oracle_passes)
              for sc in args.scenarios for sd in seeds for p in args.predictors]
     try:
         summary = execute(specs, args.out, workers=args.workers,

@@ -18,14 +18,22 @@ returns a `RunResult`:
 - runtime: predictor latency per call (median, p99) and the real-time factor of the whole loop
   (simulated seconds / wall seconds, world + tracker + planner + scoring).
 
-The `oracle` predictor is a *replay oracle*: the same scenario and seed is first run with the
-constant-velocity planner, recording every VRU's ground truth per frame; the closed-loop oracle
-is then bound to that recording (`bind_truth(..., RecordedFuture(...))`).
-VRUs in SUMO barely react to the ego, so the replayed future is close to, but not exactly, the
-true one; where
-an actor's recorded future is missing the oracle holds the last position, and `oracle_fill_frac`
-reports the fraction of steps so filled. Its online ADE shows how far the replay is from the
-true future.
+The `oracle` predictor (plain or degraded) is an *iterated replay oracle*: the same scenario
+and seed is first run with the constant-velocity planner, recording every VRU's ground truth
+per frame; then up to `RunSpec.oracle_passes - 1` times the oracle's own planner drives a pass
+bound to the last recording (`bind_truth(..., RecordedFuture(...))`) and records the next one.
+The scored run is bound to the last recording. VRUs react to the ego (a bicycle waits behind it,
+a walker waits for it at a crossing), so a recording made behind another ego differs from what
+happens behind this one; each pass replays the VRUs' reaction to an ego that drives more like
+the oracle's, and a pass whose recording equals the one it was bound to is a fixed point (SUMO
+is deterministic per seed), where the iteration stops early. `oracle_passes` = 1 is the
+one-pass replay oracle of earlier versions. What is left of the divergence is measured in the
+scored run: `oracle_replay_gap_m` (mean) and `oracle_replay_gap_max_m`, the distance between
+the recorded and the actual position of every VRU within the planner's radius of the ego,
+over the ticks of the episode; `oracle_passes_used` is the number of passes driven before the
+scored run (0 for a predictor that is not an oracle). Where an
+actor's recorded future is missing the oracle holds the last position, and `oracle_fill_frac`
+reports the fraction of steps so filled.
 
 `recorder`: a `Recorder` (e.g. `RerunRecorder`, writing a Rerun .rrd) called from the run loop.
 """
@@ -64,7 +72,9 @@ class Recorder(Protocol):
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
     """One closed-loop run. duration_s: ego driving time (s); warmup_s before the ego enters;
-    predict_hz: planner prediction rate (None: the predictor's own, `predict_hz_of`)."""
+    predict_hz: planner prediction rate (None: the predictor's own, `predict_hz_of`);
+    oracle_passes: recordings an oracle's truth is iterated over, 1..10 (module docstring; other
+    predictors ignore it)."""
 
     scenario: str
     seed: int
@@ -73,6 +83,12 @@ class RunSpec:
     warmup_s: float = 30.0
     predict_hz: float | None = None
     rrd_path: str | None = None
+    oracle_passes: int = 3
+
+    def __post_init__(self):
+        if isinstance(self.oracle_passes, bool) or not 1 <= int(self.oracle_passes) <= 10:
+            raise ValueError(f"RunSpec.oracle_passes: must be an integer in 1..10, got "
+                             f"{self.oracle_passes!r}")
 
     @property
     def run_id(self) -> str:
@@ -184,24 +200,23 @@ class RecordedFuture:
         return xy, valid
 
 
-def _record_first_pass(spec: RunSpec, env_config) -> dict:
-    """{frame: {VRU id: (2,) xy}} of the spec's scenario and seed driven by the cv planner, up to
-    HORIZON + 1 frames past its end (see the module docstring)."""
-    from predictor.baselines.cv import ConstantVelocityPredictor
-    from sim.closed_loop.env import VRUHarnessEnv
-    from sim.closed_loop.planner import PlannerConfig, PredictivePlanner
-
+def _record_pass(env, planner, seed: int, *, radius_m: float, bound_to: dict | None = None
+                 ) -> tuple[dict, float]:
+    """({frame: {VRU id: (2,) xy}}, max replay gap in m) of one pass of `env` (closed here)
+    driven by `planner`, recorded up to HORIZON + 1 frames past its end. The gap: the largest
+    distance between `bound_to`'s and the actual position of a VRU within `radius_m` of the
+    ego while it drove (0.0 without `bound_to`); see the module docstring."""
     record: dict[int, dict] = {}
-    env = VRUHarnessEnv(env_config)
+    gap = _ReplayGap(bound_to, radius_m)
     try:
-        env.reset(seed=spec.seed)
-        planner = PredictivePlanner(ConstantVelocityPredictor(), PlannerConfig())
+        env.reset(seed=seed)
         done, left = False, HORIZON + 1
         while left > 0:
             if not done:
                 _, _, term, trunc, _ = env.step(planner.act(env))
                 done = term or trunc
                 tick = env.tick
+                gap.add(env)
             else:  # keep SUMO running so the last predictions have a future
                 tick = env.world.step()
                 left -= 1
@@ -210,7 +225,58 @@ def _record_first_pass(spec: RunSpec, env_config) -> dict:
             record[tick.frame] = dict(zip(a.actor_ids[vru], a.xy_m[vru]))
     finally:
         env.close()
-    return record
+    return record, gap.max_m
+
+
+class _ReplayGap:
+    """Distance between a recording's and the actual position of every VRU within `radius_m`
+    of the ego, accumulated per tick (`add(env)`): mean_m, max_m (0.0 when none or no record)."""
+
+    def __init__(self, record: dict | None, radius_m: float):
+        self.record, self.radius_m = record, radius_m
+        self._sum, self._n, self.max_m = 0.0, 0, 0.0
+
+    def add(self, env) -> None:
+        if self.record is None or env.ego is None:
+            return
+        a = env.tick.actors
+        near = a.is_vru & (np.linalg.norm(a.xy_m - env.ego.xy_m, axis=1) <= self.radius_m)
+        rec = self.record.get(env.tick.frame, {})
+        for actor_id, xy in zip(a.actor_ids[near], a.xy_m[near]):
+            if actor_id in rec:
+                d = float(np.hypot(*(xy - rec[actor_id])))
+                self._sum, self._n, self.max_m = self._sum + d, self._n + 1, max(self.max_m, d)
+
+    @property
+    def mean_m(self) -> float:
+        return self._sum / self._n if self._n else 0.0
+
+
+def _oracle_record(spec: RunSpec, env_config, predictor, hz: float) -> tuple[dict, int]:
+    """(recording, passes driven) the oracle `predictor` of `spec` is bound to for its scored run:
+    a first pass behind the cv planner, then up to spec.oracle_passes - 1 passes of the
+    oracle's own planner, each bound to the last recording; stops at a fixed point (a pass
+    whose VRUs did exactly what the recording it was bound to says). Module docstring."""
+    from predictor.baselines.cv import ConstantVelocityPredictor
+    from predictor.predictors import bind_truth
+    from sim.closed_loop.env import VRUHarnessEnv
+    from sim.closed_loop.planner import PlannerConfig, PredictivePlanner
+
+    radius = PlannerConfig().radius_m
+    record, _ = _record_pass(VRUHarnessEnv(env_config),
+                             PredictivePlanner(ConstantVelocityPredictor(), PlannerConfig()),
+                             spec.seed, radius_m=radius)
+    passes = 1
+    while passes < spec.oracle_passes:
+        env = VRUHarnessEnv(env_config)
+        (bound,) = bind_truth({"p": predictor}, RecordedFuture(record, env)).values()
+        planner = PredictivePlanner(bound, PlannerConfig(predict_hz=hz))
+        nxt, gap = _record_pass(env, planner, spec.seed, radius_m=radius, bound_to=record)
+        passes += 1
+        if gap == 0.0:  # a fixed point: the next pass would drive this one again
+            return record, passes
+        record = nxt
+    return record, passes
 
 
 def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
@@ -232,14 +298,18 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
     env = None
     try:
         (predictor,) = make_predictors([spec.predictor]).values()  # built once, checked first
-        if isinstance(predictor, NeedsTruth):  # the oracle (plain or degraded) answers from a
-            record = _record_first_pass(spec, env_config)  # recording of a first pass
+        hz = spec.predict_hz or predict_hz_of(predictor)
+        record, passes = None, 0
+        if isinstance(predictor, NeedsTruth):  # the oracle (plain or degraded) answers from
+            record, passes = _oracle_record(spec, env_config, predictor, hz)  # recordings
             env = VRUHarnessEnv(env_config)
             (predictor,) = bind_truth({"p": predictor}, RecordedFuture(record, env)).values()
-        hz = spec.predict_hz or predict_hz_of(predictor)
         env = env or VRUHarnessEnv(env_config)
         planner = PredictivePlanner(predictor, PlannerConfig(predict_hz=hz))
-        return _drive(spec, env, planner, recorder, progress, hz)
+        result = _drive(spec, env, planner, recorder, progress, hz,
+                        _ReplayGap(record, PlannerConfig().radius_m))
+        result.metrics["oracle_passes_used"] = passes
+        return result
     finally:
         if env is not None:
             env.close()
@@ -247,7 +317,7 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
             recorder.close()
 
 
-def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
+def _drive(spec, env, planner, recorder, progress, hz, replay_gap) -> RunResult:
     from tqdm import tqdm
 
     env.reset(seed=spec.seed)
@@ -272,6 +342,7 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
             scorer.score_ready(env.frame)
             tally.add(info)
             tracks.add(env, info["collision_events"])
+            replay_gap.add(env)
             if recorder is not None:
                 recorder.on_tick(env, planner.last_result, planner)
             ticks += 1
@@ -296,6 +367,9 @@ def _drive(spec, env, planner, recorder, progress, hz) -> RunResult:
         "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else float("nan"),
         "latency_p99_ms": float(np.quantile(lat, 0.99) * 1e3) if lat.size else float("nan"),
         "oracle_fill_frac": float(getattr(planner.predictor, "fill_fraction", float("nan"))),
+        "oracle_replay_gap_m": replay_gap.mean_m if replay_gap.record is not None else float("nan"),
+        "oracle_replay_gap_max_m": (replay_gap.max_m if replay_gap.record is not None
+                                    else float("nan")),
     }
     metrics.update(tracks.scores(env, completed=bool(terminated), episode_s=spec.duration_s))
     for label in ("all", "pedestrian", "bicycle"):

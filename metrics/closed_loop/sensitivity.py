@@ -68,9 +68,9 @@ def level_specs(levels: dict = LEVELS) -> list[str]:
 
 
 def sweep_specs(scenarios: list[str], seeds: list[int], *, duration_s: float, warmup_s: float,
-                levels: dict = LEVELS) -> list[RunSpec]:
+                levels: dict = LEVELS, oracle_passes: int = RunSpec.oracle_passes) -> list[RunSpec]:
     """One RunSpec per (scenario, seed, level spec), the oracle's first in every pair."""
-    return [RunSpec(sc, sd, p, duration_s, warmup_s)
+    return [RunSpec(sc, sd, p, duration_s, warmup_s, oracle_passes=oracle_passes)
             for sc in scenarios for sd in seeds for p in level_specs(levels)]
 
 
@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a metrics.batch runs.parquet whose other predictors are placed on the "
                         "plots by their ADE, paired with that batch's oracle on the sweep's pairs")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
+                   help="passes every oracle's replayed truth is iterated over, 1..10 (default "
+                        "%(default)s; metrics.closed_loop.run)")
     return p
 
 
@@ -114,6 +117,8 @@ def _check(args) -> list[int]:
             raise SweepInputError(f"--workers: must be >= 1, got {args.workers}")
         if not args.duration > 0 or not args.warmup >= 1:
             raise SweepInputError("--duration must be > 0 and --warmup >= 1")
+        if not 1 <= args.oracle_passes <= 10:
+            raise SweepInputError(f"--oracle-passes: must be in 1..10, got {args.oracle_passes}")
         if args.place is not None and not args.place.is_file():
             raise SweepInputError(f"--place: {args.place}: not a file")
         validate(args.scenarios, level_specs(_levels(args.axes)))
@@ -143,7 +148,7 @@ def main(argv=None) -> int:
         return 2
     levels = _levels(args.axes)
     specs = sweep_specs(args.scenarios, seeds, duration_s=args.duration, warmup_s=args.warmup,
-                        levels=levels)
+                        levels=levels, oracle_passes=args.oracle_passes)
     try:
         summary = execute(specs, args.out, workers=args.workers, run_timeout_s=args.run_timeout)
     except JobError as e:
@@ -156,7 +161,8 @@ def main(argv=None) -> int:
     scale = (f"{len(args.scenarios)} scenarios ({', '.join(args.scenarios)}) x {len(seeds)} "
              f"seeds ({min(seeds)}..{max(seeds)}) x {len(level_specs(levels))} predictors = "
              f"{len(specs)} runs ({summary.line()}); {args.duration:g} s episodes after "
-             f"{args.warmup:g} s warm-up")
+             f"{args.warmup:g} s warm-up; every oracle's truth iterated over up to "
+             f"{args.oracle_passes} passes")
     page = write_page(args.out / "runs.parquet", args.page or args.out, levels=levels,
                       scale=scale, seed=args.seed, place=args.place)
     for spec, error in failures:

@@ -132,10 +132,11 @@ def summarise_vru(ticks: list[dict], yielded_frame: int | None, **ids) -> dict:
                                          default=float("nan"))}
 
 
-def _diagnose(row: dict, duration_s: float, warmup_s: float) -> dict:
+def _diagnose(row: dict, duration_s: float, warmup_s: float, oracle_passes: int) -> dict:
     from metrics.closed_loop.run import RunSpec, run_closed_loop
 
-    spec = RunSpec(row["scenario"], int(row["seed"]), row["predictor_spec"], duration_s, warmup_s)
+    spec = RunSpec(row["scenario"], int(row["seed"]), row["predictor_spec"], duration_s, warmup_s,
+                   oracle_passes=oracle_passes)
     rec = CauseRecorder()
     result = run_closed_loop(spec, recorder=rec)
     vrus = [summarise_vru(ticks, rec.yielded.get(a), run_id=spec.run_id, scenario=spec.scenario,
@@ -266,8 +267,11 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=60.0, help="the sweep's --duration (60)")
     p.add_argument("--warmup", type=float, default=20.0, help="the sweep's --warmup (20)")
     p.add_argument("--out", type=Path, required=True, help="folder for causes.md / causes.json")
+    p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
+                   help="the sweep's --oracle-passes (default %(default)s)")
     args = p.parse_args(argv)
-    specs = [RunSpec(sc, sd, "oracle", args.duration, args.warmup)
+    specs = [RunSpec(sc, sd, "oracle", args.duration, args.warmup,
+                     oracle_passes=args.oracle_passes)
              for sc in args.scenarios for sd in parse_seeds(args.seeds)]
     found = [(s, load_result(args.sweep, s)) for s in specs]
     missing = [s.run_id for s, r in found if r is None]
@@ -275,7 +279,8 @@ def main(argv=None) -> int:
         print(f"metrics.closed_loop.sensitivity_causes: {args.sweep}: no finished run "
               f"{', '.join(missing)} (run the sweep first)", file=sys.stderr)
         return 2
-    runs = [_diagnose(r.metrics, args.duration, args.warmup) for _, r in found]
+    runs = [_diagnose(r.metrics, args.duration, args.warmup, args.oracle_passes)
+            for _, r in found]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "causes.json").write_text(json.dumps(runs, indent=1) + "\n")
     md = causes_markdown(runs)
