@@ -274,3 +274,21 @@ def test_goal_verdict_is_computed_from_the_pairs():
     assert goal_check(batch(2.0, 51.0), seed=0)["verdict"].startswith("undecided")  # 8 < 20
     g = goal_check(batch(2.0, 51.0), seed=0)
     assert g["n"] == 8 and g["hard_brakes"][0] == pytest.approx(20 / 80)
+
+
+def test_verdict_lines_say_better_worse_and_open_from_the_intervals():
+    from metrics.closed_loop.compare import paired_table, verdict_lines
+
+    vals = {}
+    for sd in range(6):
+        vals[("a", sd, "ukf")] = {"hard_brakes": 10.0, "progress": 0.8, "conflicts": 2.0}
+        vals[("a", sd, "fmnet")] = {"hard_brakes": 7.0 + sd % 2,  # fewer brakes: better
+                                    "progress": 0.7 - 0.01 * sd,  # less progress: worse
+                                    "conflicts": 2.0 + (-1) ** sd}  # +-1: holds 0
+    tables = {"ukf": paired_table(_rows(vals), "ukf", seed=0)}
+    (line,) = verdict_lines(tables, ["fmnet"])
+    better, worse = line.split("better at ")[1].split("; worse at ")
+    assert better.startswith("hard brakes -2.50") and "progress" not in better
+    assert worse.startswith("progress -0.13") and "VRU conflicts" in line.split("not resolved")[1]
+    assert "VRU encounters" not in line  # a score without a direction gets no verdict
+    assert verdict_lines(tables, ["nobody"]) == []

@@ -28,11 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["METRICS", "paired_table", "bootstrap_mean_ci", "goal_check", "main"]
+__all__ = ["METRICS", "paired_table", "bootstrap_mean_ci", "goal_check", "verdict_lines", "main"]
 
 METRICS = (  # (column, label, better: -1 lower is better, +1 higher)
     ("pdm_score", "PDM score", +1), ("vru_encounters", "VRU encounters", 0),
-    ("conflicts", "VRU conflicts", -1), ("at_fault_vru_collisions", "at-fault VRU coll.", -1),
+    ("conflicts", "VRU conflicts", -1), ("path_conflicts", "path conflicts", -1),
+    ("at_fault_vru_collisions", "at-fault VRU coll.", -1),
     ("at_fault_vehicle_collisions", "at-fault veh. coll.", -1),
     ("min_pet_s", "min PET (s)", +1), ("hard_brakes", "hard brakes", -1),
     ("comfort", "comfort", +1), ("progress", "progress", +1),
@@ -120,18 +121,51 @@ def goal_check(rows: dict, *, seed: int, predictor: str = "fmnet", ref: str = "u
     return res
 
 
+def verdict_lines(tables: dict, predictors, *, scenario: str = "all") -> list[str]:
+    """One computed sentence per (predictor, baseline): for every score with a direction, whether
+    the predictor is better, worse or not resolved against the baseline (pooled paired mean and
+    its 95 % interval; resolved when the interval excludes 0). `tables`: {baseline:
+    paired_table rows}; predictors without rows against a baseline are skipped."""
+    labels = {m: (lab, better) for m, lab, better in METRICS}
+    out = []
+    for p in predictors:
+        for ref, rows in tables.items():
+            mine = {r["metric"]: r for r in rows if r["predictor"] == p and r["scenario"] == scenario}
+            if not mine:
+                continue
+            better, worse, open_ = [], [], []
+            for m, (lab, sign) in labels.items():
+                r = mine.get(m)
+                if r is None or sign == 0 or not r["n"] or not np.isfinite(r["mean"]):
+                    continue
+                cell = f"{lab} {_fmt(r['mean'])} [{_fmt(r['lo'])}, {_fmt(r['hi'])}]"
+                if r["lo"] > 0 or r["hi"] < 0:
+                    (better if np.sign(r["mean"]) == sign else worse).append(cell)
+                else:
+                    open_.append(lab)
+            n = max(r["n"] for r in mine.values())
+            out.append(f"- **{p} against {ref}** ({scenario}, up to {n} pairs): better at "
+                       f"{'; '.join(better) or 'no score'}; worse at {'; '.join(worse) or 'no score'}; "
+                       f"not resolved (interval holds 0): {', '.join(open_) or 'none'}.")
+    return out
+
+
 def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:+.2f}"
 
 
 def _markdown(tables: dict, goals: dict, counts: dict) -> str:
-    """paired.md: the tables, then one goal section per goal predictor ({label: goal_check})."""
+    """paired.md: the computed verdicts of the goal predictors, the tables, then one goal
+    section per goal predictor ({label: goal_check})."""
     lines = ["# Closed loop: paired differences", "",
              f"Runs: {counts['ok']} finished, {counts['failed']} failed (left out); "
              f"scenarios {', '.join(counts['scenarios'])}; seeds per scenario and predictor: "
              f"{counts['seeds']}. Each cell: mean of (predictor - reference) over the same "
              "(scenario, seed) pairs [95 % bootstrap interval], n pairs. An interval that "
              "excludes 0 is a difference at this scale.", ""]
+    verdicts = verdict_lines(tables, [g for g in goals])
+    if verdicts:
+        lines += ["## Verdicts (computed, pooled over the scenarios)", "", *verdicts, ""]
     labels = {m: lab for m, lab, _ in METRICS}
     for ref, rows in tables.items():
         lines += [f"## Against {ref}", ""]
@@ -217,6 +251,8 @@ def main(argv=None) -> int:
     status = table.get("status", ["ok"] * len(table["run_id"]))
     ok = [i for i, s in enumerate(status) if s == "ok"]
     rows = {k: [v[i] for i in ok] for k, v in table.items()}
+    for m, _, _ in METRICS:  # a batch made before a score existed: that column is left empty
+        rows.setdefault(m, [None] * len(ok))
     labels = list(dict.fromkeys(rows["predictor"]))
     missing = [r for r in args.baselines if r not in labels]
     if missing:
