@@ -83,10 +83,11 @@ def test_scorer_values_and_masks_for_actors_that_leave():
 
 # ----------------------------------------------------------------------------- tally
 
-def info(accel: float, gap: float = 10.0, ttc: float = np.inf, vru=(), other=(), conflict=()):
+def info(accel: float, gap: float = 10.0, ttc: float = np.inf, vru=(), other=(), conflict=(),
+         ttc_conflict=()):
     return {"ego_accel_mps2": accel, "min_vru_gap_m": gap, "min_vru_ttc_s": ttc,
             "vru_collisions": list(vru), "other_collisions": list(other),
-            "conflict_ids": list(conflict)}
+            "conflict_ids": list(conflict), "ttc_conflict_ids": list(ttc_conflict)}
 
 
 def test_tally_counts_each_episode_of_hard_braking_once():
@@ -101,10 +102,11 @@ def test_tally_counts_each_episode_of_hard_braking_once():
 def test_tally_collisions_conflicts_and_minima():
     tally = _Tally()
     tally.add(info(0.0, gap=3.0, ttc=4.0, conflict=["p1"]))
-    tally.add(info(0.0, gap=0.4, ttc=0.5, conflict=["p1", "p2"], vru=["p2"]))
-    tally.add(info(0.0, gap=2.0, other=["car9"], vru=["p2"]))
+    tally.add(info(0.0, gap=0.4, ttc=0.5, conflict=["p1", "p2"], vru=["p2"], ttc_conflict=["p2"]))
+    tally.add(info(0.0, gap=2.0, other=["car9"], vru=["p2"], ttc_conflict=["p2"]))
     assert tally.vru_hits == {"p2"} and tally.other_hits == {"car9"}
     assert tally.conflict_ids == {"p1", "p2"} and tally.conflict_ticks == 2
+    assert tally.ttc_conflict_ids == {"p2"}
     assert tally.min_gap == 0.4 and tally.min_ttc == 0.5
     assert tally.hard_brakes == 0 and tally.max_decel == 0.0
 

@@ -145,21 +145,3 @@ def test_shapes_are_validated():
         score_run(bad, VruRows.empty(), [], straight_route(), completed=False, episode_s=1.0,
                   route_length_m=1.0)
 
-
-def test_path_conflicts_count_vrus_reached_within_1_s_in_the_path_not_beside_it():
-    route, ego = straight_route(), ego_track()  # front at 2.5 + 10 t
-    late = crossing_ped(ego, 30.0, 2.5, 3.5, "late")  # in the path as the front arrives
-    early = crossing_ped(ego, 50.0, 1.0, 2.0, "early")  # crossed 2.75 s before the front came
-    ticks = np.arange(len(ego.t_s))  # walks alongside at 2.0 m from the centre line: a
-    beside = VruRows(ticks, np.array(["beside"] * ticks.size, dtype=object),  # 0.85 m gap,
-                     np.stack([ego.s_m + 1.0, np.full(ticks.size, 2.0)], 1),  # beside the
-                     np.full(ticks.size, 0.5))  # corridor's 1.65 m
-    m = score_run(ego, cat(late, early, beside), [], route, completed=False, episode_s=10.0,
-                  route_length_m=200.0)
-    assert m["path_conflicts"] == 1  # late only
-    stopped = ego_track(speed=0.0, seconds=10.0)  # an ego that stands: no path conflict even
-    ped = VruRows(ticks, np.array(["at_bumper"] * ticks.size, dtype=object),  # with a walker
-                  np.stack([np.full(ticks.size, 3.0), np.zeros(ticks.size)], 1),  # 0.5 m ahead
-                  np.full(ticks.size, 0.5))
-    m = score_run(stopped, ped, [], route, completed=False, episode_s=10.0, route_length_m=200.0)
-    assert m["path_conflicts"] == 0 and m["vru_in_corridor"] == 1

@@ -167,6 +167,30 @@ def test_vru_safety_gap_and_ttc():
     assert np.isinf(ttc[1])
 
 
+
+def test_ttc_conflicts_need_a_moving_ego_and_a_collision_course():
+    from sim.closed_loop.env import EgoState
+    from sim.closed_loop.safety import conflict_masks
+
+    # p: 5 m ahead in the path; q: beside the path 1.2 m from the box, walking along it;
+    # r: a bicycle 3 m behind the rear, riding into the ego at 4 m/s (the right hook's rider)
+    ids = np.array(["p", "q", "r"], object)
+    actors = ActorStates(ids, np.array([0, 0, 1], np.int8),
+                         np.array([[7.5, 0.0], [0.0, 2.4], [-5.5, -0.5]]), np.zeros(3),
+                         np.array([0.0, 1.0, 4.0]), np.array([0.5, 0.5, 1.8]),
+                         np.array([0.6, 0.6, 0.65]))
+    kw = dict(dist_m=1.5, ttc_bound_s=1.0, moving_mps=0.1)
+    moving = EgoState(np.zeros(2), 0.0, 6.0, 0.0, 0.0, 5.0, 1.8)
+    gap, ttc = vru_safety(moving, actors)
+    proximity, ttc_conflict = conflict_masks(gap, ttc, moving.speed_mps, **kw)
+    assert list(proximity) == [True, True, False] and list(ttc_conflict) == [True, False, False]
+    standing = EgoState(np.zeros(2), 0.0, 0.0, 0.0, 0.0, 5.0, 1.8)
+    gap, ttc = vru_safety(standing, actors)
+    proximity, ttc_conflict = conflict_masks(gap, ttc, standing.speed_mps, **kw)
+    assert ttc[2] < 1.0 and proximity[2]  # the rider closes in on the standing ego
+    assert not ttc_conflict.any()  # but a standing ego has no TTC conflict
+
+
 def test_config_validation():
     from sim.closed_loop.env import MAX_K_NEAREST
 

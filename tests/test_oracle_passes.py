@@ -8,7 +8,7 @@ from metrics.closed_loop.oracle_passes import main, passes_table
 def _row(**kw):
     base = {"scenario": "right_hook", "seed": 1, "passes": 2, "oracle_passes_used": 2,
             "oracle_replay_gap_m": 0.0641, "oracle_replay_gap_max_m": 17.673, "ade_all_m": 0.1019,
-            "vru_collisions": 0, "at_fault_vru_collisions": 0, "conflicts": 3, "path_conflicts": 1}
+            "vru_collisions": 0, "at_fault_vru_collisions": 0, "conflicts": 3, "ttc_conflicts": 1}
     return base | kw
 
 

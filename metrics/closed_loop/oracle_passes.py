@@ -24,7 +24,7 @@ COLUMNS = (("oracle_passes_used", "passes used", "{:d}"),
            ("vru_collisions", "VRU collisions", "{:d}"),
            ("at_fault_vru_collisions", "at fault", "{:d}"),
            ("conflicts", "proximity conflicts", "{:d}"),
-           ("path_conflicts", "path conflicts", "{:d}"))
+           ("ttc_conflicts", "TTC conflicts", "{:d}"))
 
 
 def passes_table(rows: list[dict]) -> str:

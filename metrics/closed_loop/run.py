@@ -9,7 +9,9 @@ returns a `RunResult`:
   happened (ADE / FDE from `metrics.scoring.displacement`, full 60-step ground truth only; predictions
   whose future runs past the episode end are not scored);
 - safety: ego-VRU collisions reported by SUMO, conflicts (a VRU within 1.5 m of the ego's box or
-  with a time to collision under 1 s; counted per VRU), minimum gap and TTC to any VRU;
+  with a time to collision under 1 s; counted per VRU), TTC conflicts (`ttc_conflicts`: a VRU
+  with a time to collision under 1 s while the ego moved faster than 0.1 m/s; per VRU), minimum
+  gap and TTC to any VRU;
 - comfort / progress: hard-brake events (deceleration > 4 m/s^2, counted once per episode of
   braking);
 - the scores of `metrics.scoring.closed_loop.score_run` (VRU encounters, at-fault collisions,
@@ -162,6 +164,7 @@ class _Tally:
 
     def __init__(self):
         self.vru_hits, self.other_hits, self.conflict_ids = set(), set(), set()
+        self.ttc_conflict_ids: set = set()
         self.conflict_ticks = self.hard_brakes = 0
         self.min_gap, self.min_ttc, self.max_decel = np.inf, np.inf, 0.0
         self._braking = False
@@ -170,6 +173,7 @@ class _Tally:
         self.vru_hits.update(info["vru_collisions"])
         self.other_hits.update(info["other_collisions"])
         self.conflict_ids.update(info["conflict_ids"])
+        self.ttc_conflict_ids.update(info["ttc_conflict_ids"])
         self.conflict_ticks += bool(info["conflict_ids"])
         self.min_gap = min(self.min_gap, info["min_vru_gap_m"])
         self.min_ttc = min(self.min_ttc, info["min_vru_ttc_s"])
@@ -358,6 +362,7 @@ def _drive(spec, env, planner, recorder, progress, hz, replay_gap) -> RunResult:
         "rtf": sim_s / wall_s if wall_s > 0 else float("nan"),
         "vru_collisions": len(tally.vru_hits), "other_collisions": len(tally.other_hits),
         "conflicts": len(tally.conflict_ids), "conflict_ticks": tally.conflict_ticks,
+        "ttc_conflicts": len(tally.ttc_conflict_ids),
         "min_vru_gap_m": tally.min_gap, "min_vru_ttc_s": tally.min_ttc,
         "hard_brakes": tally.hard_brakes, "max_decel_mps2": tally.max_decel,
         "completed": bool(terminated), "distance_m": env.ego.s_m - s0, "route_length_m": env.route.length_m,

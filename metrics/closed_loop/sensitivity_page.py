@@ -28,7 +28,7 @@ SCORES = (  # (column, label, better: -1 lower is better, +1 higher)
     ("at_fault_vru_collisions", "at-fault VRU collisions", -1),
     ("vru_collisions", "VRU collisions (any)", -1),
     ("conflicts", "VRU conflicts (proximity)", -1),
-    ("path_conflicts", "path conflicts (TTC < 1 s in path)", -1),
+    ("ttc_conflicts", "TTC conflicts (TTC < 1 s, ego moving)", -1),
     ("min_ttc_capped_s", f"min TTC in corridor (s, cap {TTC_CAP_S:g})", +1),
     ("ttc_within_bound", "TTC >= 1 s (share)", +1),
     ("min_vru_gap_m", "min VRU gap (m)", +1),

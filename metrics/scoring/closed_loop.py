@@ -13,11 +13,6 @@ Inputs are what a run records each tick (`metrics.closed_loop.run` fills them): 
 - *TTC at conflict points* (`min_ttc_conflict_s`): over ticks with the ego moving (> 0.1 m/s),
   distance from the ego's front to an in-corridor VRU / ego speed; inf when none.
   `ttc_within_bound` = 1 when that minimum is >= `ttc_bound_s`, else 0.
-- *Path conflicts* (`path_conflicts`): the VRUs with a TTC at a conflict point under
-  `ttc_bound_s` at some tick: in the ego's corridor (ahead of its rear, so also beside its body
-  within the margin) while it moved, and reached within that time at its present speed.
-  A VRU that passes close beside the corridor, or walks up to an ego that stands, is not one
-  (the proximity count `conflicts` of `metrics.closed_loop.run` counts both).
 - *PET* (`min_pet_s`): per VRU with points on the ego's path (the corridor, extended `back_m`
   behind the ego's rear), its conflict point is the mean arc length of those points, its
   occupancy [first, last] such tick; the ego's occupancy runs from its front
@@ -209,7 +204,6 @@ def score_run(ego: EgoTrack, vrus: VruRows, collisions, route, *, completed: boo
     moving = inside & (v > cfg.moving_mps)
     ttc_cp = np.maximum(d[moving], 0.0) / v[moving]
     min_ttc = float(ttc_cp.min()) if ttc_cp.size else float("inf")
-    path_conflicts = int(np.unique(vrus.actor_id[moving][ttc_cp < cfg.ttc_bound_s]).size)
     pet, n_pet = _pet(ego, vrus, path, s)
     vru_fault, veh_fault = set(), set()
     for c in collisions:
@@ -236,7 +230,7 @@ def score_run(ego: EgoTrack, vrus: VruRows, collisions, route, *, completed: boo
         "vru_encounters": int(np.unique(vrus.actor_id[enc]).size),
         "vru_in_corridor": int(np.unique(vrus.actor_id[inside]).size),
         "at_fault_vru_collisions": len(vru_fault), "at_fault_vehicle_collisions": len(veh_fault),
-        "min_ttc_conflict_s": min_ttc, "ttc_within_bound": ttc_ok, "path_conflicts": path_conflicts,
+        "min_ttc_conflict_s": min_ttc, "ttc_within_bound": ttc_ok,
         "min_pet_s": pet, "pet_points": n_pet,
         "progress": progress, "timed_out": int(not completed), "travel_time_s": travel,
         "dac": dac, "no_at_fault_collision": nc, **comfort, "pdm_score": float(pdm),

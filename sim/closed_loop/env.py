@@ -13,7 +13,8 @@ Observation (Dict): "ego" (4,) float32 [speed_mps, accel_mps2, remaining_route_m
 Reward: metres progressed / 10, minus 10 per VRU collision. Terminated when the ego reaches the
 end of its route; truncated after `episode_s` seconds of ego driving. `info` holds the per-tick
 metrics: t_s, frame, ego_s_m, ego_speed_mps, ego_accel_mps2, min_vru_gap_m and min_vru_ttc_s
-(`vru_safety` over ground truth; inf without VRUs), conflict_ids, vru_collisions,
+(`vru_safety` over ground truth; inf without VRUs), conflict_ids (proximity), ttc_conflict_ids (TTC < 1 s while the ego moves:
+`sim.closed_loop.safety.conflict_masks`), vru_collisions,
 other_collisions, collision_events (ego speed and the other's position along the ego's heading at
 each ego collision: what at-fault scoring needs), route_length_m. Planners read `prediction_context()` (map, last HISTORY+1
 tracked ticks, signals), `ego` and `route`. `reset(seed=None)` follows
@@ -38,7 +39,7 @@ import numpy as np
 from sim.closed_loop.ego import EgoRoute, pick_ego_route, route_from_edges
 from sim.closed_loop.env_config import DEFAULT_ENV, MAX_K_NEAREST, QUICK_ENV, EnvConfig
 from sim.geometry import rotate_to_actor, to_actor_frame
-from sim.closed_loop.safety import vru_safety
+from sim.closed_loop.safety import conflict_masks, vru_safety
 from sim.plan import SumoPlan, plan_world
 from sim.tracking.track_window import TrackRows, tracks_window
 from sim.types import DT_S, HISTORY, ActorType, PredictionContext, SignalStates, VRU_TYPES
@@ -348,12 +349,15 @@ class VRUHarnessEnv(gym.Env):
         vru = actors.is_vru
         vru_states = actors.select(vru)
         gap, ttc = vru_safety(ego, vru_states)
-        conflict = (gap <= self.config.conflict_dist_m) | (ttc < self.config.conflict_ttc_s)
+        conflict, ttc_conflict = conflict_masks(
+            gap, ttc, ego.speed_mps, dist_m=self.config.conflict_dist_m,
+            ttc_bound_s=self.config.conflict_ttc_s, moving_mps=self.config.moving_mps)
         return {"t_s": self.t_s, "frame": self.frame, "ego_s_m": ego.s_m,
                 "ego_speed_mps": ego.speed_mps, "ego_accel_mps2": ego.accel_mps2,
                 "min_vru_gap_m": float(gap.min()) if gap.size else float("inf"),
                 "min_vru_ttc_s": float(ttc.min()) if ttc.size else float("inf"),
                 "conflict_ids": list(vru_states.actor_ids[conflict]),
+                "ttc_conflict_ids": list(vru_states.actor_ids[ttc_conflict]),
                 "vru_collisions": list(vru_hits), "other_collisions": list(other_hits),
                 "collision_events": list(self.collision_events),
                 "route_length_m": self.route.length_m}

@@ -24,7 +24,9 @@ class EnvConfig:
 
     warmup_s: SUMO runs this long before the ego is inserted (VRUs populate the network).
     episode_s: ego driving time before truncation. conflict_dist_m / conflict_ttc_s: a VRU
-    within this distance of the ego's box, or with a time to collision under this, is a conflict.
+    within this distance of the ego's box, or with a time to collision under this, is a
+    (proximity) conflict; one with a time to collision under conflict_ttc_s while the ego moves
+    faster than moving_mps is a TTC conflict.
     k_nearest: actors in the observation, 1..MAX_K_NEAREST. Raises ValueError for values out of
     range.
     """
@@ -39,6 +41,7 @@ class EnvConfig:
     max_speed_mps: float = 25.0
     conflict_dist_m: float = 1.5
     conflict_ttc_s: float = 1.0
+    moving_mps: float = 0.1
     insert_timeout_s: float = 30.0
 
     def __post_init__(self):

@@ -7,7 +7,7 @@ import numpy as np
 
 from sim.geometry import rotate_to_actor
 
-__all__ = ["vru_safety"]
+__all__ = ["vru_safety", "conflict_masks"]
 
 
 def vru_safety(ego, actors, *, horizon_s: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
@@ -43,3 +43,15 @@ def vru_safety(ego, actors, *, horizon_s: float = 10.0) -> tuple[np.ndarray, np.
         t = np.where(cc <= 0, 0.0, t)
         ttc = np.minimum(ttc, np.where((t >= 0) & (t <= horizon_s), t, np.inf))
     return gap, ttc
+
+
+def conflict_masks(gap_m: np.ndarray, ttc_s: np.ndarray, ego_speed_mps: float, *,
+                   dist_m: float, ttc_bound_s: float, moving_mps: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(proximity, ttc) conflict masks over the VRUs of `vru_safety`: proximity = within dist_m
+    of the ego's box or a TTC under ttc_bound_s, whatever the ego does; ttc = a TTC under
+    ttc_bound_s while the ego moves faster than moving_mps (a VRU that walks up to a standing
+    ego, or passes close beside its path, is not one)."""
+    gap_m, ttc_s = np.asarray(gap_m, float), np.asarray(ttc_s, float)
+    soon = ttc_s < ttc_bound_s
+    return (gap_m <= dist_m) | soon, soon & (float(ego_speed_mps) > moving_mps)
