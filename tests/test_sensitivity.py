@@ -78,9 +78,12 @@ def test_page_on_a_hand_built_table(tmp_path):
                       scale="test scale", seed=0)
     text = page.read_text()
     assert "test scale" in text and (tmp_path / "page" / "sensitivity.png").is_file()
-    assert "**VRU conflicts** on noise: monotone, worsening with the degradation; resolved " \
+    assert "**VRU conflicts (proximity)** on noise: monotone, worsening with the degradation; resolved " \
            "from 0.1 m/s" in text
     assert "**hard brakes** on noise: flat" in text
+    assert ("Safety scores that worsen monotonically with every degradation and are resolved "
+            "between the oracle and the last noise level: **VRU conflicts (proximity)**.") in text
+    assert "- TTC conflicts (TTC < 1 s, ego moving): worsens monotonically on no axis" in text
     from metrics.closed_loop.sensitivity_page import load_rows
     from metrics.closed_loop.compare import paired_table
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from metrics.closed_loop.compare import MIN_PAIRS, paired_table
 
-__all__ = ["SCORES", "TTC_CAP_S", "load_rows", "pooled_ade", "axis_curve", "verdict",
+__all__ = ["SCORES", "SAFETY", "TTC_CAP_S", "safety_summary", "load_rows", "pooled_ade", "axis_curve", "verdict",
            "write_page"]
 
 TTC_CAP_S = 10.0
@@ -103,6 +103,40 @@ def verdict(curve: list, label: str, better: int) -> str:
     return f"**{label}** on {axis}: {shape}; {res}" + (few if n < MIN_PAIRS else "") + "."
 
 
+SAFETY = ("at_fault_vru_collisions", "vru_collisions", "conflicts", "ttc_conflicts",
+          "min_ttc_capped_s", "ttc_within_bound", "min_vru_gap_m")  # the safety scores of SCORES
+
+
+def safety_summary(table, levels: dict, rows) -> str:
+    """The computed sentence of issue 24's test: which safety scores worsen monotonically on
+    every axis of `levels` (the mean paired difference never moves toward better from one
+    level to the next, and ends worse than the oracle) and are resolved between the oracle and
+    the last noise level (its interval excludes 0 on the worse side)."""
+    better = {m: b for m, _, b in SCORES}
+    labels = {m: lab for m, lab, _ in SCORES}
+    passing, report = [], []
+    for m in SAFETY:
+        curves = {axis: axis_curve(table, lvs, m, rows) for axis, lvs in levels.items()}
+        mono = []
+        for axis, c in curves.items():
+            means = np.array([p[2] for p in c]) * -better[m]  # > 0: worse than the oracle
+            if len(c) >= 2 and np.isfinite(means).all() and (np.diff(means) >= 0).all() \
+                    and means[-1] > 0:
+                mono.append(axis)
+        noise = curves.get("noise", [])
+        last = noise[-1] if len(noise) >= 2 else None
+        resolved = last is not None and (last[3] > 0 if better[m] < 0 else last[4] < 0)
+        if len(mono) == len(curves) and resolved:
+            passing.append(labels[m])
+        report.append(f"{labels[m]}: worsens monotonically on {', '.join(mono) or 'no axis'}"
+                      f"{'' if len(mono) == len(curves) else ' (of ' + ', '.join(curves) + ')'}; "
+                      f"{'resolved' if resolved else 'not resolved'} at noise "
+                      f"{last[0].value:g} m/s" if last is not None else f"{labels[m]}: no noise axis")
+    head = (f"Safety scores that worsen monotonically with every degradation and are resolved "
+            f"between the oracle and the last noise level: **{', '.join(passing) or 'none'}**.")
+    return head + "\n\n" + "\n".join(f"- {r}" for r in report)
+
+
 def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:+.2f}"
 
@@ -128,7 +162,11 @@ def _plot(table, levels: dict, rows, out: Path, placed=None) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 5, figsize=(22, 8.5))
+    ncol = 4
+    nrow = -(-len(SCORES) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 4.1 * nrow), squeeze=False)
+    for ax in axes.flat[len(SCORES):]:
+        ax.set_visible(False)
     for ax, (m, lab, _) in zip(axes.flat, SCORES):
         for axis, lvs in levels.items():
             c = axis_curve(table, lvs, m, rows)
@@ -202,7 +240,8 @@ def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
              f"and seed; {n_pairs} pairs pooled) [95 % percentile bootstrap interval, bootstrap "
              f"seed {seed}]. ADE: online, the level's own predictions scored against what "
              "happened in its runs (metrics/closed_loop/sensitivity_page.py).", "",
-             f"![scores against ADE]({plot.name})", "", "## Verdicts (computed)", ""]
+             f"![scores against ADE]({plot.name})", "", "## Safety (computed)", "",
+             safety_summary(table, levels, rows), "", "## Verdicts (computed)", ""]
     for axis, lvs in levels.items():
         for m, lab, better in SCORES:
             lines.append(f"- {verdict(axis_curve(table, lvs, m, rows), lab, better)}")
@@ -211,9 +250,16 @@ def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
         lines += [f"## {axis}", ""] + _axis_table(table, lvs, rows) + [""]
     lines += ["## Oracle totals", ""]
     ref = [i for i, p in enumerate(rows["predictor"]) if p == "oracle"]
-    for m in ("at_fault_vru_collisions", "vru_collisions", "conflicts", "vru_encounters",
-              "hard_brakes"):
-        lines.append(f"- {m}: {sum(float(rows[m][i]) for i in ref):g} over {len(ref)} runs")
+    for m in ("at_fault_vru_collisions", "vru_collisions", "conflicts", "ttc_conflicts",
+              "vru_encounters", "hard_brakes"):
+        if m in rows:
+            lines.append(f"- {m}: {sum(float(rows[m][i]) for i in ref):g} over {len(ref)} runs")
+    gaps = [float(rows["oracle_replay_gap_max_m"][i]) for i in ref
+            if "oracle_replay_gap_max_m" in rows]
+    if gaps:
+        lines.append(f"- replay gap (largest distance between the recorded and the actual "
+                     f"position of a VRU within 50 m of the ego): 0 in {sum(g == 0 for g in gaps)} "
+                     f"of {len(gaps)} runs, at most {max(gaps):.2f} m")
     lines += ["", _causes_line(out)]
     if place_lines:
         lines += ["", f"## Other predictors from {place}", "",
