@@ -150,3 +150,23 @@ def test_bad_args_are_one_line_errors(arg, match):
 def test_no_arg_is_refused():
     with pytest.raises(PredictorSpecError, match="needs an ARG"):
         make_predictors(["degraded_oracle"])
+
+
+def test_persistent_noise_keeps_each_actors_error_and_its_size():
+    k_mps, tau_s, ids = 0.5, 2.0, ["a0", "a1", "a2"]
+    p = bound(noise_k_mps=k_mps, noise_tau_s=tau_s)
+    errs = []
+    for i in range(3000):  # calls every 0.1 s
+        t = 1.0 + i * DT_S
+        errs.append((p.predict(walk_context(t), ids) - WALK.at(t + T_H))[:, -1] / T_H[-1])
+    e = np.array(errs)  # (calls, K, 2) velocity errors
+    np.testing.assert_allclose(e.std(axis=0).mean(), k_mps, rtol=0.15)  # stationary sd k
+    lag = int(round(tau_s / DT_S))  # correlation exp(-1) one tau apart, ~1 a tick apart
+    x = e - e.mean(axis=0)
+    corr = lambda h: float((x[h:] * x[:-h]).mean() / (x * x).mean())
+    assert corr(1) > 0.9 and abs(corr(lag) - np.exp(-1.0)) < 0.12
+    fresh = bound(noise_k_mps=k_mps)  # tau 0: a new draw every call, today's bytes
+    same = bound(noise_k_mps=k_mps, noise_tau_s=0.0)
+    ctx = walk_context(2.0)
+    assert fresh.predict(ctx, ids).tobytes() == same.predict(ctx, ids).tobytes()
+    assert parse_degradation("noise:0.5,noise_tau:2")[0] == Degradation(0.5, noise_tau_s=2.0)

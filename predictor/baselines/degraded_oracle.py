@@ -20,11 +20,17 @@ the oracle's (K, H, 2) answer it applies, in this order:
 4. position noise (`noise_k_mps`, m/s): per actor and call one velocity error e ~ N(0, k^2) per
    axis from the predictor's Generator; step h is offset by e * t_h, t_h = (h+1) dt, so the error
    at time t has a standard deviation sigma(t) = k t per axis and a path stays smooth (the error
-   of a predictor whose velocity is off by e).
+   of a predictor whose velocity is off by e). `noise_tau_s` (s) says how long an actor's error
+   persists from call to call: e follows an Ornstein-Uhlenbeck process of stationary standard
+   deviation k and time constant tau, e <- rho e + sqrt(1 - rho^2) z with rho = exp(-dt / tau),
+   dt the time since that actor's last call and z ~ N(0, k^2) drawn every call; tau = 0 (the
+   default) draws afresh every call. A real predictor's error on one actor is much the same
+   from one call to the next; a fresh draw every 0.1 s averages out in a planner that re-plans
+   every tick.
 
 Spec (`predictor.predictors`): `degraded_oracle=KIND:VALUE[,KIND:VALUE ...][,seed:N]` with KIND
-in noise (k, m/s), latency (s), heading (deg), drop (fraction 0..1), e.g.
-`noise_k0p5@degraded_oracle=noise:0.5`. Every draw comes from one `np.random.Generator` seeded
+in noise (k, m/s), noise_tau (s), latency (s), heading (deg), drop (fraction 0..1), e.g.
+`noise_k0p5@degraded_oracle=noise:0.5` or `degraded_oracle=noise:0.5,noise_tau:2`. Every draw comes from one `np.random.Generator` seeded
 by `seed` (keyword-only, default 0) at binding time: the same calls give the same bytes.
 """
 
@@ -48,22 +54,24 @@ __all__ = ["Degradation", "DegradedOracle", "parse_degradation", "make_degraded_
 @dataclasses.dataclass(frozen=True)
 class Degradation:
     """How the oracle is degraded (module docstring). noise_k_mps >= 0 (m/s); latency_s >= 0
-    (s, rounded to whole 0.1 s ticks); heading_deg (degrees, CCW); drop_frac in [0, 1].
+    (s, rounded to whole 0.1 s ticks); heading_deg (degrees, CCW); drop_frac in [0, 1];
+    noise_tau_s >= 0 (s, the persistence of the noise; 0: a fresh draw every call).
     Raises ValueError for a value out of range or not finite."""
 
     noise_k_mps: float = 0.0
     latency_s: float = 0.0
     heading_deg: float = 0.0
     drop_frac: float = 0.0
+    noise_tau_s: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = float(getattr(self, f.name))
             if not np.isfinite(v):
                 raise ValueError(f"Degradation.{f.name} must be finite, got {v}")
-        if self.noise_k_mps < 0 or self.latency_s < 0:
-            raise ValueError(f"Degradation: noise_k_mps and latency_s must be >= 0, got "
-                             f"{self.noise_k_mps}, {self.latency_s}")
+        if self.noise_k_mps < 0 or self.latency_s < 0 or self.noise_tau_s < 0:
+            raise ValueError(f"Degradation: noise_k_mps, latency_s and noise_tau_s must be >= 0, "
+                             f"got {self.noise_k_mps}, {self.latency_s}, {self.noise_tau_s}")
         if not 0.0 <= self.drop_frac <= 1.0:
             raise ValueError(f"Degradation.drop_frac must be in [0, 1], got {self.drop_frac}")
 
@@ -81,7 +89,7 @@ class Degradation:
 UNDEGRADED = Degradation()
 
 _KINDS = {"noise": "noise_k_mps", "latency": "latency_s", "heading": "heading_deg",
-          "drop": "drop_frac"}
+          "drop": "drop_frac", "noise_tau": "noise_tau_s"}
 
 
 def parse_degradation(arg: str) -> tuple[Degradation, int]:
@@ -133,6 +141,7 @@ class DegradedOracle:
         self._oracle = OraclePredictor(source, horizon=horizon)
         self._rng = np.random.default_rng(self.seed)
         self._memory: dict[int, dict] = {}  # frame -> {actor id: (H, 2) oracle answer}
+        self._noise: dict = {}  # actor id -> (t_s of its last call, (2,) velocity error m/s)
         self.last_latency_s = float("nan")
         self.stale_short = 0
         self.dropped: set = set()
@@ -173,9 +182,24 @@ class DegradedOracle:
         if d.noise_k_mps > 0:
             t_s = (np.arange(self.horizon) + 1) * DT_S  # (H,)
             err = self._rng.normal(0.0, d.noise_k_mps, size=(len(ids), 1, 2))  # (K, 1, 2) m/s
+            if d.noise_tau_s > 0:
+                err = self._persist(float(context.tracks.t_s[-1]), ids, err)
             xy = xy + err * t_s[None, :, None]
         self.last_latency_s = time.perf_counter() - start
         return np.ascontiguousarray(xy, dtype=np.float64)
+
+    def _persist(self, t_now_s: float, ids: list, z: np.ndarray) -> np.ndarray:
+        """(K, 1, 2) velocity errors of the Ornstein-Uhlenbeck step (module docstring, step 4)
+        from this call's draws z; remembers them per actor."""
+        tau = self.degradation.noise_tau_s
+        out = z.copy()
+        for k, a in enumerate(ids):
+            if a in self._noise:
+                t_last, e = self._noise[a]
+                rho = float(np.exp(-max(t_now_s - t_last, 0.0) / tau))
+                out[k, 0] = rho * e + np.sqrt(1.0 - rho * rho) * z[k, 0]
+            self._noise[a] = (t_now_s, out[k, 0].copy())
+        return out
 
     def _stale(self, context: PredictionContext, ids: list, xy: np.ndarray) -> np.ndarray:
         """The answers of latency_ticks ago (module docstring, step 1); remembers this one."""
