@@ -4,7 +4,8 @@
 --out out/sensitivity --page docs/results/sensitivity` drives the same (scenario, seed) pairs with
 the replay oracle and with the oracle degraded one way at a time (`LEVELS`, through
 `predictor.baselines.degraded_oracle`): horizon-growing position noise k in 0.1, 0.25, 0.5, 1 m/s,
-latency 0.3, 1 s, heading error 15, 45 deg, dropped actors 10, 30 %. Level 0 of every axis is the
+drawn afresh every call (`noise`) or persisting per actor with a 2 s time constant
+(`noise_persistent`), latency 0.3, 1 s, heading error 15, 45 deg, dropped actors 10, 30 %. Level 0 of every axis is the
 plain oracle (`oracle`), the reference every run is paired with. The runs go through the batch
 machinery (`metrics.closed_loop.batch_exec.execute`: one process per run, results kept in
 --out/runs/, a re-run skips finished ones; `metrics.closed_loop.batch.write_results` writes
@@ -29,6 +30,7 @@ from metrics.closed_loop.run import RunSpec
 __all__ = ["Level", "LEVELS", "REFERENCE", "level_specs", "sweep_specs", "main"]
 
 REFERENCE = "oracle"  # the undegraded replay oracle: level 0 of every axis
+PERSISTENT_TAU_S = 2.0  # noise_persistent: each actor's velocity error persists ~2 s
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +41,8 @@ class Level:
     axis: str
     value: float
     unit: str
+    kind: str = ""  # the degraded_oracle KIND the value sets ("": the axis' name)
+    extra: str = ""  # more KIND:VALUE items of the spec, e.g. "noise_tau:2"
 
     @property
     def label(self) -> str:
@@ -48,14 +52,18 @@ class Level:
 
     @property
     def spec(self) -> str:
-        """Predictor spec: "oracle" at value 0, else LABEL@degraded_oracle=AXIS:VALUE."""
+        """Predictor spec: "oracle" at value 0, else LABEL@degraded_oracle=KIND:VALUE[,EXTRA]."""
         if self.value == 0:
             return REFERENCE
-        return f"{self.label}@degraded_oracle={self.axis}:{self.value:g}"
+        tail = f",{self.extra}" if self.extra else ""
+        return f"{self.label}@degraded_oracle={self.kind or self.axis}:{self.value:g}{tail}"
 
 
 LEVELS: dict[str, tuple[Level, ...]] = {  # axis -> levels, 0 (the oracle) first
     "noise": tuple(Level("noise", k, "m/s") for k in (0.0, 0.1, 0.25, 0.5, 1.0)),
+    "noise_persistent": tuple(Level("noise_persistent", k, "m/s", "noise",
+                                    f"noise_tau:{PERSISTENT_TAU_S:g}")
+                              for k in (0.0, 0.1, 0.25, 0.5, 1.0)),
     "latency": tuple(Level("latency", s, "s") for s in (0.0, 0.3, 1.0)),
     "heading": tuple(Level("heading", d, "deg") for d in (0.0, 15.0, 45.0)),
     "drop": tuple(Level("drop", f, "fraction") for f in (0.0, 0.1, 0.3)),
