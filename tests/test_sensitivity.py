@@ -119,11 +119,13 @@ def test_causes_page_counts_causes_and_places_the_collisions():
     moving = [_tick(frame=f, mode="yield", yielding_to=True, hit_ego_speed_mps=float("nan"))
               for f in (10, 11)] + [_tick(frame=f, hit=True, hit_ego_speed_mps=v, mode="yield",
                                           yielding_to=True) for f, v in ((12, 0.0), (13, 3.0))]
-    beside = [_tick(lat_m=3.0, mode="cruise", yielding_to=False, hit_ego_speed_mps=float("nan"))]
+    beside = [_tick(lat_m=3.0, ttc_s=float("inf"), mode="cruise", yielding_to=False,
+                    hit_ego_speed_mps=float("nan"))]
     ids = {"run_id": "right_hook_s000_oracle", "scenario": "right_hook", "seed": 0}
     vrus = [summarise_vru(moving, 9, vru="p0", **ids), summarise_vru(beside, None, vru="p1", **ids)]
     assert [v["cause"] for v in vrus] == ["yielded_late", "beside_path"]
     assert [v["in_path_moving_ticks"] for v in vrus] == [4, 0]
+    assert [v["ttc_conflict"] for v in vrus] == [True, False]
     assert vrus[0]["hit_at"]["frame"] == 12 and vrus[1]["hit_at"] is None
     assert vrus[0]["max_hit_ego_speed_mps"] == 3.0 and np.isnan(vrus[1]["max_hit_ego_speed_mps"])
     run = {"run_id": ids["run_id"], "vrus": vrus, "rerun_conflicts": 2, "row_conflicts": 2,
@@ -131,7 +133,8 @@ def test_causes_page_counts_causes_and_places_the_collisions():
            "vru_encounters": 3, "vru_in_corridor": 2, "online_ade_m": 0.05, "fill_frac": 0.0}
     text = causes_markdown([run])
     assert "| right_hook | 1 | 3.0 | 0 | 2 | 0 | 0 | 1 | 1 | 0 | yielded_late 1 |" in text
-    assert "never in the ego's path while it moved (>= 0.5 m/s): 1 of 2" in text
+    assert "never in the ego's path while it moved (>= 0.5 m/s): 1 of 2; TTC conflicts" in text
+    assert "the runs' `ttc_conflicts`): 1 of 2." in text
     assert "| right_hook_s000_oracle | p0 | yielded_late | 0.0 | 3.0 | +5.0 | +0.0 | yield | yes | " \
         "yes |" in text
 

@@ -43,6 +43,7 @@ CAUSES = ("ego_stopped", "replay_diverged", "beside_path", "yielded_late", "not_
 STOPPED_MPS = 0.5
 DIVERGED_M = 0.5
 LOOK_AHEAD = 10  # prediction step compared with the truth: 1 s ahead
+TTC_MOVING_MPS = 0.1  # the env's TTC conflict: TTC < 1 s while the ego moves faster than this
 
 
 class CauseRecorder:
@@ -120,6 +121,8 @@ def summarise_vru(ticks: list[dict], yielded_frame: int | None, **ids) -> dict:
     return {**ids, "cause": classify(ticks, yielded_frame),
             "hit": any(t["hit"] for t in ticks),
             "conflict": any(t["gap_m"] <= 1.5 or t["ttc_s"] < 1.0 for t in ticks),
+            "ttc_conflict": any(t["ttc_s"] < 1.0 and t["ego_speed_mps"] > TTC_MOVING_MPS
+                                for t in ticks),
             "ticks": len(ticks), "trigger": _trigger(ticks),
             "max_miss_1s_m": float(np.nanmax([t["miss_1s_m"] for t in ticks] + [0.0])),
             "min_gap_m": min(t["gap_m"] for t in ticks),
@@ -147,7 +150,9 @@ def _diagnose(row: dict, duration_s: float, warmup_s: float, oracle_passes: int)
             "row_vru_collisions": int(row["vru_collisions"]),
             "at_fault_vru_collisions": int(row["at_fault_vru_collisions"]),
             "vru_encounters": int(row["vru_encounters"]), "vru_in_corridor": int(row["vru_in_corridor"]),
-            "online_ade_m": float(m["ade_all_m"]), "fill_frac": float(m["oracle_fill_frac"])}
+            "online_ade_m": float(m["ade_all_m"]), "fill_frac": float(m["oracle_fill_frac"]),
+            "replay_gap_max_m": float(m["oracle_replay_gap_max_m"]),
+            "ttc_conflicts": int(m["ttc_conflicts"])}
 
 
 def _in_path(t: dict) -> bool:
@@ -204,11 +209,14 @@ def _scenario_lines(runs: list[dict], vrus: list[dict]) -> list[str]:
 
 
 def _run_lines(runs: list[dict]) -> list[str]:
-    lines = ["| run | oracle online ADE (m) | held steps | VRU encounters | conflicts | "
-             "VRU collisions (at fault) |", "|---|---|---|---|---|---|"]
+    lines = ["| run | oracle online ADE (m) | held steps | largest replay gap (m) | VRU encounters "
+             "| conflicts | TTC conflicts | VRU collisions (at fault) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in runs:
         lines.append(f"| {r['run_id']} | {r['online_ade_m']:.2f} | {r['fill_frac']:.3f} | "
+                     f"{r.get('replay_gap_max_m', float('nan')):.2f} | "
                      f"{r['vru_encounters']} | {r['rerun_conflicts']} | "
+                     f"{r.get('ttc_conflicts', 'nan')} | "
                      f"{r['rerun_vru_collisions']} ({r['at_fault_vru_collisions']}) |")
     return lines
 
@@ -218,11 +226,16 @@ def _vru_lines(vrus: list[dict]) -> list[str]:
     lines = ["Which test fired (per conflicting VRU): "
              + (", ".join(f"{k} {n}" for k, n in trig.most_common()) or "none") + ".", "",
              f"Conflicting VRUs never in the ego's path while it moved (>= {STOPPED_MPS:g} m/s): "
-             f"{sum(v['in_path_moving_ticks'] == 0 for v in vrus)} of {len(vrus)}.", "",
-             "| run | VRU | cause | test | hit | conflict ticks | in path, moving | min gap (m) | "
-             "max ego speed (m/s) | max 1 s-ahead miss (m) |", "|---|---|---|---|---|---|---|---|---|---|"]
+             f"{sum(v['in_path_moving_ticks'] == 0 for v in vrus)} of {len(vrus)}; TTC conflicts "
+             f"(TTC < 1 s while the ego moved faster than {TTC_MOVING_MPS:g} m/s, the runs' "
+             f"`ttc_conflicts`): {sum(bool(v.get('ttc_conflict')) for v in vrus)} of {len(vrus)}.",
+             "",
+             "| run | VRU | cause | test | TTC conflict | hit | conflict ticks | in path, moving | "
+             "min gap (m) | max ego speed (m/s) | max 1 s-ahead miss (m) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for v in vrus:
         lines.append(f"| {v['run_id']} | {v['vru']} | {v['cause']} | {v['trigger']} | "
+                     f"{'yes' if v.get('ttc_conflict') else ''} | "
                      f"{'yes' if v['hit'] else ''} | {v['ticks']} | {v['in_path_moving_ticks']} | "
                      f"{v['min_gap_m']:.2f} | {v['max_ego_speed_mps']:.1f} | "
                      f"{v['max_miss_1s_m']:.2f} |")
