@@ -293,4 +293,5 @@ def test_verdict_lines_say_better_worse_and_open_from_the_intervals():
     assert better.startswith("hard brakes -2.50") and "progress" not in better
     assert worse.startswith("progress -0.13") and "VRU conflicts" in line.split("not resolved")[1]
     assert "VRU encounters" not in line  # a score without a direction gets no verdict
+    assert "up to 6 pairs; fewer than 20 pairs" in line and "indicative only" in line
     assert verdict_lines(tables, ["nobody"]) == []

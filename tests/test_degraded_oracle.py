@@ -165,8 +165,10 @@ def test_persistent_noise_keeps_each_actors_error_and_its_size():
     x = e - e.mean(axis=0)
     corr = lambda h: float((x[h:] * x[:-h]).mean() / (x * x).mean())
     assert corr(1) > 0.9 and abs(corr(lag) - np.exp(-1.0)) < 0.12
-    fresh = bound(noise_k_mps=k_mps)  # tau 0: a new draw every call, today's bytes
-    same = bound(noise_k_mps=k_mps, noise_tau_s=0.0)
+    fresh = bound(noise_k_mps=k_mps)  # tau 0: a new draw every call, from the seeded stream
     ctx = walk_context(2.0)
-    assert fresh.predict(ctx, ids).tobytes() == same.predict(ctx, ids).tobytes()
+    rng = np.random.default_rng(3)  # bound()'s seed: the first call's draws, by hand
+    for _ in range(2):
+        want = WALK.at(2.0 + T_H)[:3] + rng.normal(0.0, k_mps, size=(3, 1, 2)) * T_H[None, :, None]
+        np.testing.assert_allclose(fresh.predict(ctx, ids), want, rtol=0, atol=1e-12)
     assert parse_degradation("noise:0.5,noise_tau:2")[0] == Degradation(0.5, noise_tau_s=2.0)

@@ -173,10 +173,11 @@ def test_ttc_conflicts_need_a_moving_ego_and_a_collision_course():
     from sim.closed_loop.safety import conflict_masks
 
     # p: 5 m ahead in the path; q: beside the path 1.2 m from the box, walking along it;
-    # r: a bicycle 3 m behind the rear, riding into the ego at 4 m/s (the right hook's rider)
+    # r: a bicycle 2 m behind the rear, riding at 4 m/s (the right hook's rider): no TTC
+    # conflict behind an ego at 6 m/s (it pulls away), one behind an ego at 2 m/s
     ids = np.array(["p", "q", "r"], object)
     actors = ActorStates(ids, np.array([0, 0, 1], np.int8),
-                         np.array([[7.5, 0.0], [0.0, 2.4], [-5.5, -0.5]]), np.zeros(3),
+                         np.array([[7.5, 0.0], [0.0, 2.4], [-4.5, -0.5]]), np.zeros(3),
                          np.array([0.0, 1.0, 4.0]), np.array([0.5, 0.5, 1.8]),
                          np.array([0.6, 0.6, 0.65]))
     kw = dict(dist_m=1.5, ttc_bound_s=1.0, moving_mps=0.1)
@@ -184,6 +185,9 @@ def test_ttc_conflicts_need_a_moving_ego_and_a_collision_course():
     gap, ttc = vru_safety(moving, actors)
     proximity, ttc_conflict = conflict_masks(gap, ttc, moving.speed_mps, **kw)
     assert list(proximity) == [True, True, False] and list(ttc_conflict) == [True, False, False]
+    slow = EgoState(np.zeros(2), 0.0, 2.0, 0.0, 0.0, 5.0, 1.8)  # turning slowly: the rider
+    gap, ttc = vru_safety(slow, actors)  # closes in from behind at 2 m/s
+    assert list(conflict_masks(gap, ttc, slow.speed_mps, **kw)[1]) == [False, False, True]
     standing = EgoState(np.zeros(2), 0.0, 0.0, 0.0, 0.0, 5.0, 1.8)
     gap, ttc = vru_safety(standing, actors)
     proximity, ttc_conflict = conflict_masks(gap, ttc, standing.speed_mps, **kw)

@@ -124,8 +124,9 @@ def goal_check(rows: dict, *, seed: int, predictor: str = "fmnet", ref: str = "u
 def verdict_lines(tables: dict, predictors, *, scenario: str = "all") -> list[str]:
     """One computed sentence per (predictor, baseline): for every score with a direction, whether
     the predictor is better, worse or not resolved against the baseline (pooled paired mean and
-    its 95 % interval; resolved when the interval excludes 0). `tables`: {baseline:
-    paired_table rows}; predictors without rows against a baseline are skipped."""
+    its 95 % interval; resolved when the interval excludes 0; below MIN_PAIRS pairs the sentence
+    says it is indicative). `tables`: {baseline: paired_table rows}; predictors without rows
+    against a baseline are skipped."""
     labels = {m: (lab, better) for m, lab, better in METRICS}
     out = []
     for p in predictors:
@@ -144,7 +145,9 @@ def verdict_lines(tables: dict, predictors, *, scenario: str = "all") -> list[st
                 else:
                     open_.append(lab)
             n = max(r["n"] for r in mine.values())
-            out.append(f"- **{p} against {ref}** ({scenario}, up to {n} pairs): better at "
+            few = (f"; fewer than {MIN_PAIRS} pairs: a percentile interval is too narrow, "
+                   "indicative only" if n < MIN_PAIRS else "")
+            out.append(f"- **{p} against {ref}** ({scenario}, up to {n} pairs{few}): better at "
                        f"{'; '.join(better) or 'no score'}; worse at {'; '.join(worse) or 'no score'}; "
                        f"not resolved (interval holds 0): {', '.join(open_) or 'none'}.")
     return out

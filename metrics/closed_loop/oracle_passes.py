@@ -74,7 +74,8 @@ def main(argv=None) -> int:
     except (BatchInputError, OutputError) as e:
         print(f"metrics.closed_loop.oracle_passes: {one_line(e)}", file=sys.stderr)
         return 2
-    jobs = [(sc, sd, n) for sc in args.scenarios for sd in seeds for n in args.passes]
+    jobs = [(sc, sd, n) for sc in args.scenarios for sd in seeds
+            for n in dict.fromkeys(args.passes)]
     rows = []
     for sc, sd, n in tqdm(jobs, desc="oracle runs", unit="run", disable=args.no_progress):
         spec = RunSpec(sc, sd, "oracle", args.duration, args.warmup, oracle_passes=n)

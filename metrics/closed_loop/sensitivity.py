@@ -35,8 +35,10 @@ PERSISTENT_TAU_S = 2.0  # noise_persistent: each actor's velocity error persists
 
 @dataclasses.dataclass(frozen=True)
 class Level:
-    """One degradation level: axis (noise | latency | heading | drop), value (in the axis' unit:
-    m/s, s, deg, fraction) and unit (for tables)."""
+    """One degradation level: axis (a key of LEVELS), value (in the axis' unit: m/s, s, deg,
+    fraction) and unit (for tables); kind, the degraded_oracle KIND the value sets when it is
+    not the axis' name, and extra, more KIND:VALUE items of the spec (noise_persistent: kind
+    noise, extra noise_tau:2)."""
 
     axis: str
     value: float
@@ -96,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", nargs="+", default=["right_hook", "red_runners"])
     p.add_argument("--seeds", nargs="+", default=["0..4"], help='"0..4" ranges and/or lists')
     p.add_argument("--axes", nargs="+", default=list(LEVELS), choices=list(LEVELS),
-                   help="degradation axes to sweep (default: all four)")
+                   help="degradation axes to sweep (default: all five)")
     p.add_argument("--duration", type=float, default=60.0, help="ego driving s per run (60)")
     p.add_argument("--warmup", type=float, default=20.0, help="SUMO s before the ego enters (20)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")

@@ -37,13 +37,17 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.closed_loop.env_config import EnvConfig
+
 __all__ = ["CauseRecorder", "classify", "summarise_vru", "causes_markdown", "CAUSES", "main"]
 
 CAUSES = ("ego_stopped", "replay_diverged", "beside_path", "yielded_late", "not_yielded")
 STOPPED_MPS = 0.5
 DIVERGED_M = 0.5
 LOOK_AHEAD = 10  # prediction step compared with the truth: 1 s ahead
-TTC_MOVING_MPS = 0.1  # the env's TTC conflict: TTC < 1 s while the ego moves faster than this
+_ENV = EnvConfig()  # the env's conflict tests (sim.closed_loop.safety.conflict_masks)
+CONFLICT_DIST_M, CONFLICT_TTC_S = _ENV.conflict_dist_m, _ENV.conflict_ttc_s
+TTC_MOVING_MPS = _ENV.moving_mps  # a TTC conflict needs the ego faster than this
 
 
 class CauseRecorder:
@@ -61,7 +65,7 @@ class CauseRecorder:
         self._ahead.clear()
 
     def on_tick(self, env, plan_result, planner) -> None:
-        from sim.closed_loop.safety import vru_safety
+        from sim.closed_loop.safety import conflict_masks, vru_safety
         from sim.geometry import rotate_to_actor
 
         frame, ego = env.frame, env.ego
@@ -79,7 +83,9 @@ class CauseRecorder:
         hit_speed = {e["id"]: e["ego_speed_mps"] for e in env.collision_events if e["is_vru"]}
         hit_ids = set(hit_speed)
         lon, lat = rotate_to_actor((vrus.xy_m - ego.xy_m)[None], [ego.heading_rad])[0].T
-        for k in np.flatnonzero((gap <= 1.5) | (ttc < 1.0) | np.isin(vrus.actor_ids, list(hit_ids))):
+        proximity, _ = conflict_masks(gap, ttc, ego.speed_mps, dist_m=CONFLICT_DIST_M,
+                                      ttc_bound_s=CONFLICT_TTC_S, moving_mps=TTC_MOVING_MPS)
+        for k in np.flatnonzero(proximity | np.isin(vrus.actor_ids, list(hit_ids))):
             a = vrus.actor_ids[k]
             miss = (float(np.linalg.norm(said[a] - vrus.xy_m[k])) if a in said else float("nan"))
             self.events[a].append({
@@ -120,8 +126,9 @@ def summarise_vru(ticks: list[dict], yielded_frame: int | None, **ids) -> dict:
     of an overlap, and the score counts it at fault when any is above `ScoreConfig.moving_mps`)."""
     return {**ids, "cause": classify(ticks, yielded_frame),
             "hit": any(t["hit"] for t in ticks),
-            "conflict": any(t["gap_m"] <= 1.5 or t["ttc_s"] < 1.0 for t in ticks),
-            "ttc_conflict": any(t["ttc_s"] < 1.0 and t["ego_speed_mps"] > TTC_MOVING_MPS
+            "conflict": any(t["gap_m"] <= CONFLICT_DIST_M or t["ttc_s"] < CONFLICT_TTC_S
+                            for t in ticks),
+            "ttc_conflict": any(t["ttc_s"] < CONFLICT_TTC_S and t["ego_speed_mps"] > TTC_MOVING_MPS
                                 for t in ticks),
             "ticks": len(ticks), "trigger": _trigger(ticks),
             "max_miss_1s_m": float(np.nanmax([t["miss_1s_m"] for t in ticks] + [0.0])),
@@ -168,8 +175,8 @@ def _brief(t: dict) -> dict:
 
 
 def _trigger(ticks: list[dict]) -> str:
-    gap = any(t["gap_m"] <= 1.5 for t in ticks)
-    ttc = any(t["ttc_s"] < 1.0 for t in ticks)
+    gap = any(t["gap_m"] <= CONFLICT_DIST_M for t in ticks)
+    ttc = any(t["ttc_s"] < CONFLICT_TTC_S for t in ticks)
     return "both" if gap and ttc else "gap" if gap else "ttc" if ttc else "hit only"
 
 
@@ -283,14 +290,24 @@ def main(argv=None) -> int:
     p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
                    help="the sweep's --oracle-passes (default %(default)s)")
     args = p.parse_args(argv)
+    from metrics.closed_loop.batch import BatchInputError
+
+    try:
+        seeds = parse_seeds(args.seeds)
+        if not 1 <= args.oracle_passes <= 10:
+            raise BatchInputError(f"--oracle-passes: must be in 1..10, got {args.oracle_passes}")
+    except BatchInputError as e:
+        print(f"metrics.closed_loop.sensitivity_causes: {e}", file=sys.stderr)
+        return 2
     specs = [RunSpec(sc, sd, "oracle", args.duration, args.warmup,
                      oracle_passes=args.oracle_passes)
-             for sc in args.scenarios for sd in parse_seeds(args.seeds)]
+             for sc in args.scenarios for sd in seeds]
     found = [(s, load_result(args.sweep, s)) for s in specs]
     missing = [s.run_id for s, r in found if r is None]
     if missing:
         print(f"metrics.closed_loop.sensitivity_causes: {args.sweep}: no finished run "
-              f"{', '.join(missing)} (run the sweep first)", file=sys.stderr)
+              f"{', '.join(missing)} with these settings (run the sweep first, with the same "
+              f"--duration, --warmup and --oracle-passes)", file=sys.stderr)
         return 2
     runs = [_diagnose(r.metrics, args.duration, args.warmup, args.oracle_passes)
             for _, r in found]

@@ -40,7 +40,9 @@ SCORES = (  # (column, label, better: -1 lower is better, +1 higher)
 
 
 def load_rows(path: Path) -> dict:
-    """{column: list} of the finished runs of a runs.parquet, with min_ttc_capped_s added."""
+    """{column: list} of the finished runs of a runs.parquet, with min_ttc_capped_s added and
+    every SCORES column the file lacks (made before that score existed) filled with None, which
+    the pairing leaves out."""
     import pyarrow.parquet as pq
 
     table = pq.read_table(path).to_pydict()
@@ -48,6 +50,8 @@ def load_rows(path: Path) -> dict:
     ok = [i for i, s in enumerate(status) if s == "ok"]
     rows = {k: [v[i] for i in ok] for k, v in table.items()}
     rows["min_ttc_capped_s"] = [min(float(x), TTC_CAP_S) for x in rows["min_ttc_conflict_s"]]
+    for m, _, _ in SCORES:  # a batch made before a score existed: that column is left empty
+        rows.setdefault(m, [None] * len(ok))
     return rows
 
 
@@ -257,8 +261,11 @@ def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
     gaps = [float(rows["oracle_replay_gap_max_m"][i]) for i in ref
             if "oracle_replay_gap_max_m" in rows]
     if gaps:
+        from sim.closed_loop.planner import PlannerConfig
+
         lines.append(f"- replay gap (largest distance between the recorded and the actual "
-                     f"position of a VRU within 50 m of the ego): 0 in {sum(g == 0 for g in gaps)} "
+                     f"position of a VRU within {PlannerConfig().radius_m:g} m of the ego): 0 in "
+                     f"{sum(g == 0 for g in gaps)} "
                      f"of {len(gaps)} runs, at most {max(gaps):.2f} m")
     lines += ["", _causes_line(out)]
     if place_lines:
