@@ -295,3 +295,12 @@ def test_verdict_lines_say_better_worse_and_open_from_the_intervals():
     assert "VRU encounters" not in line  # a score without a direction gets no verdict
     assert "up to 6 pairs; fewer than 20 pairs" in line and "indicative only" in line
     assert verdict_lines(tables, ["nobody"]) == []
+
+
+def test_exposure_lines_count_encounters_per_scenario():
+    from metrics.closed_loop.compare import exposure_lines
+
+    rows = {"scenario": ["a", "a", "b"], "vru_encounters": [2, 0, 5],
+            "vru_in_corridor": [3, 1, 5]}
+    lines = exposure_lines(rows)
+    assert lines[2] == "| a | 2 | 1.0 | 2.0 | 50% |" and lines[3] == "| b | 1 | 5.0 | 5.0 | 100% |"

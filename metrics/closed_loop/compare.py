@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["METRICS", "paired_table", "bootstrap_mean_ci", "goal_check", "verdict_lines", "main"]
+__all__ = ["METRICS", "paired_table", "bootstrap_mean_ci", "goal_check", "verdict_lines",
+           "exposure_lines", "main"]
 
 METRICS = (  # (column, label, better: -1 lower is better, +1 higher)
     ("pdm_score", "PDM score", +1), ("vru_encounters", "VRU encounters", 0),
@@ -153,6 +154,24 @@ def verdict_lines(tables: dict, predictors, *, scenario: str = "all") -> list[st
     return out
 
 
+def exposure_lines(rows: dict) -> list[str]:
+    """Per scenario (all predictors' runs): how often it puts a VRU in the ego's path: mean
+    VRU encounters (in the corridor within 5 s of the ego) and VRUs in the corridor per run,
+    and the share of runs with at least one encounter."""
+    lines = ["| scenario | runs | VRU encounters / run | VRUs in the corridor / run | runs with an "
+             "encounter |", "|---|---|---|---|---|"]
+    for sc in dict.fromkeys(rows["scenario"]):
+        idx = [i for i, x in enumerate(rows["scenario"]) if x == sc
+               and rows["vru_encounters"][i] is not None]
+        if not idx:
+            continue
+        enc = np.array([float(rows["vru_encounters"][i]) for i in idx])
+        cor = np.array([float(rows["vru_in_corridor"][i]) for i in idx])
+        lines.append(f"| {sc} | {len(idx)} | {enc.mean():.1f} | {cor.mean():.1f} | "
+                     f"{(enc > 0).mean():.0%} |")
+    return lines
+
+
 def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:+.2f}"
 
@@ -169,6 +188,9 @@ def _markdown(tables: dict, goals: dict, counts: dict) -> str:
     verdicts = verdict_lines(tables, [g for g in goals])
     if verdicts:
         lines += ["## Verdicts (computed, pooled over the scenarios)", "", *verdicts, ""]
+    if counts.get("exposure"):
+        lines += ["## Exposure: how often a scenario puts a VRU in the ego's path", "",
+                  *counts["exposure"], ""]
     labels = {m: lab for m, lab, _ in METRICS}
     for ref, rows in tables.items():
         lines += [f"## Against {ref}", ""]
@@ -272,7 +294,8 @@ def main(argv=None) -> int:
     n_seeds = sorted({len(v) for v in seeds.values()})
     counts = {"ok": len(ok), "failed": len(status) - len(ok),
               "scenarios": list(dict.fromkeys(rows["scenario"])),
-              "seeds": "-".join(str(n) for n in (n_seeds[0], n_seeds[-1])) if n_seeds else "0"}
+              "seeds": "-".join(str(n) for n in (n_seeds[0], n_seeds[-1])) if n_seeds else "0",
+              "exposure": exposure_lines(rows) if "vru_encounters" in table else []}
     md = _markdown(tables, goals, counts).rstrip("\n") + "\n"
     (args.out / "paired.md").write_text(md)
     plots = [_plot(tables, args.out, m, lab) for m, lab in (
