@@ -217,17 +217,62 @@ def test_iterated_replay_oracle_removes_the_replay_divergence():
     bound to the recording behind the oracle's own ego, is a fixed point (gap 0)."""
     one = run_closed_loop(RunSpec("right_hook", 0, "oracle", duration_s=60.0, warmup_s=20.0,
                                   oracle_passes=1)).metrics
-    two = run_closed_loop(RunSpec("right_hook", 0, "oracle", duration_s=60.0, warmup_s=20.0,
-                                  oracle_passes=2)).metrics
-    assert one["oracle_passes_used"] == 1 and two["oracle_passes_used"] == 2
+    four = run_closed_loop(RunSpec("right_hook", 0, "oracle", duration_s=60.0, warmup_s=20.0,
+                                   oracle_passes=4)).metrics
+    assert one["oracle_passes_used"] == 1 and one["oracle_passes_asked"] == 1
     assert one["oracle_replay_gap_max_m"] > 5.0 and one["ade_all_m"] > 0.2
-    assert two["oracle_replay_gap_max_m"] == 0.0 and two["ade_all_m"] < 0.01
+    # pass 2 (bound to the cv pass) differs, pass 3 (bound to pass 2) repeats it: a fixed
+    # point after 3 of the 4 passes asked, and the scored run is bound to pass 2's recording
+    assert four["oracle_passes_used"] == 3 and four["oracle_passes_asked"] == 4
+    assert four["oracle_replay_gap_max_m"] == 0.0 and four["oracle_replay_unmatched"] == 0
+    assert four["ade_all_m"] < 0.01
 
 
 def test_run_spec_refuses_oracle_passes_out_of_range():
-    for bad in (0, 11, True):
+    for bad in (0, 11, True, 2.5, "3"):
         with pytest.raises(ValueError, match="oracle_passes"):
             RunSpec("urban_grid", 0, "oracle", oracle_passes=bad)
+
+
+def test_stored_specs_hold_oracle_passes_only_where_they_change_the_run():
+    from metrics.closed_loop.batch_exec import _spec_dict
+
+    assert _spec_dict(RunSpec("a", 0, "cv", oracle_passes=1)) == _spec_dict(RunSpec("a", 0, "cv"))
+    assert _spec_dict(RunSpec("a", 0, "cv"))["oracle_passes"] is None
+    assert _spec_dict(RunSpec("a", 0, "x@degraded_oracle=drop:0.1"))["oracle_passes"] == 3
+    assert _spec_dict(RunSpec("a", 0, "oracle", oracle_passes=1)) != _spec_dict(RunSpec("a", 0, "oracle"))
+    assert RunSpec("a", 0, "mine@my.module:factory").uses_oracle_passes  # may need truth
+
+
+class _GapEnv:
+    """What _ReplayGap reads of an env: ego.xy_m, tick.frame, tick.actors."""
+
+    def __init__(self, frame, ids, xy):
+        import types
+
+        self.ego = types.SimpleNamespace(xy_m=np.zeros(2))
+        n = len(ids)
+        self.tick = types.SimpleNamespace(frame=frame, actors=ActorStates(
+            np.array(ids, object), np.full(n, ActorType.PEDESTRIAN, np.int8), np.asarray(xy, float),
+            np.zeros(n), np.zeros(n), np.full(n, 0.5), np.full(n, 0.5)))
+
+
+def test_replay_gap_mean_max_and_unmatched_within_the_radius():
+    from metrics.closed_loop.run import _ReplayGap
+
+    record = {5: {"a": np.array([1.0, 0.0]), "b": np.array([0.0, 3.0])},
+              6: {"a": np.array([1.0, 0.0])}}
+    gap = _ReplayGap(record, radius_m=50.0)
+    gap.add(_GapEnv(5, ["a", "b", "far"], [[1.0, 0.0], [0.0, 2.0], [80.0, 0.0]]))
+    assert gap.is_exact is False and gap.max_m == 1.0 and gap.unmatched == 0  # far: outside
+    gap.add(_GapEnv(6, ["a", "b"], [[1.0, 0.0], [0.0, 2.0]]))  # b is missing from frame 6
+    assert gap.unmatched == 1 and gap.mean_m == pytest.approx(1.0 / 3)
+    exact = _ReplayGap(record, radius_m=50.0)
+    exact.add(_GapEnv(6, ["a"], [[1.0, 0.0]]))
+    assert exact.is_exact and exact.mean_m == 0.0
+    held = _ReplayGap(record, radius_m=50.0)
+    held.add(_GapEnv(7, ["a"], [[1.0, 0.0]]))  # past the recording's end: held, not exact
+    assert held.max_m == 0.0 and not held.is_exact
 
 
 def _rows(values: dict) -> dict:

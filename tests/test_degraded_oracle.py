@@ -140,7 +140,7 @@ def test_spec_through_the_factory_table_binds_the_truth():
 @pytest.mark.parametrize("arg, match", [
     ("noise", "KIND:VALUE"), ("speed:1", "KIND:VALUE"), ("noise:x", "not a number"),
     ("noise:1,noise:2", "twice"), ("drop:1.5", r"\[0, 1\]"), ("latency:-1", ">= 0"),
-    ("seed:1.5", "integer"), ("noise:nan", "finite")])
+    ("seed:1.5", "integer"), ("noise:nan", "finite"), ("noise_tau:2", "needs noise_k_mps")])
 def test_bad_args_are_one_line_errors(arg, match):
     with pytest.raises(PredictorSpecError, match=match) as e:
         parse_degradation(arg)

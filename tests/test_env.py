@@ -200,6 +200,8 @@ def test_config_validation():
 
     with pytest.raises(ValueError, match="accel_min_mps2 < 0"):
         EnvConfig(accel_min_mps2=1.0)
+    with pytest.raises(ValueError, match="moving_mps must be >= 0"):
+        EnvConfig(moving_mps=-0.1)
     for k in (10**9, 0, True, 2.5):  # 10**9 used to be a 29.8 GiB MemoryError at reset
         with pytest.raises(ValueError, match=f"k_nearest must be in 1..{MAX_K_NEAREST}"):
             EnvConfig(k_nearest=k)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.closed_loop.run import RunResult, RunSpec
+from metrics.closed_loop.run import MAX_ORACLE_PASSES, RunResult, RunSpec
 from sim.common.errors import one_line
 from sim.common.outputs import atomic_path, write_text_atomic
 
@@ -287,8 +287,8 @@ def _check_inputs(args) -> list[int]:
     if args.predict_hz is not None and not (0 < args.predict_hz <= 10 and
                                             abs(10 / args.predict_hz - round(10 / args.predict_hz)) < 1e-9):
         raise BatchInputError(f"--predict-hz: must divide 10 Hz, got {args.predict_hz}")
-    if not 1 <= args.oracle_passes <= 10:
-        raise BatchInputError(f"--oracle-passes: must be in 1..10, got {args.oracle_passes}")
+    if not 1 <= args.oracle_passes <= MAX_ORACLE_PASSES:
+        raise BatchInputError(f"--oracle-passes: must be in 1..{MAX_ORACLE_PASSES}, got {args.oracle_passes}")
     if args.ray or args.ray_address is not None:
         try:
             import ray  # noqa: F401

@@ -63,7 +63,12 @@ def _jsonable(x):
 
 
 def _spec_dict(spec: RunSpec) -> dict:
-    return dataclasses.asdict(spec) | {"rrd_path": None}  # where a recording goes is not the run
+    """The spec as stored and compared: where a recording goes is not the run, nor are the
+    oracle's passes for a predictor that is not an oracle (`RunSpec.uses_oracle_passes`)."""
+    d = dataclasses.asdict(spec) | {"rrd_path": None}
+    if not spec.uses_oracle_passes:
+        d["oracle_passes"] = None
+    return d
 
 
 def _write_result(out_dir: Path, result: RunResult) -> None:

@@ -32,8 +32,11 @@ is deterministic per seed), where the iteration stops early. `oracle_passes` = 1
 one-pass replay oracle of earlier versions. What is left of the divergence is measured in the
 scored run: `oracle_replay_gap_m` (mean) and `oracle_replay_gap_max_m`, the distance between
 the recorded and the actual position of every VRU within the planner's radius of the ego,
-over the ticks of the episode; `oracle_passes_used` is the number of passes driven before the
-scored run (0 for a predictor that is not an oracle). Where an
+over the ticks of the episode, and `oracle_replay_unmatched`, the VRU ticks near the ego the
+recording lacks (the oracle held a position there; a fixed point has none); `oracle_passes_used`
+is the number of passes driven before the scored run and `oracle_passes_asked` the RunSpec's
+value (both 0 for a predictor that is not an oracle). `wall_s` and `rtf` time the scored run
+only: an oracle run's passes take 1-4 times as long again (mind `--run-timeout`). Where an
 actor's recorded future is missing the oracle holds the last position, and `oracle_fill_frac`
 reports the fraction of steps so filled.
 
@@ -55,9 +58,11 @@ from predictor.predictors import spec_label
 from sim.types import HORIZON, ActorType
 
 __all__ = ["RunSpec", "RunResult", "Recorder", "OnlineScorer", "RecordedFuture", "RerunRecorder",
-           "run_closed_loop", "HARD_BRAKE_MPS2"]
+           "run_closed_loop", "HARD_BRAKE_MPS2", "MAX_ORACLE_PASSES", "ORACLE_NAMES"]
 
 HARD_BRAKE_MPS2 = 4.0
+MAX_ORACLE_PASSES = 10
+ORACLE_NAMES = frozenset({"oracle", "degraded_oracle"})  # the built-ins bound to a recording
 
 
 class Recorder(Protocol):
@@ -88,9 +93,19 @@ class RunSpec:
     oracle_passes: int = 3
 
     def __post_init__(self):
-        if isinstance(self.oracle_passes, bool) or not 1 <= int(self.oracle_passes) <= 10:
-            raise ValueError(f"RunSpec.oracle_passes: must be an integer in 1..10, got "
-                             f"{self.oracle_passes!r}")
+        n = self.oracle_passes
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_ORACLE_PASSES:
+            raise ValueError(f"RunSpec.oracle_passes: must be an integer in 1..{MAX_ORACLE_PASSES}, "
+                             f"got {n!r}")
+
+    @property
+    def uses_oracle_passes(self) -> bool:
+        """True when `oracle_passes` can change the run: an oracle (plain or degraded) or a
+        user's own predictor (which may answer from the truth)."""
+        from predictor.predictors import PredictorSpec
+
+        spec = PredictorSpec.parse(self.predictor)
+        return spec.is_external or spec.name in ORACLE_NAMES
 
     @property
     def run_id(self) -> str:
@@ -205,11 +220,11 @@ class RecordedFuture:
 
 
 def _record_pass(env, planner, seed: int, *, radius_m: float, bound_to: dict | None = None
-                 ) -> tuple[dict, float]:
-    """({frame: {VRU id: (2,) xy}}, max replay gap in m) of one pass of `env` (closed here)
-    driven by `planner`, recorded up to HORIZON + 1 frames past its end. The gap: the largest
-    distance between `bound_to`'s and the actual position of a VRU within `radius_m` of the
-    ego while it drove (0.0 without `bound_to`); see the module docstring."""
+                 ) -> tuple[dict, "_ReplayGap"]:
+    """({frame: {VRU id: (2,) xy}}, replay gap) of one pass of `env` (closed here) driven by
+    `planner`, recorded up to HORIZON + 1 frames past its end. The gap: between `bound_to`'s and
+    the actual positions of the VRUs within `radius_m` of the ego while it drove
+    (`_ReplayGap`; exact without `bound_to`); see the module docstring."""
     record: dict[int, dict] = {}
     gap = _ReplayGap(bound_to, radius_m)
     try:
@@ -229,16 +244,22 @@ def _record_pass(env, planner, seed: int, *, radius_m: float, bound_to: dict | N
             record[tick.frame] = dict(zip(a.actor_ids[vru], a.xy_m[vru]))
     finally:
         env.close()
-    return record, gap.max_m
+    return record, gap
 
 
 class _ReplayGap:
     """Distance between a recording's and the actual position of every VRU within `radius_m`
-    of the ego, accumulated per tick (`add(env)`): mean_m, max_m (0.0 when none or no record)."""
+    of the ego, accumulated per tick (`add(env)`): mean_m, max_m (0.0 when none or no record)
+    and unmatched (VRU ticks the recording lacks: the oracle held a position there)."""
 
     def __init__(self, record: dict | None, radius_m: float):
         self.record, self.radius_m = record, radius_m
-        self._sum, self._n, self.max_m = 0.0, 0, 0.0
+        self._sum, self._n, self.max_m, self.unmatched = 0.0, 0, 0.0, 0
+
+    @property
+    def is_exact(self) -> bool:
+        """The recording said exactly what happened near the ego (a fixed point)."""
+        return self.max_m == 0.0 and self.unmatched == 0
 
     def add(self, env) -> None:
         if self.record is None or env.ego is None:
@@ -250,6 +271,8 @@ class _ReplayGap:
             if actor_id in rec:
                 d = float(np.hypot(*(xy - rec[actor_id])))
                 self._sum, self._n, self.max_m = self._sum + d, self._n + 1, max(self.max_m, d)
+            else:
+                self.unmatched += 1
 
     @property
     def mean_m(self) -> float:
@@ -277,7 +300,7 @@ def _oracle_record(spec: RunSpec, env_config, predictor, hz: float) -> tuple[dic
         planner = PredictivePlanner(bound, PlannerConfig(predict_hz=hz))
         nxt, gap = _record_pass(env, planner, spec.seed, radius_m=radius, bound_to=record)
         passes += 1
-        if gap == 0.0:  # a fixed point: the next pass would drive this one again
+        if gap.is_exact:  # a fixed point: the next pass would drive this one again
             return record, passes
         record = nxt
     return record, passes
@@ -313,6 +336,7 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
         result = _drive(spec, env, planner, recorder, progress, hz,
                         _ReplayGap(record, PlannerConfig().radius_m))
         result.metrics["oracle_passes_used"] = passes
+        result.metrics["oracle_passes_asked"] = spec.oracle_passes if record is not None else 0
         return result
     finally:
         if env is not None:
@@ -375,6 +399,7 @@ def _drive(spec, env, planner, recorder, progress, hz, replay_gap) -> RunResult:
         "oracle_replay_gap_m": replay_gap.mean_m if replay_gap.record is not None else float("nan"),
         "oracle_replay_gap_max_m": (replay_gap.max_m if replay_gap.record is not None
                                     else float("nan")),
+        "oracle_replay_unmatched": replay_gap.unmatched,
     }
     metrics.update(tracks.scores(env, completed=bool(terminated), episode_s=spec.duration_s))
     for label in ("all", "pedestrian", "bicycle"):

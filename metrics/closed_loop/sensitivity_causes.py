@@ -276,7 +276,7 @@ def _collision_lines(vrus: list[dict]) -> list[str]:
 def main(argv=None) -> int:
     from metrics.closed_loop.batch import parse_seeds
     from metrics.closed_loop.batch_exec import load_result
-    from metrics.closed_loop.run import RunSpec
+    from metrics.closed_loop.run import MAX_ORACLE_PASSES, RunSpec
 
     p = argparse.ArgumentParser(prog="python -m metrics.closed_loop.sensitivity_causes",
                                 description="Re-run a sweep's oracle runs and sort their "
@@ -294,8 +294,8 @@ def main(argv=None) -> int:
 
     try:
         seeds = parse_seeds(args.seeds)
-        if not 1 <= args.oracle_passes <= 10:
-            raise BatchInputError(f"--oracle-passes: must be in 1..10, got {args.oracle_passes}")
+        if not 1 <= args.oracle_passes <= MAX_ORACLE_PASSES:
+            raise BatchInputError(f"--oracle-passes: must be in 1..{MAX_ORACLE_PASSES}, got {args.oracle_passes}")
     except BatchInputError as e:
         print(f"metrics.closed_loop.sensitivity_causes: {e}", file=sys.stderr)
         return 2

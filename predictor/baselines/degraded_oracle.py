@@ -74,6 +74,9 @@ class Degradation:
                              f"got {self.noise_k_mps}, {self.latency_s}, {self.noise_tau_s}")
         if not 0.0 <= self.drop_frac <= 1.0:
             raise ValueError(f"Degradation.drop_frac must be in [0, 1], got {self.drop_frac}")
+        if self.noise_tau_s > 0 and self.noise_k_mps == 0:
+            raise ValueError("Degradation.noise_tau_s: persists the noise, so it needs "
+                             "noise_k_mps > 0")
 
     @property
     def latency_ticks(self) -> int:
@@ -199,6 +202,8 @@ class DegradedOracle:
                 rho = float(np.exp(-max(t_now_s - t_last, 0.0) / tau))
                 out[k, 0] = rho * e + np.sqrt(1.0 - rho * rho) * z[k, 0]
             self._noise[a] = (t_now_s, out[k, 0].copy())
+        if len(self._noise) > 4 * max(len(ids), 64):  # forget actors not predicted for 10 tau
+            self._noise = {a: v for a, v in self._noise.items() if t_now_s - v[0] <= 10 * tau}
         return out
 
     def _stale(self, context: PredictionContext, ids: list, xy: np.ndarray) -> np.ndarray:
@@ -225,6 +230,7 @@ def make_degraded_oracle(arg: str | None) -> DegradedOracle:
     binds it. Raises PredictorSpecError without an ARG or for a bad one."""
     if arg is None:
         raise PredictorSpecError("predictor 'degraded_oracle' needs an ARG: "
-                                 "degraded_oracle=KIND:VALUE (noise, latency, heading, drop)")
+                                 "degraded_oracle=KIND:VALUE (noise, noise_tau, latency, "
+                                 "heading, drop)")
     degradation, seed = parse_degradation(arg)
     return DegradedOracle(degradation, seed=seed)

@@ -53,6 +53,8 @@ class EnvConfig:
                              f"{self.k_nearest!r}")
         if not self.accel_min_mps2 < 0 < self.accel_max_mps2:
             raise ValueError("EnvConfig: accel_min_mps2 < 0 < accel_max_mps2 required")
+        if not self.moving_mps >= 0:
+            raise ValueError(f"EnvConfig: moving_mps must be >= 0, got {self.moving_mps}")
 
 
 DEFAULT_ENV = EnvConfig()
