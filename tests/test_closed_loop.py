@@ -245,7 +245,7 @@ def test_stored_specs_hold_oracle_passes_only_where_they_change_the_run():
 
 
 class _GapEnv:
-    """What _ReplayGap reads of an env: ego.xy_m, tick.frame, tick.actors."""
+    """What ReplayGap reads of an env: ego.xy_m, tick.frame, tick.actors."""
 
     def __init__(self, frame, ids, xy):
         import types
@@ -258,19 +258,19 @@ class _GapEnv:
 
 
 def test_replay_gap_mean_max_and_unmatched_within_the_radius():
-    from metrics.closed_loop.run import _ReplayGap
+    from metrics.closed_loop.replay_oracle import ReplayGap
 
     record = {5: {"a": np.array([1.0, 0.0]), "b": np.array([0.0, 3.0])},
               6: {"a": np.array([1.0, 0.0])}}
-    gap = _ReplayGap(record, radius_m=50.0)
+    gap = ReplayGap(record, radius_m=50.0)
     gap.add(_GapEnv(5, ["a", "b", "far"], [[1.0, 0.0], [0.0, 2.0], [80.0, 0.0]]))
     assert gap.is_exact is False and gap.max_m == 1.0 and gap.unmatched == 0  # far: outside
     gap.add(_GapEnv(6, ["a", "b"], [[1.0, 0.0], [0.0, 2.0]]))  # b is missing from frame 6
     assert gap.unmatched == 1 and gap.mean_m == pytest.approx(1.0 / 3)
-    exact = _ReplayGap(record, radius_m=50.0)
+    exact = ReplayGap(record, radius_m=50.0)
     exact.add(_GapEnv(6, ["a"], [[1.0, 0.0]]))
     assert exact.is_exact and exact.mean_m == 0.0
-    held = _ReplayGap(record, radius_m=50.0)
+    held = ReplayGap(record, radius_m=50.0)
     held.add(_GapEnv(7, ["a"], [[1.0, 0.0]]))  # past the recording's end: held, not exact
     assert held.max_m == 0.0 and not held.is_exact
 

@@ -295,7 +295,8 @@ def main(argv=None) -> int:
     counts = {"ok": len(ok), "failed": len(status) - len(ok),
               "scenarios": list(dict.fromkeys(rows["scenario"])),
               "seeds": "-".join(str(n) for n in (n_seeds[0], n_seeds[-1])) if n_seeds else "0",
-              "exposure": exposure_lines(rows) if "vru_encounters" in table else []}
+              "exposure": (exposure_lines(rows) if {"vru_encounters", "vru_in_corridor"} <= set(table)
+                           else [])}
     md = _markdown(tables, goals, counts).rstrip("\n") + "\n"
     (args.out / "paired.md").write_text(md)
     plots = [_plot(tables, args.out, m, lab) for m, lab in (
