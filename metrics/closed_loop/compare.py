@@ -3,9 +3,11 @@ the same (scenario, seed), with 95 % bootstrap intervals, plus the issue-12 goal
 
 `python -m metrics.closed_loop.compare BATCH_DIR --out DIR [--baselines LABEL ...]` reads
 BATCH_DIR/runs.parquet (rows of `python -m metrics.batch`; failed runs are left out and counted)
-and writes DIR/paired.md (one table per baseline: mean paired difference and its 95 % interval per
+and writes DIR/paired.md (a computed verdict per goal predictor and baseline: better, worse or
+not resolved at every score, pooled; an exposure table: how often each scenario puts a VRU in
+the ego's path; one table per baseline: mean paired difference and its 95 % interval per
 metric, per scenario and pooled) and DIR/paired_<metric>.png (the differences with their
-intervals). Predictors are matched by their label (`predictor.predictors.spec_label`: the NAME, or
+intervals). A column an older batch lacks (e.g. `ttc_conflicts`) is left empty. Predictors are matched by their label (`predictor.predictors.spec_label`: the NAME, or
 LABEL of a "LABEL@SPEC"), so `--baselines fmnet_uni` compares every other predictor of the batch
 with the one run as `fmnet_uni@fmnet=RUN_DIR`; `--goal-predictor` names the label the goal
 checks against ukf (default fmnet).

@@ -1,7 +1,8 @@
 """Why does the oracle still have conflicts and collisions? (issue 24 item 2, measurement only.)
 
-`python -m metrics.closed_loop.sensitivity_causes out/sensitivity --out DIR` re-runs
-every oracle run of a sweep (same RunSpec, so the same episode: the re-run's conflict and
+`python -m metrics.closed_loop.sensitivity_causes out/sensitivity --out DIR [--oracle-passes N]`
+re-runs every oracle run of a sweep (or of a `metrics.batch` folder; same RunSpec, with the
+sweep's --oracle-passes, so the same episode: the re-run's conflict and
 collision counts are checked against the row) with `CauseRecorder`, which logs per tick, for each
 VRU that is a conflict (env definition: gap <= 1.5 m to the ego's box or constant-velocity TTC
 < 1 s, `sim.closed_loop.safety.vru_safety`) or is hit: the ego's speed, the VRU's place in the
