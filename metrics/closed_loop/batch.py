@@ -26,7 +26,7 @@ from metrics.closed_loop.run import MAX_ORACLE_PASSES, RunResult, RunSpec
 from sim.common.errors import one_line
 from sim.common.outputs import atomic_path, write_text_atomic
 
-__all__ = ["RESULT_FILES", "parse_seeds", "validate", "write_results", "summarize_runs", "main"]
+__all__ = ["RESULT_FILES", "parse_seeds", "validate", "check_oracle_passes", "write_results", "summarize_runs", "main"]
 
 
 class BatchInputError(ValueError):
@@ -271,6 +271,14 @@ def build_parser() -> argparse.ArgumentParser:
 RESULT_FILES = ("runs.parquet", "predictions.parquet", "summary.md")
 
 
+def check_oracle_passes(n: int, flag: str = "--oracle-passes") -> int:
+    """n when it is a valid `RunSpec.oracle_passes`; BatchInputError (one line naming `flag`)
+    otherwise. The one check every CLI that takes oracle passes uses."""
+    if not 1 <= n <= MAX_ORACLE_PASSES:
+        raise BatchInputError(f"{flag}: must be in 1..{MAX_ORACLE_PASSES}, got {n}")
+    return n
+
+
 def _check_inputs(args) -> list[int]:
     """The seeds, once every input is checked (module docstring); raises BatchInputError."""
     from sim.common.jobs import MAX_WORKERS
@@ -287,8 +295,7 @@ def _check_inputs(args) -> list[int]:
     if args.predict_hz is not None and not (0 < args.predict_hz <= 10 and
                                             abs(10 / args.predict_hz - round(10 / args.predict_hz)) < 1e-9):
         raise BatchInputError(f"--predict-hz: must divide 10 Hz, got {args.predict_hz}")
-    if not 1 <= args.oracle_passes <= MAX_ORACLE_PASSES:
-        raise BatchInputError(f"--oracle-passes: must be in 1..{MAX_ORACLE_PASSES}, got {args.oracle_passes}")
+    check_oracle_passes(args.oracle_passes)
     if args.ray or args.ray_address is not None:
         try:
             import ray  # noqa: F401

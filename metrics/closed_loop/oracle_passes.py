@@ -56,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     from tqdm import tqdm
 
-    from metrics.closed_loop.batch import BatchInputError, parse_seeds, validate
+    from metrics.closed_loop.batch import (BatchInputError, check_oracle_passes, parse_seeds,
+                                           validate)
     from metrics.closed_loop.run import RunSpec, run_closed_loop
     from sim.common.errors import one_line
     from sim.common.outputs import OutputError, check_out_file, write_text_atomic
@@ -64,9 +65,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
-        bad = [n for n in args.passes if not 1 <= n <= 10]
-        if bad:
-            raise BatchInputError(f"--passes: each must be in 1..10, got {bad[0]}")
+        for n in args.passes:
+            check_oracle_passes(n, "--passes")
         if not args.duration > 0 or not args.warmup >= 1:
             raise BatchInputError("--duration must be > 0 and --warmup >= 1")
         validate(args.scenarios, ["oracle"])

@@ -25,7 +25,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from metrics.closed_loop.run import MAX_ORACLE_PASSES, RunSpec
+from metrics.closed_loop.run import RunSpec
 
 __all__ = ["Level", "LEVELS", "REFERENCE", "level_specs", "sweep_specs", "main"]
 
@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _check(args) -> list[int]:
     """The seeds once every input is checked; raises SweepInputError (one line)."""
-    from metrics.closed_loop.batch import BatchInputError, parse_seeds, validate
+    from metrics.closed_loop.batch import BatchInputError, check_oracle_passes, parse_seeds, validate
     from sim.common.outputs import OutputError, check_out_dir
 
     try:
@@ -127,8 +127,7 @@ def _check(args) -> list[int]:
             raise SweepInputError(f"--workers: must be >= 1, got {args.workers}")
         if not args.duration > 0 or not args.warmup >= 1:
             raise SweepInputError("--duration must be > 0 and --warmup >= 1")
-        if not 1 <= args.oracle_passes <= MAX_ORACLE_PASSES:
-            raise SweepInputError(f"--oracle-passes: must be in 1..{MAX_ORACLE_PASSES}, got {args.oracle_passes}")
+        check_oracle_passes(args.oracle_passes)
         if args.place is not None and not args.place.is_file():
             raise SweepInputError(f"--place: {args.place}: not a file")
         validate(args.scenarios, level_specs(_levels(args.axes)))

@@ -277,7 +277,7 @@ def _collision_lines(vrus: list[dict]) -> list[str]:
 def main(argv=None) -> int:
     from metrics.closed_loop.batch import parse_seeds
     from metrics.closed_loop.batch_exec import load_result
-    from metrics.closed_loop.run import MAX_ORACLE_PASSES, RunSpec
+    from metrics.closed_loop.run import RunSpec
 
     p = argparse.ArgumentParser(prog="python -m metrics.closed_loop.sensitivity_causes",
                                 description="Re-run a sweep's oracle runs and sort their "
@@ -291,12 +291,11 @@ def main(argv=None) -> int:
     p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
                    help="the sweep's --oracle-passes (default %(default)s)")
     args = p.parse_args(argv)
-    from metrics.closed_loop.batch import BatchInputError
+    from metrics.closed_loop.batch import BatchInputError, check_oracle_passes
 
     try:
         seeds = parse_seeds(args.seeds)
-        if not 1 <= args.oracle_passes <= MAX_ORACLE_PASSES:
-            raise BatchInputError(f"--oracle-passes: must be in 1..{MAX_ORACLE_PASSES}, got {args.oracle_passes}")
+        check_oracle_passes(args.oracle_passes)
     except BatchInputError as e:
         print(f"metrics.closed_loop.sensitivity_causes: {e}", file=sys.stderr)
         return 2

@@ -80,20 +80,29 @@ def axis_curve(table: list[dict], levels, metric: str, rows: dict, scenario: str
     return out
 
 
+def _shape(curve: list, better: int) -> str | None:
+    """"flat", "worsening", "improving" (monotone either way) or "not monotone" of a curve's
+    mean paired differences (level 0 first); None with fewer than 2 levels or a non-finite mean."""
+    means = np.array([c[2] for c in curve])
+    if len(curve) < 2 or not np.isfinite(means).all():
+        return None
+    steps = np.diff(means)
+    if np.allclose(means, 0.0):
+        return "flat"
+    if (steps >= 0).all() or (steps <= 0).all():
+        return "worsening" if np.sign(means[-1]) == -better else "improving"
+    return "not monotone"
+
+
 def verdict(curve: list, label: str, better: int) -> str:
     """One computed sentence: monotone or not, worsening or not, resolved from which level."""
-    means = np.array([c[2] for c in curve])
-    steps = np.diff(means)
     axis = curve[0][0].axis
-    if len(curve) < 2 or not np.isfinite(means).all():
+    kind = _shape(curve, better)
+    if kind is None:
         return f"{label} on {axis}: not enough pairs."
-    if np.allclose(means, 0.0):
-        shape = "flat (every level equals the oracle on average)"
-    elif (steps >= 0).all() or (steps <= 0).all():
-        worse = np.sign(means[-1]) == -better
-        shape = f"monotone, {'worsening' if worse else 'improving'} with the degradation"
-    else:
-        shape = "not monotone"
+    shape = {"flat": "flat (every level equals the oracle on average)",
+             "not monotone": "not monotone"}.get(
+        kind, f"monotone, {kind} with the degradation")
     resolved = [c for c in curve[1:] if np.isfinite(c[3]) and (c[3] > 0 or c[4] < 0)]
     if resolved:
         first = resolved[0][0]
@@ -121,12 +130,7 @@ def safety_summary(table, levels: dict, rows) -> str:
     passing, report = [], []
     for m in SAFETY:
         curves = {axis: axis_curve(table, lvs, m, rows) for axis, lvs in levels.items()}
-        mono = []
-        for axis, c in curves.items():
-            means = np.array([p[2] for p in c]) * -better[m]  # > 0: worse than the oracle
-            if len(c) >= 2 and np.isfinite(means).all() and (np.diff(means) >= 0).all() \
-                    and means[-1] > 0:
-                mono.append(axis)
+        mono = [axis for axis, c in curves.items() if _shape(c, better[m]) == "worsening"]
         noise = curves.get("noise", [])
         last = noise[-1] if len(noise) >= 2 else None
         resolved = last is not None and (last[3] > 0 if better[m] < 0 else last[4] < 0)
