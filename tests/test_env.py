@@ -261,3 +261,28 @@ def test_step_before_reset_and_after_close_raise(env):
         e.step(np.array([0.0], np.float32))
     with pytest.raises(RuntimeError, match="closed"):
         e.reset(seed=0)
+
+
+def test_ego_keeps_its_route_lane_while_waiting_at_a_red_light():
+    """red_runners seed 10: with SUMO's default lane-change mode and the sublane model, the ego
+    waiting at the red light drifted 1.9 m onto the next lane (frames 370-406) and then drove
+    the junction off the route the planner checks its corridor on, into a pedestrian. With
+    EGO_LANE_CHANGE_MODE it stays on its lane."""
+    from predictor.baselines.cv import ConstantVelocityPredictor
+    from sim.closed_loop.planner import PredictivePlanner
+
+    env = VRUHarnessEnv(EnvConfig(scenario="red_runners", episode_s=35.0, warmup_s=20.0))
+    try:
+        env.reset(seed=10)
+        planner = PredictivePlanner(ConstantVelocityPredictor())
+        offsets, waited, done = [], 0, False
+        while not done:
+            _, _, term, trunc, info = env.step(planner.act(env))
+            done = term or trunc
+            if env.ego is not None:
+                offsets.append(abs(env.ego.route_offset_m))
+                waited += env.ego.speed_mps < 0.1
+    finally:
+        env.close()
+    assert waited > 100  # the ego did wait at the light (>10 s) in this window
+    assert max(offsets) < 0.3, max(offsets)

@@ -54,6 +54,12 @@ __all__ = ["ENV_ID", "EnvConfig", "DEFAULT_ENV", "QUICK_ENV", "EgoState", "MAX_K
 ENV_ID = "VRUHarness-v0"
 MAX_SIM_SEED = 2**31 - 1  # SUMO's --seed is a C int
 EGO_ID = "ego"
+# SUMO's lane-change mode bits (TraCI "lane change mode", 0xb6): strategic changes only where
+# the route needs them and TraCI does not object (bits 0-1 = 1); no cooperative, speed-gain,
+# keep-right or sublane manoeuvres (bits 2-7, 10-11 = 0); TraCI changes respect gaps (bits 8-9 = 2).
+# SUMO's default (1621) let the ego drift a lane sideways while it waited at a red light, off
+# the route the planner checks its corridor on (measured: red_runners seed 10).
+EGO_LANE_CHANGE_MODE = 0b0010_0000_0001
 _EGO_TYPE = "DEFAULT_VEHTYPE"  # SUMO's passenger car: 5 m x 1.8 m
 _FEATURES = 8
 
@@ -61,7 +67,9 @@ _FEATURES = 8
 @dataclasses.dataclass(frozen=True)
 class EgoState:
     """The ego at the current tick: centroid xy_m (2,), heading_rad, speed_mps, accel_mps2,
-    s_m (arc length along the route), length_m, width_m."""
+    s_m (arc length along the route), length_m, width_m, route_offset_m (signed lateral distance
+    of the centroid from the route polyline, left positive: the planner checks its corridor on
+    the route, so this must stay near 0)."""
 
     xy_m: np.ndarray
     heading_rad: float
@@ -70,6 +78,7 @@ class EgoState:
     s_m: float
     length_m: float
     width_m: float
+    route_offset_m: float = 0.0
 
 
 def _check_seed(seed) -> None:
@@ -167,6 +176,7 @@ class VRUHarnessEnv(gym.Env):
             raise WorldError(f"ego could not be inserted on {self.route.edges[0]} within "
                              f"{self.config.insert_timeout_s} s")
         traci.vehicle.setSpeedMode(EGO_ID, 0)
+        traci.vehicle.setLaneChangeMode(EGO_ID, EGO_LANE_CHANGE_MODE)
         self._t0_s = float(self.tick.t_s)
         self._state = "running"
         return self._obs(), self._info([], [])
@@ -282,12 +292,14 @@ class VRUHarnessEnv(gym.Env):
         prev = self.ego
         lo = -np.inf if prev is None else prev.s_m - 5.0
         hi = 30.0 if prev is None else prev.s_m + 30.0
-        s_m = float(self.route.project(a.xy_m[i], lo, hi)[0][0])
+        s_arr, lat = self.route.project(a.xy_m[i], lo, hi)
+        s_m = float(s_arr[0])
         if prev is not None:
             s_m = max(s_m, prev.s_m)
         accel = 0.0 if prev is None else (a.speed_mps[i] - prev.speed_mps) / DT_S
         self.ego = EgoState(a.xy_m[i].copy(), float(a.heading_rad[i]), float(a.speed_mps[i]),
-                            float(accel), s_m, float(a.length_m[i]), float(a.width_m[i]))
+                            float(accel), s_m, float(a.length_m[i]), float(a.width_m[i]),
+                            float(lat[0]))
         self._last_ego = self.ego
 
     # ------------------------------------------------------------------ views
