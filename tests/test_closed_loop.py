@@ -349,3 +349,27 @@ def test_exposure_lines_count_encounters_per_scenario():
             "vru_in_corridor": [3, 1, 5]}
     lines = exposure_lines(rows)
     assert lines[2] == "| a | 2 | 1.0 | 2.0 | 50% |" and lines[3] == "| b | 1 | 5.0 | 5.0 | 100% |"
+
+
+def test_a_stored_run_of_an_older_closed_loop_version_is_run_again(tmp_path):
+    """A batch folder's results made by older code (another CLOSED_LOOP_VERSION, or none) are
+    not reused: resume skips only runs of the same spec and version."""
+    import json
+
+    from metrics.closed_loop.batch_exec import _spec_dict, load_result, result_path
+    from metrics.closed_loop.run import CLOSED_LOOP_VERSION
+
+    spec = RunSpec("a", 0, "cv")
+    stored = {"spec": _spec_dict(spec), "metrics": {}, "latencies_s": [],
+              "predictions": {"frame": [], "actor_id": [], "actor_type": [], "ade_m": [],
+                              "fde_m": []}}
+    path = result_path(tmp_path, spec)
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(stored))
+    assert load_result(tmp_path, spec) is not None
+    stored["spec"]["closed_loop_version"] = CLOSED_LOOP_VERSION - 1
+    path.write_text(json.dumps(stored))
+    assert load_result(tmp_path, spec) is None
+    del stored["spec"]["closed_loop_version"]
+    path.write_text(json.dumps(stored))
+    assert load_result(tmp_path, spec) is None

@@ -5,7 +5,8 @@ returns an `ExecSummary`. Each run's result is written the moment it finishes, a
 ``out_dir/runs/<run_id>.json`` (metrics, latencies, scored predictions and the spec itself); a run
 that raises, dies (e.g. a SUMO segfault) or exceeds `run_timeout_s` is written as
 ``<run_id>.failed.json`` with its error, and the others go on. Re-running the same batch skips
-every run whose result file holds the same spec (resume); failed runs are tried again.
+every run whose result file holds the same spec and was made by the same
+`run.CLOSED_LOOP_VERSION` (resume); failed runs, and runs of an older version, are run again.
 
 Runs go through the one job runner (`sim.common.jobs.run_jobs`, as `sim.generate`'s shards do):
 a fresh spawn-context process per run or a Ray task per run (`max_calls=1`), each worker with one
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.closed_loop.run import RunResult, RunSpec
+from metrics.closed_loop.run import CLOSED_LOOP_VERSION, RunResult, RunSpec
 from sim.common.outputs import write_text_atomic
 
 __all__ = ["ExecSummary", "execute", "load_result", "result_path", "failure_path",
@@ -64,8 +65,9 @@ def _jsonable(x):
 
 def _spec_dict(spec: RunSpec) -> dict:
     """The spec as stored and compared: where a recording goes is not the run, nor are the
-    oracle's passes for a predictor that is not an oracle (`RunSpec.uses_oracle_passes`)."""
-    d = dataclasses.asdict(spec) | {"rrd_path": None}
+    oracle's passes for a predictor that is not an oracle (`RunSpec.uses_oracle_passes`); the
+    code version that made it is (`CLOSED_LOOP_VERSION`)."""
+    d = dataclasses.asdict(spec) | {"rrd_path": None, "closed_loop_version": CLOSED_LOOP_VERSION}
     if not spec.uses_oracle_passes:
         d["oracle_passes"] = None
     return d

@@ -61,10 +61,15 @@ from predictor.predictors import spec_label
 from sim.types import HORIZON, ActorType
 
 __all__ = ["RunSpec", "RunResult", "Recorder", "OnlineScorer", "RecordedFuture", "RerunRecorder",
-           "run_closed_loop", "HARD_BRAKE_MPS2", "MAX_ORACLE_PASSES", "ORACLE_NAMES"]
+           "run_closed_loop", "HARD_BRAKE_MPS2", "MAX_ORACLE_PASSES", "ORACLE_NAMES",
+           "CLOSED_LOOP_VERSION"]
 
 HARD_BRAKE_MPS2 = 4.0
 MAX_ORACLE_PASSES = 10
+# What a stored run was made by: bump it with every change that alters what a run measures (the
+# env, the planner, the oracle's replay, the scores), so a batch folder's older results are run
+# again instead of reused (metrics.closed_loop.batch_exec). 2: the ego's lane-change mode.
+CLOSED_LOOP_VERSION = 2
 ORACLE_NAMES = frozenset({"oracle", "degraded_oracle"})  # the built-ins bound to a recording
 
 
