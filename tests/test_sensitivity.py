@@ -161,3 +161,33 @@ def test_small_real_sweep_writes_the_page(tmp_path):
     assert "**PDM score** on heading:" in text and "1 scenarios (right_hook) x 1 seeds" in text
     if np.isfinite(ade["oracle"]):  # predictions scored: the heading error shows in the ADE
         assert ade["oracle"] < ade["heading_15"] < ade["heading_45"]
+
+
+def test_cause_recorder_compares_a_prediction_with_the_frame_it_was_made_for():
+    """The planner predicts at frame f (before the step), the recorder sees the env at f + 1:
+    an exact prediction of a 5 m/s rider must miss by 0 at 1 s, not by one tick (0.5 m), which
+    is what labelled conflicts of exact replays `replay_diverged`."""
+    import types
+
+    from metrics.closed_loop.sensitivity_causes import LOOK_AHEAD, CauseRecorder
+    from sim.closed_loop.env import EgoState
+    from sim.types import DT_S, HORIZON, ActorStates, ActorType, Prediction
+
+    def rider_x(frame):
+        return 5.0 * DT_S * frame
+
+    ego = EgoState(np.array([0.0, 1.5]), 0.0, 0.0, 0.0, 0.0, 5.0, 1.8)  # beside the rider's path
+    rec, env = CauseRecorder(), types.SimpleNamespace(ego=ego, collision_events=[])
+    for f in range(-20, 5):  # the planner's frame
+        pred = Prediction(f * DT_S, np.array(["bike_0"], object),
+                          np.array([ActorType.BICYCLE], np.int8), np.array([0.6]),
+                          np.array([[[rider_x(f + h + 1), 0.0] for h in range(HORIZON)]]))
+        env.frame = f + 1  # after the step
+        env.tick = types.SimpleNamespace(actors=ActorStates(
+            np.array(["bike_0"], object), np.array([ActorType.BICYCLE], np.int8),
+            np.array([[rider_x(f + 1), 0.0]]), np.zeros(1), np.full(1, 5.0), np.full(1, 1.8),
+            np.full(1, 0.6)))
+        plan = types.SimpleNamespace(mode="follow", conflict_id="", predicted=True)
+        rec.on_tick(env, plan, types.SimpleNamespace(last_prediction=pred))
+    misses = [t["miss_1s_m"] for t in rec.events["bike_0"] if np.isfinite(t["miss_1s_m"])]
+    assert len(misses) >= 25 - LOOK_AHEAD - 1 and max(misses) < 1e-9

@@ -182,7 +182,11 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
     runs = {k: [r.metrics.get(k) for r in results] for k in keys}
     runs["latencies_s"] = [r.latencies_s.tolist() for r in results]
     runs["status"], runs["error"] = ["ok"] * len(results), [""] * len(results)
+    from metrics.closed_loop.run import CLOSED_LOOP_VERSION
     from predictor.predictors import spec_label
+
+    # every stored result read back matched this version (batch_exec.load_result)
+    runs["closed_loop_version"] = [CLOSED_LOOP_VERSION] * len(results)
 
     for spec, error in failures:
         row = {"run_id": spec.run_id, "scenario": spec.scenario, "seed": spec.seed,
@@ -190,6 +194,7 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
         for k in keys:
             runs[k].append(row.get(k))
         runs["latencies_s"].append([])
+        runs["closed_loop_version"].append(CLOSED_LOOP_VERSION)
         runs["status"].append("failed")
         runs["error"].append(error)
     with atomic_path(out / "runs.parquet") as tmp:
@@ -212,7 +217,8 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
     md = out / "summary.md"
     quiet = sum(r.metrics.get("vru_encounters", 0) == 0 for r in results)
     counts = (counts + "; " if counts else "") + f"runs without a VRU encounter: {quiet} of " \
-        f"{len(results)}"
+        f"{len(results)}; closed-loop code version {CLOSED_LOOP_VERSION} " \
+        "(metrics.closed_loop.run.CLOSED_LOOP_VERSION)"
     write_text_atomic(md, "# Closed-loop batch\n\n" + counts + "\n\n" +
                   markdown_table(rows) + "\n\nADE/FDE: online, each "
                   "prediction scored once its 6 s future happened. RTF: simulated s / wall s of the "

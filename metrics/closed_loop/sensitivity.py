@@ -25,7 +25,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from metrics.closed_loop.run import RunSpec
+from metrics.closed_loop.run import CLOSED_LOOP_VERSION, RunSpec
 
 __all__ = ["Level", "LEVELS", "REFERENCE", "level_specs", "sweep_specs", "main"]
 
@@ -171,7 +171,7 @@ def main(argv=None) -> int:
              f"seeds ({min(seeds)}..{max(seeds)}) x {len(level_specs(levels))} predictors = "
              f"{len(specs)} runs ({summary.line()}); {args.duration:g} s episodes after "
              f"{args.warmup:g} s warm-up; every oracle's truth iterated over up to "
-             f"{args.oracle_passes} passes")
+             f"{args.oracle_passes} passes; closed-loop code version {CLOSED_LOOP_VERSION}")
     page = write_page(args.out / "runs.parquet", args.page or args.out, levels=levels,
                       scale=scale, seed=args.seed, place=args.place)
     for spec, error in failures:

@@ -74,7 +74,9 @@ class CauseRecorder:
             self.yielded.setdefault(plan_result.conflict_id, frame)
         pred = planner.last_prediction
         if plan_result.predicted and pred is not None and pred.num:
-            self._ahead[frame + LOOK_AHEAD] = dict(zip(pred.actor_ids, pred.xy_m[:, LOOK_AHEAD - 1]))
+            # made at the tick before this step (frame - 1); its step h is frame - 1 + h + 1
+            self._ahead[frame - 1 + LOOK_AHEAD] = dict(zip(pred.actor_ids,
+                                                           pred.xy_m[:, LOOK_AHEAD - 1]))
         said = self._ahead.pop(frame, {})
         actors = env.tick.actors
         vrus = actors.select(actors.is_vru)
