@@ -263,11 +263,7 @@ def test_step_before_reset_and_after_close_raise(env):
         e.reset(seed=0)
 
 
-def test_ego_keeps_its_route_lane_while_waiting_at_a_red_light():
-    """red_runners seed 10: with SUMO's default lane-change mode and the sublane model, the ego
-    waiting at the red light drifted 1.9 m onto the next lane (frames 370-406) and then drove
-    the junction off the route the planner checks its corridor on, into a pedestrian. With
-    EGO_LANE_CHANGE_MODE it stays on its lane."""
+def _route_offsets_red_runners_s10() -> tuple[list, int]:
     from predictor.baselines.cv import ConstantVelocityPredictor
     from sim.closed_loop.planner import PredictivePlanner
 
@@ -284,5 +280,19 @@ def test_ego_keeps_its_route_lane_while_waiting_at_a_red_light():
                 waited += env.ego.speed_mps < 0.1
     finally:
         env.close()
+    return offsets, waited
+
+
+def test_ego_keeps_its_route_lane_while_waiting_at_a_red_light(monkeypatch):
+    """red_runners seed 10: with SUMO's default lane-change mode (1621) and the sublane model,
+    the ego waiting at the red light drifted 1.8 m onto the next lane and then drove the
+    junction off the route the planner checks its corridor on, into a pedestrian. With
+    EGO_LANE_CHANGE_MODE it stays on its lane; EgoState.route_offset_m measures the drift."""
+    import sim.closed_loop.env as env_module
+
+    offsets, waited = _route_offsets_red_runners_s10()
     assert waited > 100  # the ego did wait at the light (>10 s) in this window
     assert max(offsets) < 0.3, max(offsets)
+    monkeypatch.setattr(env_module, "EGO_LANE_CHANGE_MODE", 1621)  # SUMO's default
+    offsets, _ = _route_offsets_red_runners_s10()
+    assert max(offsets) > 1.5, max(offsets)

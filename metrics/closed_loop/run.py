@@ -18,7 +18,8 @@ returns a `RunResult`:
   TTC / PET at conflict points, progress, travel time (the episode length when timed out),
   jerk / comfort, the PDM-form composite `pdm_score`);
 - the ego's largest lateral distance from its route polyline (`ego_route_offset_max_m`; the
-  planner checks its corridor on the route, so a run far above ~0.3 m planned on the wrong path);
+  planner lays its corridor on the route: 0 where the ego keeps the route's lanes, up to a lane
+  width and more on a route whose lane changes SUMO makes elsewhere than the polyline does);
 - runtime: predictor latency per call (median, p99) and the real-time factor of the whole loop
   (simulated seconds / wall seconds, world + tracker + planner + scoring).
 

@@ -309,7 +309,8 @@ def main(argv=None) -> int:
     if missing:
         print(f"metrics.closed_loop.sensitivity_causes: {args.sweep}: no finished run "
               f"{', '.join(missing)} with these settings (run the sweep first, with the same "
-              f"--duration, --warmup and --oracle-passes)", file=sys.stderr)
+              f"--duration, --warmup and --oracle-passes; a folder made by another "
+              f"CLOSED_LOOP_VERSION of the code is not read: re-run the sweep)", file=sys.stderr)
         return 2
     runs = [_diagnose(r.metrics, args.duration, args.warmup, args.oracle_passes)
             for _, r in found]

@@ -6,7 +6,10 @@ with pedestrian crossings on the ego's way (then the most crossings, then the lo
 by the edge ids), preferring routes with fewer lane changes at equal junction counts, so the
 choice is deterministic. The route follows one lane sequence linked by
 connections (lane changes only where the route forces them), so `EgoRoute.xy_m` is the path SUMO drives, internal
-junction lanes included. Signal stop points hold the (tls_id, link_index) of every connection
+junction lanes included, on routes without lane changes. Where the route changes lanes SUMO's
+lane-change model decides where the ego changes, and the ego can be up to a lane or more off the
+polyline for a while (urban_grid: 4.7 m; `EgoState.route_offset_m`, run metric
+`ego_route_offset_max_m`). Signal stop points hold the (tls_id, link_index) of every connection
 the ego uses at a signalised junction, located at the end of the approach lane.
 """
 

@@ -69,7 +69,7 @@ class EgoState:
     """The ego at the current tick: centroid xy_m (2,), heading_rad, speed_mps, accel_mps2,
     s_m (arc length along the route), length_m, width_m, route_offset_m (signed lateral distance
     of the centroid from the route polyline, left positive: the planner checks its corridor on
-    the route, so this must stay near 0)."""
+    the route; 0 while the ego keeps the route's lanes, `sim.closed_loop.ego`)."""
 
     xy_m: np.ndarray
     heading_rad: float
