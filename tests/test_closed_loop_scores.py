@@ -135,6 +135,12 @@ def test_leaving_the_route_zeroes_the_drivable_area_multiplier():
     m = score_run(off, VruRows.empty(), [], route, completed=False, episode_s=10.0,
                   route_length_m=200.0)
     assert m["dac"] == 0.0 and m["pdm_score"] == 0.0
+    assert m["ego_route_offset_max_m"] == pytest.approx(6.0)
+    xy[50:, 1] = -3.2  # a lane to the right: still within the drivable area
+    beside = EgoTrack(ego.t_s, ego.s_m, ego.speed_mps, ego.accel_mps2, ego.speed_limit_mps, xy)
+    m = score_run(beside, VruRows.empty(), [], route, completed=False, episode_s=10.0,
+                  route_length_m=200.0)
+    assert m["dac"] == 1.0 and m["ego_route_offset_max_m"] == pytest.approx(3.2)
 
 
 def test_shapes_are_validated():

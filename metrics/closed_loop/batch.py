@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from metrics.closed_loop.run import MAX_ORACLE_PASSES, RunResult, RunSpec
+from metrics.closed_loop.run import CLOSED_LOOP_VERSION, MAX_ORACLE_PASSES, RunResult, RunSpec
 from sim.common.errors import one_line
 from sim.common.outputs import atomic_path, write_text_atomic
 
@@ -182,7 +182,6 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
     runs = {k: [r.metrics.get(k) for r in results] for k in keys}
     runs["latencies_s"] = [r.latencies_s.tolist() for r in results]
     runs["status"], runs["error"] = ["ok"] * len(results), [""] * len(results)
-    from metrics.closed_loop.run import CLOSED_LOOP_VERSION
     from predictor.predictors import spec_label
 
     # every stored result read back matched this version (batch_exec.load_result)

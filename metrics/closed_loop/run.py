@@ -16,10 +16,10 @@ returns a `RunResult`:
   braking);
 - the scores of `metrics.scoring.closed_loop.score_run` (VRU encounters, at-fault collisions,
   TTC / PET at conflict points, progress, travel time (the episode length when timed out),
-  jerk / comfort, the PDM-form composite `pdm_score`);
-- the ego's largest lateral distance from its route polyline (`ego_route_offset_max_m`; the
-  planner lays its corridor on the route: 0 where the ego keeps the route's lanes, up to a lane
-  width and more on a route whose lane changes SUMO makes elsewhere than the polyline does);
+  jerk / comfort, the PDM-form composite `pdm_score`, and `ego_route_offset_max_m`, the ego's
+  largest lateral distance from its route polyline, on which the planner lays its corridor: 0
+  where the ego keeps the route's lanes, up to a lane width and more on a route whose lane
+  changes SUMO makes elsewhere than the polyline does);
 - runtime: predictor latency per call (median, p99) and the real-time factor of the whole loop
   (simulated seconds / wall seconds, world + tracker + planner + scoring).
 
@@ -257,7 +257,6 @@ def _drive(spec, env, planner, recorder, progress, hz, replay_gap) -> RunResult:
     tracks.add(env, [])
     ticks, n_vrus, start = 0, [], time.perf_counter()
     t0, s0, done = env.t_s, env.ego.s_m, False
-    offset = abs(env.ego.route_offset_m)
     terminated = False
     with tqdm(total=int(round(spec.duration_s * 10)), desc=spec.run_id, disable=not progress,
               unit="tick", leave=False) as bar:
@@ -274,8 +273,6 @@ def _drive(spec, env, planner, recorder, progress, hz, replay_gap) -> RunResult:
             tally.add(info)
             tracks.add(env, info["collision_events"])
             replay_gap.add(env)
-            if env.ego is not None:
-                offset = max(offset, abs(env.ego.route_offset_m))
             if recorder is not None:
                 recorder.on_tick(env, planner.last_result, planner)
             ticks += 1
@@ -305,7 +302,6 @@ def _drive(spec, env, planner, recorder, progress, hz, replay_gap) -> RunResult:
         "oracle_replay_gap_max_m": (replay_gap.max_m if replay_gap.record is not None
                                     else float("nan")),
         "oracle_replay_unmatched": replay_gap.unmatched,
-        "ego_route_offset_max_m": offset,
     }
     metrics.update(tracks.scores(env, completed=bool(terminated), episode_s=spec.duration_s))
     for label in ("all", "pedestrian", "bicycle"):

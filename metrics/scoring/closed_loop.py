@@ -26,7 +26,8 @@ Inputs are what a run records each tick (`metrics.closed_loop.run` fills them): 
 - *Progress* = min(distance / route length, 1); `travel_time_s` = time to the route's end, or
   the episode length when it timed out (`timed_out` = 1).
 - *Drivable area* (`dac`): 1 when the ego's centroid stays within `dac_tolerance_m` of the route
-  polyline. SUMO keeps the ego on its lanes, so this is 1 unless the route and the ego disagree.
+  polyline, i.e. `ego_route_offset_max_m` (its largest lateral distance from it) is at most
+  that. SUMO keeps the ego on its lanes, so this is 1 unless the route and the ego disagree.
 - *PDM score* = NC x DAC x (5 TTC + 5 EP + 2 C) / 12 with NC = 0 on any at-fault collision.
 """
 
@@ -218,7 +219,8 @@ def score_run(ego: EgoTrack, vrus: VruRows, collisions, route, *, completed: boo
     if completed:
         progress = 1.0
     _, lat = route.project(ego.xy_m) if t.size else (None, np.zeros(0))
-    dac = float(np.all(np.abs(lat) <= cfg.dac_tolerance_m))
+    offset = float(np.abs(lat).max()) if lat.size else 0.0
+    dac = float(offset <= cfg.dac_tolerance_m)
     comfort = _comfort(ego, cfg, dt)
     ttc_ok = float(min_ttc >= cfg.ttc_bound_s)
     nc = 0.0 if (vru_fault or veh_fault) else 1.0
@@ -233,7 +235,8 @@ def score_run(ego: EgoTrack, vrus: VruRows, collisions, route, *, completed: boo
         "min_ttc_conflict_s": min_ttc, "ttc_within_bound": ttc_ok,
         "min_pet_s": pet, "pet_points": n_pet,
         "progress": progress, "timed_out": int(not completed), "travel_time_s": travel,
-        "dac": dac, "no_at_fault_collision": nc, **comfort, "pdm_score": float(pdm),
+        "dac": dac, "ego_route_offset_max_m": offset, "no_at_fault_collision": nc, **comfort,
+        "pdm_score": float(pdm),
     }
 
 
