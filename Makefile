@@ -32,27 +32,43 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) out .cache
 
-# Re-train the checkpoints shipped in models/ (provenance: models/README.md). ~50 min on 2 cores.
+# Re-train the checkpoints shipped in models/ (provenance: models/README.md), two runs at a time
+# on one CPU thread each (faster than one two-thread run: docs/results/benchmarks.md). ~60 min on
+# 2 cores. Each FMNet trains 12,000 iterations, the learning rate x0.3 at 4,000 and 8,000 (so the
+# last quarter runs at the rate of the third before it), validating every 400 on 4,096 seed-2
+# samples: 7 points in the last quarter resolve the plateau verdict (predictor.plateau). Actor
+# boxes are drawn at least 2 px and lights 4 px across (as the `cpu` study's 64 px rasters: at
+# 0.94 m/px a walker is smaller than a pixel). models/README.md has the curves and verdicts.
 SHIP_DATA := out/ship_data
 SHIP_RUNS := out/ship_runs
-models: $(STAMP)
+SHIP_CACHE := out/ship_raster_cache
+SHIP_TRAIN := -m predictor.train --data $(SHIP_DATA) --arch fmnet --fusion spatial --raster-size 64 \
+    --iterations 12000 --batch 32 --lr 1e-3 --lr-decay 0.3 --lr-decays-per-run 3 --stride 5 \
+    --val-seeds 2 --test-seeds 3 --val-every 400 --val-max-samples 4096 --workers 0 --seed 0 \
+    --raster-min-box-px 2 --raster-min-tl-px 4 --raster-cache $(SHIP_CACHE) --no-progress
+.PHONY: ship-data ship-pedestrian ship-bicycle ship-bicycle-no-tl ship-social-lstm ship-export
+ship-data: $(STAMP)
 	$(PY) -m sim.generate --scenario urban_grid --seeds 0 1 2 3 --duration 300 --out $(SHIP_DATA) --workers 2
-	rm -rf $(SHIP_RUNS)/fmnet_pedestrian $(SHIP_RUNS)/fmnet_bicycle $(SHIP_RUNS)/social_lstm \
-	    $(SHIP_RUNS)/fmnet_bicycle_no_tl
-	OMP_NUM_THREADS=2 $(PY) -m predictor.train --data $(SHIP_DATA) --actor-type pedestrian --arch fmnet \
-	    --fusion spatial --head-form legacy --raster paper --raster-size 64 --iterations 800 --batch 32 \
-	    --lr 1e-3 --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 \
-	    --seed 0 --out $(SHIP_RUNS)/fmnet_pedestrian
-	OMP_NUM_THREADS=1 $(PY) -m predictor.train --data $(SHIP_DATA) --actor-type bicycle --arch fmnet \
-	    --fusion spatial --head-form legacy --raster paper --raster-size 64 --iterations 800 --batch 32 \
-	    --lr 1e-3 --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 --workers 1 \
-	    --seed 0 --out $(SHIP_RUNS)/fmnet_bicycle
-	OMP_NUM_THREADS=1 $(PY) -m predictor.train --data $(SHIP_DATA) --actor-type bicycle --arch fmnet \
-	    --fusion spatial --head-form legacy --raster no_traffic_lights --raster-size 64 --iterations 800 \
-	    --batch 32 --lr 1e-3 --val-seeds 2 --test-seeds 3 --val-every 200 --val-max-samples 512 \
-	    --workers 1 --seed 0 --out $(SHIP_RUNS)/fmnet_bicycle_no_tl
+ship-pedestrian: $(STAMP)
+	OMP_NUM_THREADS=1 $(PY) $(SHIP_TRAIN) --actor-type pedestrian --raster paper --overwrite \
+	    --out $(SHIP_RUNS)/fmnet_pedestrian
+ship-bicycle: $(STAMP)
+	OMP_NUM_THREADS=1 $(PY) $(SHIP_TRAIN) --actor-type bicycle --raster paper --overwrite \
+	    --out $(SHIP_RUNS)/fmnet_bicycle
+ship-bicycle-no-tl: $(STAMP)
+	OMP_NUM_THREADS=1 $(PY) $(SHIP_TRAIN) --actor-type bicycle --raster no_traffic_lights --overwrite \
+	    --out $(SHIP_RUNS)/fmnet_bicycle_no_tl
+ship-social-lstm: $(STAMP)
+	rm -rf $(SHIP_RUNS)/social_lstm
 	OMP_NUM_THREADS=1 $(PY) -m predictor.baselines.social_lstm --data $(SHIP_DATA) --train-seeds 0 1 \
-	    --val-seeds 2 --epochs 3 --max-windows 10000 --seed 0 --out $(SHIP_RUNS)/social_lstm
+	    --val-seeds 2 --epochs 30 --max-windows 10000 --bucket --keep-best --patience 4 \
+	    --lr-schedule plateau --seed 0 --out $(SHIP_RUNS)/social_lstm
+models: $(STAMP)
+	$(MAKE) ship-data
+	$(MAKE) -j2 ship-pedestrian ship-bicycle
+	$(MAKE) -j2 ship-bicycle-no-tl ship-social-lstm
+	$(MAKE) ship-export
+ship-export: $(STAMP)
 	for t in pedestrian bicycle; do \
 	    mkdir -p models/fmnet_$$t && \
 	    $(PY) -c "from predictor.models.checkpoint import export_checkpoint as e; \
@@ -68,6 +84,13 @@ models: $(STAMP)
 	mkdir -p models/social_lstm
 	cp $(SHIP_RUNS)/social_lstm/model.pt $(SHIP_RUNS)/social_lstm/config.json \
 	    $(SHIP_RUNS)/social_lstm/metrics.jsonl models/social_lstm/
+	$(PY) -m predictor.train_curves --runs $(SHIP_RUNS)/fmnet_pedestrian --labels "FMNet pedestrian" \
+	    --out models/val_curve_pedestrian.png --title "Shipped pedestrian FMNet: validation ADE (urban_grid seed 2)"
+	$(PY) -m predictor.train_curves --runs $(SHIP_RUNS)/fmnet_bicycle $(SHIP_RUNS)/fmnet_bicycle_no_tl \
+	    --labels "FMNet bicycle" "FMNet bicycle, no traffic lights" --out models/val_curve_bicycle.png \
+	    --title "Shipped bicycle FMNets: validation ADE (urban_grid seed 2)"
+	$(PY) -m predictor.train_curves --runs $(SHIP_RUNS)/social_lstm --labels "Social-LSTM" \
+	    --out models/val_curve_social_lstm.png --title "Shipped Social-LSTM: validation ADE (urban_grid seed 2)"
 
 # The paper's Figure 6 (docs/results/figure6.md): full vs no-traffic-light bicycle model at red
 # onsets on eight held-out 300 s urban_grid shards. ~5 min on 2 cores.

@@ -31,14 +31,25 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # a
 
 import libsumo  # noqa: E402
 import numpy as np  # noqa: E402
+from sim.world.vru_motion import HALF_STEP_S  # noqa: E402
 
 _POS, _ANGLE, _SPEED, _TL_STATE = 0x42, 0x43, 0x40, 0x20  # libsumo variable ids
 
 
+def _substeps(inputs) -> int:
+    """SUMO steps per 0.1 s tick: 2 when the scenario runs the VRU motion layer (its half-steps,
+    sim.world.vru_motion), so bare SUMO is measured with the settings the generate path uses."""
+    return 1 if getattr(inputs, "vru_motion", None) is None else int(round(0.1 / HALF_STEP_S))
+
+
 def _start_sumo(inputs) -> None:
-    """libsumo.start on the demand's net, routes and additional files, warnings off."""
+    """libsumo.start on the demand's net, routes and additional files, warnings off, at the
+    generate path's SUMO step length."""
+    args = list(inputs.sumo_args)
+    if _substeps(inputs) > 1:
+        args[args.index("--step-length") + 1] = f"{HALF_STEP_S:g}"
     cmd = ["sumo", "-n", str(inputs.net_file), "-r", ",".join(map(str, inputs.route_files)),
-           *inputs.sumo_args, "--no-warnings", "true"]
+           *args, "--no-warnings", "true"]
     if inputs.additional_files:
         cmd += ["-a", ",".join(map(str, inputs.additional_files))]
     libsumo.start(cmd)
@@ -48,11 +59,12 @@ def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
     """(wall s, actor-ticks read, CPU s of this process) for `ticks` steps reading every actor's
     position and angle."""
     _start_sumo(inputs)
-    n = 0
+    n, sub = 0, _substeps(inputs)
     start, cpu = time.perf_counter(), time.process_time()
     try:
         for _ in range(ticks):
-            libsumo.simulationStep()
+            for _ in range(sub):
+                libsumo.simulationStep()
             if subscribe:
                 for d, new in ((libsumo.vehicle, libsumo.simulation.getDepartedIDList()),
                                (libsumo.person, libsumo.simulation.getDepartedPersonIDList())):
@@ -145,7 +157,10 @@ def main(argv=None) -> int:
         summary = generate_shard(job, on_tick=on_tick)
         b = time.perf_counter() - start
         c, c_cpu = (stamps[ticks][i] - stamps[1][i] for i in (0, 1))  # ticks 2..ticks
-    print(f"scenario {scenario.name}, seed {args.seed}, {ticks} ticks, {n1} actor-ticks")
+    print(f"scenario {scenario.name}, seed {args.seed}, {ticks} ticks, {n1} actor-ticks, "
+          f"SUMO step {0.1 / _substeps(inputs):g} s"
+          + (" (the VRU motion layer's half-steps; bare SUMO runs them too)" if _substeps(inputs) > 1
+             else ""))
     print(f"(a1) bare SUMO + per-actor getters      {a1:8.2f} s")
     print(f"(a2) bare SUMO + subscriptions          {a2:8.2f} s")
     print(f"(b)  full generate path (one shard)     {b:8.2f} s  (incl. map, demand, Parquet, "

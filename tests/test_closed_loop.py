@@ -237,11 +237,11 @@ def test_run_spec_refuses_oracle_passes_out_of_range():
 def test_stored_specs_hold_oracle_passes_only_where_they_change_the_run():
     from metrics.closed_loop.batch_exec import _spec_dict
 
-    assert _spec_dict(RunSpec("a", 0, "cv", oracle_passes=1)) == _spec_dict(RunSpec("a", 0, "cv"))
-    assert _spec_dict(RunSpec("a", 0, "cv"))["oracle_passes"] is None
-    assert _spec_dict(RunSpec("a", 0, "x@degraded_oracle=drop:0.1"))["oracle_passes"] == 3
-    assert _spec_dict(RunSpec("a", 0, "oracle", oracle_passes=1)) != _spec_dict(RunSpec("a", 0, "oracle"))
-    assert RunSpec("a", 0, "mine@my.module:factory").uses_oracle_passes  # may need truth
+    assert _spec_dict(RunSpec("zebra", 0, "cv", oracle_passes=1)) == _spec_dict(RunSpec("zebra", 0, "cv"))
+    assert _spec_dict(RunSpec("zebra", 0, "cv"))["oracle_passes"] is None
+    assert _spec_dict(RunSpec("zebra", 0, "x@degraded_oracle=drop:0.1"))["oracle_passes"] == 3
+    assert _spec_dict(RunSpec("zebra", 0, "oracle", oracle_passes=1)) != _spec_dict(RunSpec("zebra", 0, "oracle"))
+    assert RunSpec("zebra", 0, "mine@my.module:factory").uses_oracle_passes  # may need truth
 
 
 class _GapEnv:
@@ -351,25 +351,39 @@ def test_exposure_lines_count_encounters_per_scenario():
     assert lines[2] == "| a | 2 | 1.0 | 2.0 | 50% |" and lines[3] == "| b | 1 | 5.0 | 5.0 | 100% |"
 
 
-def test_a_stored_run_of_an_older_closed_loop_version_is_run_again(tmp_path):
-    """A batch folder's results made by older code (another CLOSED_LOOP_VERSION, or none) are
-    not reused: resume skips only runs of the same spec and version."""
+def test_a_stored_run_of_an_older_closed_loop_version_or_scenario_is_run_again(tmp_path):
+    """A batch folder's results made by older code (another CLOSED_LOOP_VERSION, or none) or
+    by a scenario file that has changed since are not reused: resume skips only runs of the
+    same spec, version and scenario content."""
     import json
 
+    from metrics.closed_loop import batch_exec
     from metrics.closed_loop.batch_exec import _spec_dict, load_result, result_path
     from metrics.closed_loop.run import CLOSED_LOOP_VERSION
+    from sim.scenario.spec import SCENARIO_DIR as BUILTIN_DIR
 
-    spec = RunSpec("a", 0, "cv")
+    scenario = tmp_path / "zebra_copy.toml"
+    text = (BUILTIN_DIR / "zebra.toml").read_text().replace('name = "zebra"', 'name = "zebra_copy"')
+    scenario.write_text(text)
+    spec = RunSpec(str(scenario), 0, "cv")
     stored = {"spec": _spec_dict(spec), "metrics": {}, "latencies_s": [],
               "predictions": {"frame": [], "actor_id": [], "actor_type": [], "ade_m": [],
                               "fde_m": []}}
-    path = result_path(tmp_path, spec)
+    path = result_path(tmp_path / "batch", spec)
+    assert path.parent == tmp_path / "batch" / "runs"  # a .toml path stays inside the folder
+    assert path.name.startswith("zebra_copy-") and path.name.endswith("_s000_cv.json")
     path.parent.mkdir(parents=True)
     path.write_text(json.dumps(stored))
-    assert load_result(tmp_path, spec) is not None
+    assert load_result(tmp_path / "batch", spec) is not None
     stored["spec"]["closed_loop_version"] = CLOSED_LOOP_VERSION - 1
     path.write_text(json.dumps(stored))
-    assert load_result(tmp_path, spec) is None
+    assert load_result(tmp_path / "batch", spec) is None
     del stored["spec"]["closed_loop_version"]
     path.write_text(json.dumps(stored))
-    assert load_result(tmp_path, spec) is None
+    assert load_result(tmp_path / "batch", spec) is None
+    stored["spec"]["closed_loop_version"] = CLOSED_LOOP_VERSION
+    path.write_text(json.dumps(stored))
+    assert load_result(tmp_path / "batch", spec) is not None
+    scenario.write_text(text.replace("[vru_motion]\nenabled = true", "[vru_motion]\nenabled = false"))
+    batch_exec._scenario_sha256.cache_clear()  # a new process reads the edited file
+    assert load_result(tmp_path / "batch", spec) is None

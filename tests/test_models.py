@@ -290,8 +290,9 @@ def test_fmnet_class_is_reusable_as_backbone():
 
 # ---------------------------------------------------------------- head forms (paper / legacy)
 
-SHIPPED = Path(__file__).resolve().parent.parent / "models" / "fmnet_pedestrian"
 EXPECT = Path(__file__).resolve().parent / "expect"
+# the pedestrian FMNet shipped until 24 Dec 2026 (legacy head, config without head_form)
+LEGACY_CKPT = EXPECT / "legacy_fmnet_pedestrian.pt"
 
 
 def _head_params(model) -> int:
@@ -354,13 +355,14 @@ def test_checkpoint_without_head_form_loads_as_legacy(tmp_path):
     assert loaded.config["head_form"] == "legacy" and loaded.model.head.fc1.out_features == 512
 
 
-def test_shipped_legacy_model_predicts_as_before():
-    """models/fmnet_pedestrian (config without head_form) is rebuilt as the legacy head and gives
-    the positions the code before head forms gave (tests/expect/shipped_fmnet_legacy_head.npy,
+def test_legacy_checkpoint_predicts_as_before():
+    """A checkpoint from before head forms (the pedestrian FMNet shipped until 24 Dec 2026,
+    tests/expect/legacy_fmnet_pedestrian.pt: config without head_form) is rebuilt as the legacy
+    head and gives the positions the code before head forms gave (tests/expect/shipped_fmnet_legacy_head.npy,
     written by commit ccc6003 on the same seeded inputs)."""
-    payload = torch.load(SHIPPED / "best.pt", weights_only=True)
+    payload = torch.load(LEGACY_CKPT, weights_only=True)
     assert "head_form" not in payload["config"]
-    loaded = load_checkpoint(SHIPPED / "best.pt")
+    loaded = load_checkpoint(LEGACY_CKPT)
     assert loaded.config["head_form"] == "legacy" and loaded.model.head.fc1.out_features == 512
     g = torch.Generator().manual_seed(0)
     raster, state = torch.rand(4, 3, 64, 64, generator=g), torch.randn(4, 9, generator=g)

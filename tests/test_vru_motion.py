@@ -70,7 +70,10 @@ def test_heading_wander_bends_the_path_and_the_offset_stays_small():
 
 
 def test_vru_motion_table_is_checked_and_left_out_of_the_identity_when_off(tmp_path):
-    base = load_scenario("urban_grid")
+    assert load_scenario("urban_grid").vru_motion.enabled  # the built-ins turn the layer on
+    plain = tmp_path / "plain.toml"
+    plain.write_text('name = "plain"\n')  # a file without the table keeps the old identity
+    base = load_scenario_file(plain)
     assert "vru_motion" not in base.to_dict()
     assert not any(k in base.to_dict()["demand"] for k in DemandSpec.OPTIONAL_FIELDS)
     on = dataclasses.replace(base, vru_motion=ON)

@@ -18,6 +18,7 @@ so runs.parquet rows do not depend on the engine (tests/test_batch_engines.py).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from pathlib import Path
 
@@ -63,11 +64,22 @@ def _jsonable(x):
     raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
 
 
+@functools.lru_cache(maxsize=64)
+def _scenario_sha256(scenario: str) -> str:
+    """`Scenario.content_hash` of a built-in name or a file (one process reads each once)."""
+    from sim.scenario.spec import load_scenario
+
+    return load_scenario(scenario).content_hash()
+
+
 def _spec_dict(spec: RunSpec) -> dict:
     """The spec as stored and compared: where a recording goes is not the run, nor are the
     oracle's passes for a predictor that is not an oracle (`RunSpec.uses_oracle_passes`); the
-    code version that made it is (`CLOSED_LOOP_VERSION`)."""
-    d = dataclasses.asdict(spec) | {"rrd_path": None, "closed_loop_version": CLOSED_LOOP_VERSION}
+    code version that made it is (`CLOSED_LOOP_VERSION`), and so is the scenario's content
+    (`scenario_sha256`: a scenario named like a stored run's but with other settings, e.g. a
+    built-in file edited since, makes the run again instead of reusing it)."""
+    d = dataclasses.asdict(spec) | {"rrd_path": None, "closed_loop_version": CLOSED_LOOP_VERSION,
+                                    "scenario_sha256": _scenario_sha256(spec.scenario)}
     if not spec.uses_oracle_passes:
         d["oracle_passes"] = None
     return d

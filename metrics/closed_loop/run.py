@@ -118,7 +118,21 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        return f"{self.scenario}_s{self.seed:03d}_{spec_label(self.predictor)}"
+        """A file-name-safe id: a scenario given as a .toml path is named by its file stem and
+        a short hash of the path, so its results stay inside the batch folder."""
+        return f"{scenario_label(self.scenario)}_s{self.seed:03d}_{spec_label(self.predictor)}"
+
+
+def scenario_label(scenario: str) -> str:
+    """A built-in name as it is; a path (anything with a slash or a .toml suffix) as its stem
+    plus the first 8 hex digits of the sha256 of the path as given."""
+    import hashlib
+    from pathlib import PurePath
+
+    if "/" not in scenario and "\\" not in scenario and not scenario.endswith(".toml"):
+        return scenario
+    stem = PurePath(scenario).name.removesuffix(".toml")
+    return f"{stem}-{hashlib.sha256(scenario.encode()).hexdigest()[:8]}"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -65,7 +65,7 @@ class SumoInputs:
     route_files: tuple[Path, ...]
     additional_files: tuple[Path, ...]
     sumo_args: tuple[str, ...]
-    vru_motion: "VruMotionSpec | None" = None  # the opt-in motion layer (sim.world.vru_motion)
+    vru_motion: "VruMotionSpec | None" = None  # the motion layer (sim.world.vru_motion)
 
     def command(self, binary: str = "sumo") -> list[str]:
         """The full SUMO command line (for libsumo.start / traci.start / subprocess)."""

@@ -1,4 +1,5 @@
-"""The `[vru_motion]` table of a scenario: the settings of the opt-in VRU motion layer.
+"""The `[vru_motion]` table of a scenario: the settings of the VRU motion layer
+(off by default in code; every built-in scenario turns it on).
 
 The layer itself (what it does with these settings, tick by tick) is `sim.world.vru_motion`;
 the scenario room holds only the checked settings, so `sim.scenario` never imports the world.

@@ -239,7 +239,7 @@ DEFAULT_SUMO = SumoSpec()
 @dataclasses.dataclass(frozen=True)
 class Scenario(Checked):
     """One scenario: network, demand, SUMO options, tracker settings, the closed-loop ego's
-    route and the opt-in VRU motion layer (`[vru_motion]`); duration in seconds."""
+    route and the VRU motion layer (`[vru_motion]`); duration in seconds."""
 
     name: str
     description: str = ""

@@ -1,4 +1,4 @@
-"""An opt-in VRU motion layer: SUMO plans, the layer smooths and perturbs, SUMO simulates the result.
+"""The VRU motion layer: SUMO plans, the layer smooths and perturbs, SUMO simulates the result.
 
 SUMO's pedestrians (striping) walk at one speed in straight lines, start within one 0.1 s tick and
 hop ~0.8 m sideways at lane transitions (docs/results/realism.md). This layer moves the
@@ -56,8 +56,9 @@ teleport, a walkingarea snap).
 
 All noise comes from one `np.random.Generator` seeded with (run seed, a fixed tag); actors are
 updated in sorted-id order, so the same seed gives the same bytes (`check_vru_motion_determinism`).
-The built-in scenarios leave the layer off (`[vru_motion] enabled = false`), so the goldens and
-every committed result are unchanged; docs/scenarios.md lists the fields.
+Every built-in scenario turns the layer on (`[vru_motion] enabled = true`); the code's default is
+off, so a scenario file without the table keeps SUMO's own motion and its shard keys;
+docs/scenarios.md lists the fields.
 """
 
 from __future__ import annotations
