@@ -61,7 +61,7 @@ ship-bicycle-no-tl: $(STAMP)
 ship-social-lstm: $(STAMP)
 	rm -rf $(SHIP_RUNS)/social_lstm
 	OMP_NUM_THREADS=1 $(PY) -m predictor.baselines.social_lstm --data $(SHIP_DATA) --train-seeds 0 1 \
-	    --val-seeds 2 --epochs 30 --max-windows 10000 --bucket --keep-best --patience 4 \
+	    --val-seeds 2 --val-max-windows 8000 --epochs 30 --max-windows 10000 --bucket --keep-best --patience 4 \
 	    --lr-schedule plateau --seed 0 --out $(SHIP_RUNS)/social_lstm
 models: $(STAMP)
 	$(MAKE) ship-data

@@ -21,7 +21,9 @@ called consistent when all three means lie in their bands. Also reported: the sh
 above the per-value 97.5 % chi-square quantile (2.5 % when consistent).
 
 Only valid tracks (>= min_updates_valid detections) enter the NEES; every update enters the NIS.
-Without --data it generates the shards it needs (`sim.generate`, `urban_grid` seed 10, 300 s:
+The tracker runs with the settings the shards were tracked with (meta.json's `tracker`, i.e. the
+scenario's `[tracker]` table over the code's defaults; shards of one folder must agree), and
+`--set FIELD=VALUE` overrides fields of those for a tuning experiment. Without --data it generates the shards it needs (`sim.generate`, `urban_grid` seed 10, 300 s:
 30k+ track-ticks per type) into --work.
 
 Outputs: a Markdown table on stdout (and --md), a JSON of the numbers (--json), a PNG of the
@@ -293,6 +295,27 @@ def _ensure_data(work: Path, scenario: str, seeds, duration_s: float) -> list[Pa
     return list_shards(work)
 
 
+def shards_tracker_config(shards, default):
+    """The TrackerConfig the shards were tracked with (each meta.json's 'tracker'; a shard
+    without one counts as `default`), so the check measures the filter their scenario runs.
+    Raises ValueError naming two shards whose settings differ."""
+    from sim.tracking.config import TrackerConfig
+
+    seen = {}
+    for s in shards:
+        try:
+            rec = json.loads((Path(s) / "meta.json").read_text()).get("tracker")
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{Path(s) / 'meta.json'}: cannot read shard meta ({e})") from None
+        seen.setdefault(json.dumps(rec, sort_keys=True), (Path(s).name, rec))
+    if len(seen) > 1:
+        (a, _), (b, _) = list(seen.values())[:2]
+        raise ValueError(f"--data: shards {a} and {b} were tracked with different settings "
+                         f"(meta.json 'tracker'); check them in separate folders")
+    (_, rec), = seen.values()
+    return default if rec is None else TrackerConfig(**rec)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m metrics.tracker_consistency", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -316,7 +339,8 @@ def main(argv=None) -> int:
         from sim.dataset import ShardError, list_shards
         from sim.tracking.config import TRACKER_DEFAULT
 
-        config = dataclasses.replace(TRACKER_DEFAULT, **_parse_set(args.set))
+        overrides = _parse_set(args.set)
+        dataclasses.replace(TRACKER_DEFAULT, **overrides)  # an unknown field fails before any work
         if args.data is not None:
             if not args.data.is_dir():
                 raise ValueError(f"--data: {args.data} is not a folder")
@@ -326,6 +350,7 @@ def main(argv=None) -> int:
         shards = shards[: args.max_shards] if args.max_shards else shards
         if not shards:
             raise ValueError(f"--data: no shards under {args.data or args.work}")
+        config = dataclasses.replace(shards_tracker_config(shards, TRACKER_DEFAULT), **overrides)
         samples = collect(shards, config, seed=args.seed, progress=not args.no_progress)
         rows = summarize(samples)
         pv = predictive_value(samples)
@@ -333,7 +358,8 @@ def main(argv=None) -> int:
         print(f"metrics.tracker_consistency: {e}", file=sys.stderr)
         return 2
     text = markdown_table(rows) + "\n" + predictive_table(pv)
-    print(f"shards: {', '.join(Path(s).name for s in shards)}; overrides: {args.set or 'none'}")
+    print(f"shards: {', '.join(Path(s).name for s in shards)}; tracker settings: the shards' own "
+          f"(meta.json 'tracker'); overrides: {args.set or 'none'}")
     print(text)
     if args.md:
         args.md.write_text(text)

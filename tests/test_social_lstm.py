@@ -229,6 +229,14 @@ def test_training_cli_on_shards(tmp_path, capsys):
     assert np.isfinite(logs[-1]["val_ade_m"])
     assert make_predictor(f"social_lstm={out}").name == "social_lstm"
     capsys.readouterr()
+    sub = tmp_path / "run_sub"  # a fixed, seeded subset of the validation windows
+    n_val = min(5, logs[-1]["val_count"] - 1)
+    assert sl.main(["--data", str(data), "--train-seeds", "0", "--val-seeds", "1", "--out", str(sub),
+                    "--epochs", "1", "--stride", "5", "--val-max-windows", str(n_val)]) == 0
+    assert json.loads((sub / "metrics.jsonl").read_text().splitlines()[0])["val_count"] == n_val
+    assert sl.main(["--data", str(data), "--train-seeds", "0", "--val-seeds", "1", "--out",
+                    str(tmp_path / "y"), "--val-max-windows", "0"]) == 2
+    assert "--val-max-windows must be >= 1" in capsys.readouterr().err
     rc = sl.main(["--data", str(data), "--train-seeds", "5", "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.count("\n") == 0 and "no shard has a meta.json seed in [5]" in err

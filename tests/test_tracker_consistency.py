@@ -58,6 +58,23 @@ def test_bad_override_and_missing_data_exit_2(tmp_path, capsys):
     assert "ped_jerk" in capsys.readouterr().err
 
 
+def test_the_check_runs_the_tracker_settings_the_shards_were_made_with(tmp_path):
+    import dataclasses
+
+    from sim.tracking.config import TRACKER_DEFAULT
+
+    own = dataclasses.replace(TRACKER_DEFAULT, ped_jerk_std_mps3=0.5)
+    for name, cfg in (("a", own), ("b", own), ("c", TRACKER_DEFAULT)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "meta.json").write_text(json.dumps({"tracker": dataclasses.asdict(cfg)}))
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "meta.json").write_text("{}")
+    assert tc.shards_tracker_config([tmp_path / "a", tmp_path / "b"], TRACKER_DEFAULT) == own
+    assert tc.shards_tracker_config([tmp_path / "d"], TRACKER_DEFAULT) == TRACKER_DEFAULT
+    with pytest.raises(ValueError, match="shards a and c were tracked with different settings"):
+        tc.shards_tracker_config([tmp_path / "a", tmp_path / "c"], TRACKER_DEFAULT)
+
+
 @pytest.mark.sumo
 def test_default_tracker_is_consistent_on_a_sumo_shard(tiny_dataset, tmp_path):
     """The tuned TrackerConfig passes for pedestrians and bicycles on real SUMO tracks, and the

@@ -61,6 +61,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-windows", type=int, default=None,
                    help="random subset of training windows kept (default 20000 for shards, all "
                         "for scenes)")
+    p.add_argument("--val-max-windows", type=int, default=None,
+                   help="seeded subset of validation windows, fixed for the run (default all; "
+                        "validating on all 46k windows of one 300 s shard takes longer than an "
+                        "epoch of 10k training windows)")
     p.add_argument("--types", default="pedestrian,bicycle",
                    help="target actor types, comma-separated (default pedestrian,bicycle)")
     p.add_argument("--teacher-forcing", action="store_true",
@@ -105,8 +109,10 @@ def _splits(data: Path, train_seeds: list[int], val_seeds: list[int], held_out: 
 
 def _settings(args: argparse.Namespace, *, has_val: bool, val_flag: str) -> TrainConfig:
     if args.epochs < 1 or args.batch_size < 1 or args.stride < 1 or (
-            args.max_windows is not None and args.max_windows < 1):
-        raise ValueError("--epochs, --batch-size, --stride and --max-windows must be >= 1")
+            args.max_windows is not None and args.max_windows < 1) or (
+            getattr(args, "val_max_windows", None) is not None and args.val_max_windows < 1):
+        raise ValueError("--epochs, --batch-size, --stride, --max-windows and --val-max-windows "
+                         "must be >= 1")
     if not has_val and (args.keep_best or args.patience is not None
                         or args.lr_schedule == "plateau"):
         raise ValueError(f"--keep-best, --patience and --lr-schedule plateau need {val_flag}")
@@ -143,7 +149,8 @@ def _run_shards(args: argparse.Namespace) -> tuple[str, dict]:
     if len(train) == 0:
         raise ValueError(f"{args.data}: the training shards hold no samples of types {args.types}")
     val = (windows_from_shards(splits.val, config, actor_types=types, stride=args.stride,
-                               progress=True) if args.val_seeds else None)
+                               max_windows=args.val_max_windows, seed=args.seed, progress=True)
+           if args.val_seeds else None)
     result, which, _ = _train_and_write(args, config, settings, train, val, {})
     return which, result.history[result.best_epoch - 1]
 
@@ -180,7 +187,7 @@ def _train_and_write(args, config, settings: TrainConfig, train, val, counts: di
 
 
 SCENE_SPLITS = ("train", "val", "test")
-_SHARD_ONLY = ("train_seeds", "val_seeds", "test_scenarios")
+_SHARD_ONLY = ("train_seeds", "val_seeds", "test_scenarios", "val_max_windows")
 
 
 def scene_splits(root: Path) -> dict:
