@@ -122,16 +122,17 @@ def test_end_to_end_tiny_batch(tmp_path):
     assert runs["predictor"] == ["cv", "ukf"] and runs["predict_hz"] == [10.0, 10.0]
     assert runs["run_id"] == ["urban_grid_s000_cv", "urban_grid_s000_ukf"]
     assert runs["ticks"] == [80, 80] and runs["sim_s"] == [8.0, 8.0]
-    # urban_grid seed 0, 8 s after a 5 s warm-up: the ego drives 56.7 m, meets no VRU, brakes
-    # never; both predictors give the same drive (nothing to react to), the same values
+    # urban_grid seed 0 (the motion-layer world: SUMO at 0.05 s half-steps), 8 s after a 5 s
+    # warm-up: the ego drives 57.6 m, meets no VRU, brakes never; both predictors give the same
+    # drive (nothing to react to), the same values
     for k, want in (("vru_collisions", 0), ("other_collisions", 0), ("conflicts", 0),
                     ("hard_brakes", 0), ("conflict_ticks", 0), ("vru_encounters", 0),
                     ("predict_calls", 21), ("n_scored_all", 0), ("n_scored_pedestrian", 0),
                     ("completed", False), ("timed_out", 1), ("status", "ok"), ("error", "")):
         assert runs[k] == [want, want], k
-    for k, want in (("min_vru_gap_m", 14.449281529910838), ("max_decel_mps2", 0.0),
-                    ("progress", 0.09817292193297107), ("pdm_score", 0.6242387174720713),
-                    ("distance_m", 56.740674047470094), ("mean_speed_mps", 7.092584255933762),
+    for k, want in (("min_vru_gap_m", 13.471787141247269), ("max_decel_mps2", 0.0),
+                    ("progress", 0.09958245059220269), ("pdm_score", 0.6248260210800844),
+                    ("distance_m", 57.55533459377261), ("mean_speed_mps", 7.194416824221577),
                     ("travel_time_s", 8.0)):
         assert runs[k] == pytest.approx([want, want], rel=1e-9), k
     for i in range(2):

@@ -199,8 +199,10 @@ def test_run_loop_calls_the_recorder_and_uses_the_predictors_rate(monkeypatch):
 @pytest.mark.sumo
 @pytest.mark.slow
 def test_replay_oracle_run_beats_cv_online():
-    cv = run_closed_loop(RunSpec("urban_grid", 0, "cv", duration_s=10.0, warmup_s=30.0)).metrics
-    oracle = run_closed_loop(RunSpec("urban_grid", 0, "oracle", duration_s=10.0,
+    # 15 s: on the motion-layer world no prediction of seed 0's first 10 s has its 6 s future
+    # inside the run (measured: 0 scored; 288 in 15 s)
+    cv = run_closed_loop(RunSpec("urban_grid", 0, "cv", duration_s=15.0, warmup_s=30.0)).metrics
+    oracle = run_closed_loop(RunSpec("urban_grid", 0, "oracle", duration_s=15.0,
                                      warmup_s=30.0)).metrics
     assert oracle["predict_hz"] == 10.0 and 0.0 <= oracle["oracle_fill_frac"] < 0.5
     assert oracle["n_scored_all"] > 0 and cv["n_scored_all"] > 0
@@ -212,15 +214,16 @@ def test_replay_oracle_run_beats_cv_online():
 @pytest.mark.sumo
 @pytest.mark.slow
 def test_iterated_replay_oracle_removes_the_replay_divergence():
-    """right_hook seed 0: the bicyclists behind the cv planner's ego (the first pass) move
-    differently behind the oracle's (measured: mean gap 0.57 m, up to 47 m); one more pass,
-    bound to the recording behind the oracle's own ego, is a fixed point (gap 0)."""
-    one = run_closed_loop(RunSpec("right_hook", 0, "oracle", duration_s=60.0, warmup_s=20.0,
+    """red_runners seed 3: the VRUs behind the cv planner's ego (the first pass) move
+    differently behind the oracle's (measured on the motion-layer world: up to 3.38 m, ADE 0.021
+    m; on SUMO's own world right_hook seed 0 diverged by up to 47 m); one more pass, bound to the
+    recording behind the oracle's own ego, is a fixed point (gap 0)."""
+    one = run_closed_loop(RunSpec("red_runners", 3, "oracle", duration_s=60.0, warmup_s=20.0,
                                   oracle_passes=1)).metrics
-    four = run_closed_loop(RunSpec("right_hook", 0, "oracle", duration_s=60.0, warmup_s=20.0,
+    four = run_closed_loop(RunSpec("red_runners", 3, "oracle", duration_s=60.0, warmup_s=20.0,
                                    oracle_passes=4)).metrics
     assert one["oracle_passes_used"] == 1 and one["oracle_passes_asked"] == 1
-    assert one["oracle_replay_gap_max_m"] > 5.0 and one["ade_all_m"] > 0.2
+    assert one["oracle_replay_gap_max_m"] > 2.0 and one["ade_all_m"] > 0.01
     # pass 2 (bound to the cv pass) differs, pass 3 (bound to pass 2) repeats it: a fixed
     # point after 3 of the 4 passes asked, and the scored run is bound to pass 2's recording
     assert four["oracle_passes_used"] == 3 and four["oracle_passes_asked"] == 4

@@ -159,7 +159,10 @@ def test_figure_command_writes_png_rrd_and_report(short_shard, tmp_path):
     data, shard = short_shard
     full = _write_run(tmp_path / "full", "paper", seed=1)
     no_tl = _write_run(tmp_path / "no_tl", "no_traffic_lights", seed=2)
-    n = find_red_onset_cases(shard).num
+    from metrics.figure6.run import Figure6Config
+
+    # the command's approach window (50 m), not the finder's own default (30 m)
+    n = find_red_onset_cases(shard, max_distance_m=Figure6Config.max_distance_m).num
     out = tmp_path / "out"
     out.mkdir()
     args = ["--data", str(data), "--full", str(full), "--no-tl", str(no_tl), "--before-s", "1",
@@ -169,7 +172,8 @@ def test_figure_command_writes_png_rrd_and_report(short_shard, tmp_path):
     img = cv2.imread(str(out / "f.png"))
     assert img is not None and img.ndim == 3 and min(img.shape[:2]) > 500
     md = (out / "f.md").read_text()
-    assert f"| all | {n} (" in md and "95 %" in md and "metrics.figure6 --data" in md
+    assert f"| all | {n} (" in md, [ln for ln in md.splitlines() if ln.startswith("| all")]
+    assert "95 %" in md and "metrics.figure6 --data" in md
     assert "Verdict (`metrics.figure6.scores.paper_verdict`): Against the paper's Figure 6" in md
     entities = set(read_recording(out / "f.rrd"))
     assert {"/world/predictions/fmnet_full", "/world/predictions/fmnet_no_tl",

@@ -178,7 +178,7 @@ def test_batch_with_two_labels_of_one_predictor_gives_identical_rows(tmp_path):
 
     out = tmp_path / "batch"
     argv = ["--scenarios", "urban_grid", "--seeds", "0", "--predictors", "a@cv", "b@cv",
-            "--duration", "10", "--warmup", "30", "--workers", "1", "--out", str(out),
+            "--duration", "15", "--warmup", "30", "--workers", "1", "--out", str(out),
             "--rrd-dir", str(out / "rrd")]
     assert main(argv) == 0
     runs = pq.read_table(out / "runs.parquet").to_pydict()
@@ -189,7 +189,7 @@ def test_batch_with_two_labels_of_one_predictor_gives_identical_rows(tmp_path):
     for k in set(runs) - timing:  # the same simulation and predictor: the same numbers
         a, b = runs[k]
         assert a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), k
-    assert runs["ticks"] == [100, 100] and runs["status"] == ["ok", "ok"]
+    assert runs["ticks"] == [150, 150] and runs["status"] == ["ok", "ok"]
     preds = pq.read_table(out / "predictions.parquet").to_pydict()
     assert set(preds["predictor"]) == {"a", "b"}
     per = {p: [(f, i, e) for f, i, e, q in zip(preds["frame"], preds["actor_id"], preds["ade_m"],
@@ -208,4 +208,4 @@ def test_batch_with_two_labels_of_one_predictor_gives_identical_rows(tmp_path):
     assert (out / "runs" / "urban_grid_s000_a.json").stat().st_mtime_ns == mtime
     assert "0 ran, 0 failed, 2 skipped" in (out / "summary.md").read_text()
     np.testing.assert_array_equal(pq.read_table(out / "runs.parquet")["ticks"].to_numpy(),
-                                  [100, 100])
+                                  [150, 150])

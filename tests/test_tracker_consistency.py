@@ -77,19 +77,22 @@ def test_the_check_runs_the_tracker_settings_the_shards_were_made_with(tmp_path)
 
 @pytest.mark.sumo
 def test_default_tracker_is_consistent_on_a_sumo_shard(tiny_dataset, tmp_path):
-    """The tuned TrackerConfig passes for pedestrians and bicycles on real SUMO tracks, and the
-    old (pre-tuning) process noise fails: the check can tell a mistuned filter."""
+    """The shards' own tracker settings (urban_grid's [tracker], tuned for the motion layer's
+    walkers) pass for pedestrians and bicycles on real SUMO tracks, and the code's defaults (tuned
+    for SUMO's own walkers: too little pedestrian process noise for the layer's) fail: the check
+    can tell a mistuned filter."""
     out = tmp_path / "tc.json"
     assert tc.main(["--data", str(tiny_dataset), "--json", str(out), "--png",
                     str(tmp_path / "tc.png"), "--no-progress"]) == 0
-    rows = {r["actor_type"]: r for r in json.loads(out.read_text())["rows"]}
+    report = json.loads(out.read_text())
+    rows = {r["actor_type"]: r for r in report["rows"]}
+    assert report["config"]["ped_jerk_std_mps3"] == 0.5  # the scenario's, not the code's 0.2
     assert rows["pedestrian"]["nees_pos_n"] > 5000
     png = cv2.imread(str(tmp_path / "tc.png"))
     assert png is not None and png.ndim == 3 and min(png.shape[:2]) > 100 and png.std() > 0
     for t in ("pedestrian", "bicycle"):
         assert rows[t]["consistent"], rows[t]
-    old = ["--set", "ped_jerk_std_mps3=1", "--set", "ped_yaw_accel_std_rps2=2",
-           "--set", "bike_jerk_std_mps3=1.5", "--set", "bike_yaw_accel_std_rps2=1"]
+    old = ["--set", "ped_jerk_std_mps3=0.2", "--set", "ped_yaw_accel_std_rps2=0.12"]
     assert tc.main(["--data", str(tiny_dataset), "--json", str(out), "--no-progress", *old]) == 0
     rows = {r["actor_type"]: r for r in json.loads(out.read_text())["rows"]}
     assert not rows["pedestrian"]["nees_vel_in_band"]

@@ -10,7 +10,7 @@ import pytest
 
 from sim.scenario.demand import write_vtypes
 from sim.scenario.spec import DemandSpec, ScenarioError, load_scenario, load_scenario_file
-from sim.scenario.motion import VruMotionSpec
+from sim.scenario.motion import VRU_MOTION_OFF, VruMotionSpec
 from sim.types import ActorType
 from sim.world.vru_motion import HALF_STEP_S, VruMotion, check_vru_motion_determinism
 
@@ -143,7 +143,7 @@ def test_real_sumo_run_with_the_layer_bends_pedestrian_and_bicycle_paths(tmp_pat
     from sim.plan import SumoPlan
     from sim.world.sumo import SumoWorld
 
-    base = load_scenario("urban_grid")
+    base = dataclasses.replace(load_scenario("urban_grid"), vru_motion=VRU_MOTION_OFF)
     runs = {}
     for name, scenario in (("off", base), ("on", dataclasses.replace(base, vru_motion=ON)),
                            ("on_again", dataclasses.replace(base, vru_motion=ON))):
@@ -212,9 +212,10 @@ def test_real_sumo_walkers_that_turn_back_are_left_to_sumo(tmp_path):
 def test_reduced_realism_of_urban_grid_with_the_layer_and_bicycle_vtypes(tmp_path):
     """The reduced-size realism check of issue 21 (1 seed x 120 s of urban_grid instead of 4 x 300
     s of three scenarios, so looser bounds): with the layer and the bicycle vType fields of
-    docs/results/realism.md the pedestrians' constant-velocity nADE is in a real band, their
-    paths bend and the bicycles start within seconds (the vType's accel); the default world
-    (layer off) fails the nADE band. Measured here (seed 0, 120 s): on, pedestrians nADE 0.124, zero-heading 35 %, mean
+    docs/results/realism.md (the built-in urban_grid since 24 Dec 2026) the pedestrians'
+    constant-velocity nADE is in a real band, their paths bend and the bicycles start within
+    seconds (the vType's accel); the world before (layer off, no bicycle fields) fails the nADE
+    band. Measured here (seed 0, 120 s): on, pedestrians nADE 0.124, zero-heading 35 %, mean
     divergence vs ETH/UCY 0.141; bicycles zero-heading 3 %, median start 1.9 s, mean divergence
     vs SDD 0.215 (26 tracks); off, pedestrians nADE ~0.05."""
     from pathlib import Path
@@ -223,14 +224,14 @@ def test_reduced_realism_of_urban_grid_with_the_layer_and_bicycle_vtypes(tmp_pat
     from metrics.scoring.realism_features import load_reference
     from sim.generate import ShardJob, generate_shard
 
-    text = (Path(__file__).resolve().parents[1] / "scenarios" / "urban_grid.toml").read_text()
+    on = (Path(__file__).resolve().parents[1] / "scenarios" / "urban_grid.toml").read_text()
     bikes = ("bike_desired_max_speed_mps = 3.8\nbike_max_speed_mps = 12.0\nbike_speed_dev = 0.3\n"
              "bike_accel_mps2 = 2.0\nbike_decel_mps2 = 3.0\n")
-    on = text.replace('name = "urban_grid"', 'name = "urban_grid_on"').replace(
-        "[demand]\n", "[demand]\n" + bikes) + "\n[vru_motion]\nenabled = true\n"
-    assert on.count(bikes) == 1
+    assert on.count(bikes) == 1 and on.count("[vru_motion]\nenabled = true\n") == 1  # the built-in
+    off = on.replace('name = "urban_grid"', 'name = "urban_grid_off"').replace(bikes, "").replace(
+        "[vru_motion]\nenabled = true\n", "[vru_motion]\nenabled = false\n")  # the world before
     rows = {}
-    for name, toml in (("on", on), ("off", text)):
+    for name, toml in (("on", on), ("off", off)):
         path = tmp_path / f"{name}.toml"
         path.write_text(toml)
         out = tmp_path / name

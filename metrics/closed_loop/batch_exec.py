@@ -65,11 +65,15 @@ def _jsonable(x):
 
 
 @functools.lru_cache(maxsize=64)
-def _scenario_sha256(scenario: str) -> str:
-    """`Scenario.content_hash` of a built-in name or a file (one process reads each once)."""
-    from sim.scenario.spec import load_scenario
+def _scenario_sha256(scenario: str) -> str | None:
+    """`Scenario.content_hash` of a built-in name or a file (one process reads each once); None
+    for a scenario that does not load (its run fails with that error, which is recorded)."""
+    from sim.scenario.spec import ScenarioError, load_scenario
 
-    return load_scenario(scenario).content_hash()
+    try:
+        return load_scenario(scenario).content_hash()
+    except (ScenarioError, OSError):
+        return None
 
 
 def _spec_dict(spec: RunSpec) -> dict:

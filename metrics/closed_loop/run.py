@@ -69,8 +69,10 @@ HARD_BRAKE_MPS2 = 4.0
 MAX_ORACLE_PASSES = 10
 # What a stored run was made by: bump it with every change that alters what a run measures (the
 # env, the planner, the oracle's replay, the scores), so a batch folder's older results are run
-# again instead of reused (metrics.closed_loop.batch_exec). 2: the ego's lane-change mode.
-CLOSED_LOOP_VERSION = 2
+# again instead of reused (metrics.closed_loop.batch_exec). 2: the ego's lane-change mode;
+# 3: arrivals and collisions read over both SUMO half-steps of a motion-layer tick (only the
+# last half-step's were read).
+CLOSED_LOOP_VERSION = 3
 ORACLE_NAMES = frozenset({"oracle", "degraded_oracle"})  # the built-ins bound to a recording
 
 

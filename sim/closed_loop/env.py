@@ -4,7 +4,8 @@
 (`sim.tracking.tracker.Tracker`) itself. The ego drives the scenario's `[ego] edges` when set
 (`sim.closed_loop.ego.route_from_edges`), else the route `sim.closed_loop.ego.pick_ego_route` picks for the network; its speed is commanded through libsumo every tick with all of SUMO's safety checks off
 (speed mode 0), so it really can hit a pedestrian. SUMO runs with --collision.check-junctions and
---collision.action warn; collisions come from `simulation.getCollisions()`.
+--collision.action warn; collisions come from `simulation.getCollisions()` (over every SUMO step of
+the tick: `SumoWorld.tick_collisions`).
 
 Action: Box([accel_min], [accel_max]) float32, the ego's longitudinal acceleration in m/s^2.
 Observation (Dict): "ego" (4,) float32 [speed_mps, accel_mps2, remaining_route_m, speed_limit_mps];
@@ -242,11 +243,11 @@ class VRUHarnessEnv(gym.Env):
         tick = self.world.step()
         self.tick = tick
         traci = self.world.traci
-        arrived = EGO_ID in traci.simulation.getArrivedIDList()
+        arrived = EGO_ID in self.world.tick_arrived_ids  # over the tick's SUMO steps
         vru_hits, other_hits = [], []
         self.collision_events = []
         prev = self.ego
-        for c in traci.simulation.getCollisions():
+        for c in self.world.tick_collisions:
             if EGO_ID not in (c.collider, c.victim):
                 continue
             other = c.victim if c.collider == EGO_ID else c.collider

@@ -80,6 +80,10 @@ class SumoWorld:
         self.ego_id = ego_id
         self.frame = -1
         self.teleports = 0
+        # what SUMO reported over the SUMO steps of the last tick (two while the motion layer runs
+        # half-steps: an arrival or a collision in the first would be lost reading only the last)
+        self.tick_arrived_ids: tuple[str, ...] = ()
+        self.tick_collisions: tuple = ()  # libsumo collision records
         self.collisions = 0
         self._meta: dict[str, tuple[int, float, float]] = {}  # id -> (type, length, width)
         self._signal_rows: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # by state lengths
@@ -166,7 +170,10 @@ class SumoWorld:
         return float(self._traci.simulation.getTime())
 
     def step(self) -> WorldTick:
-        """Advance one 0.1 s tick; return ground truth. Raises WorldError on SUMO errors."""
+        """Advance one 0.1 s tick; return ground truth. `tick_arrived_ids` and `tick_collisions`
+        then hold what SUMO reported over the tick's steps (both half-steps with the motion layer; a
+        collision that lasts both is listed once). Raises WorldError on SUMO errors."""
+        self._arrived, self._collided = [], {}
         self._advance()
         if self._motion is not None:  # SUMO's own half-step was the plan; now the layer's
             self._move_vrus()
@@ -175,6 +182,8 @@ class SumoWorld:
                                                                    self._traci.vehicle)
                                for a, r in domain.getAllSubscriptionResults().items()
                                if a in self._motion.actors and _VAR_POSITION in r})
+        self.tick_arrived_ids = tuple(self._arrived)
+        self.tick_collisions = tuple(self._collided.values())
         self.frame += 1
         return WorldTick(self.frame, self.t_s, self._read_actors(), self._read_signals())
 
@@ -187,6 +196,9 @@ class SumoWorld:
             raise WorldError(f"SUMO step failed at t={self.t_s:.1f}s: "
                              f"{str(e).strip() or self._sumo_error()}") from None
         self.teleports += sim.getStartingTeleportNumber()
+        self._arrived.extend(sim.getArrivedIDList())
+        for c in sim.getCollisions():
+            self._collided.setdefault((c.collider, c.victim), c)
         if self.teleports > self.max_teleports:
             raise WorldError(f"{self.teleports} SUMO teleports by t={self.t_s:.1f}s (limit "
                              f"{self.max_teleports}): the demand jams the network {self.net_file}")
