@@ -48,7 +48,10 @@ SHIP_TRAIN := -m predictor.train --data $(SHIP_DATA) --arch fmnet --fusion spati
     --raster-min-box-px 2 --raster-min-tl-px 4 --raster-cache $(SHIP_CACHE) --no-progress
 .PHONY: ship-data ship-pedestrian ship-bicycle ship-bicycle-no-tl ship-social-lstm ship-export
 ship-data: $(STAMP)
-	$(PY) -m sim.generate --scenario urban_grid --seeds 0 1 2 3 --duration 300 --out $(SHIP_DATA) --workers 2
+	# --overwrite: out/ship_data is this target's own folder; shards of an older world (other
+	# scenario settings) are replaced instead of stopping the build
+	$(PY) -m sim.generate --scenario urban_grid --seeds 0 1 2 3 --duration 300 --out $(SHIP_DATA) --workers 2 \
+	    --overwrite
 ship-pedestrian: $(STAMP)
 	OMP_NUM_THREADS=1 $(PY) $(SHIP_TRAIN) --actor-type pedestrian --raster paper --overwrite \
 	    --out $(SHIP_RUNS)/fmnet_pedestrian
@@ -97,7 +100,7 @@ ship-export: $(STAMP)
 FIG6_DATA := out/fig6_data
 figure6: $(STAMP)
 	$(PY) -m sim.generate --scenario urban_grid --seeds 50 51 52 53 54 55 56 57 --duration 300 \
-	    --out $(FIG6_DATA) --workers 2
+	    --out $(FIG6_DATA) --workers 2 --overwrite
 	OMP_NUM_THREADS=1 $(PY) -m metrics.figure6 --data $(FIG6_DATA) --png docs/figures/figure6.png \
 	    --rrd docs/figures/figure6.rrd --md docs/results/figure6.md
 
@@ -107,6 +110,6 @@ UKF_DATA := out/ukf_data
 ukf-fit: $(STAMP)
 	for s in urban_grid midblock spider; do \
 	    $(PY) -m sim.generate --scenario $$s --seeds 2 --duration 300 --out $(UKF_DATA) --workers 1 \
-	        --no-progress || exit 1; \
+	        --overwrite --no-progress || exit 1; \
 	done
 	$(PY) -m predictor.baselines.ukf_fit --data $(UKF_DATA) --val-seeds 2 --stride 10 --out docs/results

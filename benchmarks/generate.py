@@ -63,13 +63,15 @@ def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
     start, cpu = time.perf_counter(), time.process_time()
     try:
         for _ in range(ticks):
-            for _ in range(sub):
+            for _ in range(sub):  # departures are per SUMO step: subscribe after each half-step
                 libsumo.simulationStep()
+                if subscribe:
+                    for d, new in ((libsumo.vehicle, libsumo.simulation.getDepartedIDList()),
+                                   (libsumo.person, libsumo.simulation.getDepartedPersonIDList())):
+                        for a in new:
+                            d.subscribe(a, [_POS, _ANGLE])
             if subscribe:
-                for d, new in ((libsumo.vehicle, libsumo.simulation.getDepartedIDList()),
-                               (libsumo.person, libsumo.simulation.getDepartedPersonIDList())):
-                    for a in new:
-                        d.subscribe(a, [_POS, _ANGLE])
+                for d in (libsumo.vehicle, libsumo.person):
                     n += len(d.getAllSubscriptionResults())
             else:
                 for d in (libsumo.vehicle, libsumo.person):
@@ -83,7 +85,8 @@ def _bare(inputs, ticks: int, subscribe: bool) -> tuple[float, int, float]:
 
 
 def step_seconds(inputs, ticks: int, variables, signals: bool, between_mb: int) -> float:
-    """CPU seconds spent in simulationStep over `ticks` steps."""
+    """CPU seconds spent in simulationStep over `ticks` ticks (each `_substeps` SUMO steps, with
+    the work between every two SUMO steps)."""
     _start_sumo(inputs)
     try:
         if signals:
@@ -91,7 +94,7 @@ def step_seconds(inputs, ticks: int, variables, signals: bool, between_mb: int) 
                 libsumo.trafficlight.subscribe(tls, [_TL_STATE])
         work = np.zeros(between_mb * 131072) if between_mb else None  # 8 bytes per float
         total = 0.0
-        for _ in range(ticks):
+        for _ in range(ticks * _substeps(inputs)):
             t0 = time.process_time()
             libsumo.simulationStep()
             total += time.process_time() - t0

@@ -23,8 +23,9 @@ above the per-value 97.5 % chi-square quantile (2.5 % when consistent).
 Only valid tracks (>= min_updates_valid detections) enter the NEES; every update enters the NIS.
 The tracker runs with the settings the shards were tracked with (meta.json's `tracker`, i.e. the
 scenario's `[tracker]` table over the code's defaults; shards of one folder must agree), and
-`--set FIELD=VALUE` overrides fields of those for a tuning experiment. Without --data it generates the shards it needs (`sim.generate`, `urban_grid` seed 10, 300 s:
-30k+ track-ticks per type) into --work.
+`--set FIELD=VALUE` overrides fields of those for a tuning experiment. Without --data it
+generates the shards it needs (`sim.generate`, `urban_grid` seed 10, 300 s: 30k+ track-ticks per
+type) into --work.
 
 Outputs: a Markdown table on stdout (and --md), a JSON of the numbers (--json), a PNG of the
 empirical CDFs against the chi-square CDFs (--png). Exit 2 with a one-line error on bad input.
@@ -303,17 +304,26 @@ def shards_tracker_config(shards, default):
 
     seen = {}
     for s in shards:
+        meta = Path(s) / "meta.json"
         try:
-            rec = json.loads((Path(s) / "meta.json").read_text()).get("tracker")
+            doc = json.loads(meta.read_text())
         except (OSError, ValueError) as e:
-            raise ValueError(f"{Path(s) / 'meta.json'}: cannot read shard meta ({e})") from None
-        seen.setdefault(json.dumps(rec, sort_keys=True), (Path(s).name, rec))
+            raise ValueError(f"{meta}: cannot read shard meta ({e})") from None
+        rec = doc.get("tracker") if isinstance(doc, dict) else None
+        if not isinstance(doc, dict) or not isinstance(rec, (dict, type(None))):
+            raise ValueError(f"{meta}: tracker: must be a JSON object of TrackerConfig fields")
+        seen.setdefault(json.dumps(rec, sort_keys=True), (Path(s).name, rec, meta))
     if len(seen) > 1:
-        (a, _), (b, _) = list(seen.values())[:2]
+        (a, _, _), (b, _, _) = list(seen.values())[:2]
         raise ValueError(f"--data: shards {a} and {b} were tracked with different settings "
                          f"(meta.json 'tracker'); check them in separate folders")
-    (_, rec), = seen.values()
-    return default if rec is None else TrackerConfig(**rec)
+    (_, rec, meta), = seen.values()
+    if rec is None:
+        return default
+    try:
+        return TrackerConfig(**rec)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{meta}: tracker: {e}") from None
 
 
 def main(argv=None) -> int:

@@ -213,6 +213,17 @@ def test_replay_oracle_run_beats_cv_online():
 
 @pytest.mark.sumo
 @pytest.mark.slow
+def test_an_ego_arriving_in_the_first_half_step_of_a_tick_ends_the_episode():
+    """right_hook seed 0 with cv: on the motion-layer world SUMO runs two 0.05 s steps per tick
+    and this ego leaves the network in the first of them. Reading only the last step's arrivals,
+    the env missed it and the next setSpeed raised "Vehicle 'ego' is not known"; SumoWorld now
+    collects arrivals (and collisions) over both steps (`tick_arrived_ids`)."""
+    m = run_closed_loop(RunSpec("right_hook", 0, "cv", duration_s=60.0, warmup_s=20.0)).metrics
+    assert m["completed"] and m["ticks"] < 600
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
 def test_iterated_replay_oracle_removes_the_replay_divergence():
     """red_runners seed 3: the VRUs behind the cv planner's ego (the first pass) move
     differently behind the oracle's (measured on the motion-layer world: up to 3.38 m, ADE 0.021

@@ -73,6 +73,11 @@ def test_the_check_runs_the_tracker_settings_the_shards_were_made_with(tmp_path)
     assert tc.shards_tracker_config([tmp_path / "d"], TRACKER_DEFAULT) == TRACKER_DEFAULT
     with pytest.raises(ValueError, match="shards a and c were tracked with different settings"):
         tc.shards_tracker_config([tmp_path / "a", tmp_path / "c"], TRACKER_DEFAULT)
+    for name, text in (("e", "[1, 2]"), ("f", '{"tracker": {"no_such_field": 1}}')):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "meta.json").write_text(text)
+        with pytest.raises(ValueError, match=f"{name}/meta.json: tracker"):
+            tc.shards_tracker_config([tmp_path / name], TRACKER_DEFAULT)
 
 
 @pytest.mark.sumo

@@ -5,8 +5,9 @@ returns an `ExecSummary`. Each run's result is written the moment it finishes, a
 ``out_dir/runs/<run_id>.json`` (metrics, latencies, scored predictions and the spec itself); a run
 that raises, dies (e.g. a SUMO segfault) or exceeds `run_timeout_s` is written as
 ``<run_id>.failed.json`` with its error, and the others go on. Re-running the same batch skips
-every run whose result file holds the same spec and was made by the same
-`run.CLOSED_LOOP_VERSION` (resume); failed runs, and runs of an older version, are run again.
+every run whose result file holds the same spec, was made by the same `run.CLOSED_LOOP_VERSION`
+and on a scenario of the same content (`scenario_sha256`; resume); failed runs, runs of an older
+version and runs of an edited scenario are run again.
 
 Runs go through the one job runner (`sim.common.jobs.run_jobs`, as `sim.generate`'s shards do):
 a fresh spawn-context process per run or a Ray task per run (`max_calls=1`), each worker with one

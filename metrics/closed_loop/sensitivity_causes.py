@@ -155,7 +155,8 @@ def _diagnose(row: dict, duration_s: float, warmup_s: float, oracle_passes: int)
     vrus = [summarise_vru(ticks, rec.yielded.get(a), run_id=spec.run_id, scenario=spec.scenario,
                           seed=spec.seed, vru=str(a)) for a, ticks in rec.events.items()]
     m = result.metrics
-    return {"run_id": spec.run_id, "vrus": vrus, "rerun_conflicts": m["conflicts"],
+    return {"run_id": spec.run_id, "scenario": spec.scenario, "vrus": vrus,
+            "rerun_conflicts": m["conflicts"],
             "row_conflicts": int(row["conflicts"]), "rerun_vru_collisions": m["vru_collisions"],
             "row_vru_collisions": int(row["vru_collisions"]),
             "at_fault_vru_collisions": int(row["at_fault_vru_collisions"]),
@@ -199,15 +200,17 @@ def causes_markdown(runs: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _scenario(run_id: str) -> str:
-    return run_id.rsplit("_s", 1)[0]
+def _scenario(run: dict) -> str:
+    """The run's scenario as its spec names it (a run id holds a path scenario's label only);
+    runs stored before the key existed fall back to the run id's prefix."""
+    return run.get("scenario") or run["run_id"].rsplit("_s", 1)[0]
 
 
 def _scenario_lines(runs: list[dict], vrus: list[dict]) -> list[str]:
     lines = ["| scenario | runs | VRU encounters / run | runs without one | conflicting VRUs | "
              + " | ".join(CAUSES) + " | collisions (causes) |", "|---|" + "---|" * (5 + len(CAUSES))]
-    for sc in [*dict.fromkeys(_scenario(r["run_id"]) for r in runs), "all"]:
-        rs = [r for r in runs if sc in ("all", _scenario(r["run_id"]))]
+    for sc in [*dict.fromkeys(_scenario(r) for r in runs), "all"]:
+        rs = [r for r in runs if sc in ("all", _scenario(r))]
         vs = [v for v in vrus if sc in ("all", v["scenario"])]
         count = collections.Counter(v["cause"] for v in vs)
         hits = collections.Counter(v["cause"] for v in vs if v["hit"])

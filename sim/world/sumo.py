@@ -67,7 +67,8 @@ class SumoWorld:
 
     Implements `sim.types.World`: `frame`, `t_s`, `teleports` (SUMO's starting teleports so far),
     `collisions` (always 0: SUMO resolves collisions itself with its --collision.action, and the
-    world removes no actor; the closed-loop env reads SUMO's collision list directly).
+    world removes no actor; the closed-loop env reads SUMO's collision records of the tick's
+    SUMO steps from `tick_collisions`, and arrivals from `tick_arrived_ids`).
     """
 
     def __init__(self, inputs, *, seed: int, max_teleports: int = 50, ego_id: str | None = None):
