@@ -31,7 +31,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # a
 
 import libsumo  # noqa: E402
 import numpy as np  # noqa: E402
-from sim.world.vru_motion import HALF_STEP_S  # noqa: E402
+from sim.world.sumo import sumo_step_s  # noqa: E402
 
 _POS, _ANGLE, _SPEED, _TL_STATE = 0x42, 0x43, 0x40, 0x20  # libsumo variable ids
 
@@ -39,7 +39,7 @@ _POS, _ANGLE, _SPEED, _TL_STATE = 0x42, 0x43, 0x40, 0x20  # libsumo variable ids
 def _substeps(inputs) -> int:
     """SUMO steps per 0.1 s tick: 2 when the scenario runs the VRU motion layer (its half-steps,
     sim.world.vru_motion), so bare SUMO is measured with the settings the generate path uses."""
-    return 1 if getattr(inputs, "vru_motion", None) is None else int(round(0.1 / HALF_STEP_S))
+    return int(round(0.1 / sumo_step_s(inputs)))
 
 
 def _start_sumo(inputs) -> None:
@@ -47,7 +47,7 @@ def _start_sumo(inputs) -> None:
     generate path's SUMO step length."""
     args = list(inputs.sumo_args)
     if _substeps(inputs) > 1:
-        args[args.index("--step-length") + 1] = f"{HALF_STEP_S:g}"
+        args[args.index("--step-length") + 1] = f"{sumo_step_s(inputs):g}"
     cmd = ["sumo", "-n", str(inputs.net_file), "-r", ",".join(map(str, inputs.route_files)),
            *args, "--no-warnings", "true"]
     if inputs.additional_files:

@@ -300,17 +300,14 @@ def shards_tracker_config(shards, default):
     """The TrackerConfig the shards were tracked with (each meta.json's 'tracker'; a shard
     without one counts as `default`), so the check measures the filter their scenario runs.
     Raises ValueError naming two shards whose settings differ."""
+    from sim.dataset import shard_meta
     from sim.tracking.config import TrackerConfig
 
     seen = {}
     for s in shards:
         meta = Path(s) / "meta.json"
-        try:
-            doc = json.loads(meta.read_text())
-        except (OSError, ValueError) as e:
-            raise ValueError(f"{meta}: cannot read shard meta ({e})") from None
-        rec = doc.get("tracker") if isinstance(doc, dict) else None
-        if not isinstance(doc, dict) or not isinstance(rec, (dict, type(None))):
+        rec = shard_meta(s).get("tracker")
+        if not isinstance(rec, (dict, type(None))):
             raise ValueError(f"{meta}: tracker: must be a JSON object of TrackerConfig fields")
         seen.setdefault(json.dumps(rec, sort_keys=True), (Path(s).name, rec, meta))
     if len(seen) > 1:

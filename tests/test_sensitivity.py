@@ -128,7 +128,8 @@ def test_causes_page_counts_causes_and_places_the_collisions():
     assert [v["ttc_conflict"] for v in vrus] == [True, False]
     assert vrus[0]["hit_at"]["frame"] == 12 and vrus[1]["hit_at"] is None
     assert vrus[0]["max_hit_ego_speed_mps"] == 3.0 and np.isnan(vrus[1]["max_hit_ego_speed_mps"])
-    run = {"run_id": ids["run_id"], "vrus": vrus, "rerun_conflicts": 2, "row_conflicts": 2,
+    run = {"run_id": ids["run_id"], "scenario": ids["scenario"], "vrus": vrus,
+           "rerun_conflicts": 2, "row_conflicts": 2,
            "rerun_vru_collisions": 1, "row_vru_collisions": 1, "at_fault_vru_collisions": 1,
            "vru_encounters": 3, "vru_in_corridor": 2, "online_ade_m": 0.05, "fill_frac": 0.0}
     text = causes_markdown([run])

@@ -64,19 +64,23 @@ def test_the_check_runs_the_tracker_settings_the_shards_were_made_with(tmp_path)
     from sim.tracking.config import TRACKER_DEFAULT
 
     own = dataclasses.replace(TRACKER_DEFAULT, ped_jerk_std_mps3=0.5)
+    ids = {"scenario": "x", "seed": 0}
     for name, cfg in (("a", own), ("b", own), ("c", TRACKER_DEFAULT)):
         (tmp_path / name).mkdir()
-        (tmp_path / name / "meta.json").write_text(json.dumps({"tracker": dataclasses.asdict(cfg)}))
+        (tmp_path / name / "meta.json").write_text(json.dumps({**ids,
+                                                               "tracker": dataclasses.asdict(cfg)}))
     (tmp_path / "d").mkdir()
-    (tmp_path / "d" / "meta.json").write_text("{}")
+    (tmp_path / "d" / "meta.json").write_text(json.dumps(ids))
     assert tc.shards_tracker_config([tmp_path / "a", tmp_path / "b"], TRACKER_DEFAULT) == own
     assert tc.shards_tracker_config([tmp_path / "d"], TRACKER_DEFAULT) == TRACKER_DEFAULT
     with pytest.raises(ValueError, match="shards a and c were tracked with different settings"):
         tc.shards_tracker_config([tmp_path / "a", tmp_path / "c"], TRACKER_DEFAULT)
-    for name, text in (("e", "[1, 2]"), ("f", '{"tracker": {"no_such_field": 1}}')):
+    for name, text, why in (("e", "[1, 2]", "field 'scenario' missing"),
+                            ("f", json.dumps({**ids, "tracker": {"no_such_field": 1}}), "tracker"),
+                            ("g", json.dumps({**ids, "tracker": [1]}), "tracker: must be")):
         (tmp_path / name).mkdir()
         (tmp_path / name / "meta.json").write_text(text)
-        with pytest.raises(ValueError, match=f"{name}/meta.json: tracker"):
+        with pytest.raises(ValueError, match=f"{name}/meta.json: {why}"):
             tc.shards_tracker_config([tmp_path / name], TRACKER_DEFAULT)
 
 

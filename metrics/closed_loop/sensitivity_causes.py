@@ -200,17 +200,11 @@ def causes_markdown(runs: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _scenario(run: dict) -> str:
-    """The run's scenario as its spec names it (a run id holds a path scenario's label only);
-    runs stored before the key existed fall back to the run id's prefix."""
-    return run.get("scenario") or run["run_id"].rsplit("_s", 1)[0]
-
-
 def _scenario_lines(runs: list[dict], vrus: list[dict]) -> list[str]:
     lines = ["| scenario | runs | VRU encounters / run | runs without one | conflicting VRUs | "
              + " | ".join(CAUSES) + " | collisions (causes) |", "|---|" + "---|" * (5 + len(CAUSES))]
-    for sc in [*dict.fromkeys(_scenario(r) for r in runs), "all"]:
-        rs = [r for r in runs if sc in ("all", _scenario(r))]
+    for sc in [*dict.fromkeys(r["scenario"] for r in runs), "all"]:
+        rs = [r for r in runs if sc in ("all", r["scenario"])]
         vs = [v for v in vrus if sc in ("all", v["scenario"])]
         count = collections.Counter(v["cause"] for v in vs)
         hits = collections.Counter(v["cause"] for v in vs if v["hit"])

@@ -17,7 +17,7 @@ import numpy as np
 from sim.types import ActorStates, ActorType, SignalStates, sumo_angle_to_heading
 from sim.world.vru_motion import HALF_STEP_S, VruMotion
 
-__all__ = ["SumoWorld", "WorldError", "WorldTick"]
+__all__ = ["SumoWorld", "WorldError", "WorldTick", "sumo_step_s"]
 
 _VAR_POSITION, _VAR_ANGLE, _VAR_SPEED = 0x42, 0x43, 0x40
 _TL_STATE = 0x20
@@ -47,6 +47,13 @@ def _check_net(net_file: Path) -> None:
         head = f.read(1 << 20)
     if "<edge" not in head:
         raise WorldError(f"{net_file}: not a SUMO network with edges")
+
+
+def sumo_step_s(inputs) -> float:
+    """SUMO's step length (s) for `inputs`: 0.1 (one step a tick), or the motion layer's
+    half-step when `inputs.vru_motion` is set (two steps a tick: SUMO's plan, then the layer's
+    move)."""
+    return 0.1 if getattr(inputs, "vru_motion", None) is None else HALF_STEP_S
 
 
 def _libsumo():
@@ -122,7 +129,7 @@ class SumoWorld:
             if flag not in cmd:
                 cmd += [flag, value]
         if self._motion is not None:  # two half-steps a tick: SUMO's plan, then the layer's move
-            cmd[cmd.index("--step-length") + 1] = f"{HALF_STEP_S:g}"
+            cmd[cmd.index("--step-length") + 1] = f"{sumo_step_s(self.inputs):g}"
         return cmd
 
     def _start(self) -> None:
@@ -136,7 +143,7 @@ class SumoWorld:
             raise WorldError(f"SUMO failed to start on {self.inputs.net_file}: "
                              f"{self._sumo_error() or e}") from None
         step = self._traci.simulation.getDeltaT()
-        want = 0.1 if self._motion is None else HALF_STEP_S
+        want = sumo_step_s(self.inputs)
         if abs(step - want) > 1e-9:
             self.close()
             raise WorldError(f"SUMO step length is {step} s; the harness runs at {want:g} s")

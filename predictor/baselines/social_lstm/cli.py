@@ -110,7 +110,7 @@ def _splits(data: Path, train_seeds: list[int], val_seeds: list[int], held_out: 
 def _settings(args: argparse.Namespace, *, has_val: bool, val_flag: str) -> TrainConfig:
     if args.epochs < 1 or args.batch_size < 1 or args.stride < 1 or (
             args.max_windows is not None and args.max_windows < 1) or (
-            getattr(args, "val_max_windows", None) is not None and args.val_max_windows < 1):
+            args.val_max_windows is not None and args.val_max_windows < 1):
         raise ValueError("--epochs, --batch-size, --stride, --max-windows and --val-max-windows "
                          "must be >= 1")
     if not has_val and (args.keep_best or args.patience is not None
