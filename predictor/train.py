@@ -214,7 +214,8 @@ def _setup(cfg: TrainConfig, dist: Dist, resume: bool, progress: bool = True):
     if dist.is_main:
         out.mkdir(parents=True, exist_ok=True)
         truncate_metrics(out / "metrics.jsonl", run.iteration)  # a fresh run starts a fresh log
-        write_run_json(out, cfg, splits, raster_cfg, size_px, run.model, dist)
+        write_run_json(out, cfg, splits, raster_cfg, size_px, run.model, dist,
+                       {"train": len(train_ds), **({"val": len(val_ds)} if val_ds else {})})
     return out, run, train_ds, val_ds, use_amp
 
 

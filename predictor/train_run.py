@@ -134,9 +134,11 @@ def check_resume(run_json: Path, cfg: TrainConfig) -> None:
 
 
 def write_run_json(out: Path, cfg: TrainConfig, splits: Splits, raster_cfg, size_px: int,
-                   model, dist: Dist) -> None:
-    """OUT/run.json: config, splits, git revision, raster and model configs, the command."""
+                   model, dist: Dist, samples: dict[str, int] | None = None) -> None:
+    """OUT/run.json: config, splits, git revision, raster and model configs, the command and
+    `samples` (split -> number of samples the run drew from, for its epochs)."""
     doc = {"config": cfg.as_json(), "splits": splits.as_json(), "git_revision": git_revision(),
+           "samples": dict(samples or {}),
            "data_dir": str(Path(cfg.data_dir).resolve()), "raster_size_px": size_px,
            "model_config": unwrap(model).config(), "world_size": dist.world_size,
            "raster_config": _jsonable(raster_cfg), "command": sys.argv}

@@ -50,6 +50,7 @@ def test_train_config_is_the_run_and_goes_whole_to_the_child(tmp_path, monkeypat
     import json
 
     import metrics.study.run as study
+    import metrics.study.training as training
     from predictor.train import TrainConfig, load_config
 
     cfg = PRESETS["cpu"]
@@ -57,7 +58,13 @@ def test_train_config_is_the_run_and_goes_whole_to_the_child(tmp_path, monkeypat
     by = {r.name: study.train_config(cfg, r, data, runs) for r in study_runs(cfg)}
     ft = by["pedestrian_finetuned"]
     assert ft.init == str(runs / "vehicle_fmnet_spatial" / "best.pt") and ft.raster_size == 64
-    assert (ft.iterations, by["vehicle_alexnet_concat"].iterations) == (1000, 250)
+    assert (ft.iterations, by["vehicle_alexnet_concat"].iterations) == (8000, 1000)
+    # the plateau schedule: x0.3 at 1/3 and 2/3 of the run, 20 validations, every sample
+    assert (ft.lr_decay, ft.lr_decays_per_run, ft.val_every, ft.val_max_samples) == (
+        0.3, 3, 400, 4096)
+    assert ft.max_samples is None and ft.workers == 0
+    veh = by["vehicle_alexnet_concat"]
+    assert (veh.val_every, veh.val_max_samples, veh.lr_decays_per_run) == (50, 1024, 3)
     assert (ft.raster_min_box_px, ft.raster_min_tl_px, ft.raster_cache) == (2.0, 4.0, None)
     cached = study.train_config(cfg, study_runs(cfg)[0], data, runs, tmp_path / "rc")
     assert cached.raster_cache == str(tmp_path / "rc")
@@ -70,27 +77,27 @@ def test_train_config_is_the_run_and_goes_whole_to_the_child(tmp_path, monkeypat
     cmds = []
     monkeypatch.setattr("metrics.study.training._run", lambda cmd, log: cmds.append(cmd))
     spec = next(r for r in study_runs(cfg) if r.name == "pedestrian_finetuned")
-    out = study.train_run(cfg, spec, data, runs, tmp_path / "log")
+    out = training.train_run(cfg, spec, data, runs, tmp_path / "log")
     assert cmds[-1][1:] == ["-m", "predictor.train", "--config", str(out / "train_config.json"),
                             "--no-progress"]
     assert load_config(out / "train_config.json") == ft
     assert json.loads((out / "done.json").read_text())["config"] == ft.as_json()
-    study.train_run(cfg, spec, data, runs, tmp_path / "log")
+    training.train_run(cfg, spec, data, runs, tmp_path / "log")
     assert len(cmds) == 1  # done.json: never retrained
     (out / "done.json").unlink()
     (out / "last.pt").write_bytes(b"")
-    study.train_run(cfg, spec, data, runs, tmp_path / "log")
+    training.train_run(cfg, spec, data, runs, tmp_path / "log")
     assert cmds[-1][-1] == "--resume"
 
 
-def test_three_training_seeds_per_vru_rasternet_row_in_the_cpu_preset(tmp_path):
+def test_two_training_seeds_per_vru_rasternet_row_in_the_cpu_preset(tmp_path):
     import metrics.study.run as study
 
     cfg = PRESETS["cpu"]
     runs = study_runs(cfg)
     names = [r.name for r in runs]
-    assert cfg.model_seeds == (0, 1, 2)
-    for s, tag in ((0, ""), (1, "_seed1"), (2, "_seed2")):
+    assert cfg.model_seeds == (0, 1)  # three before the plateau schedule; cut to fit ~6 h
+    for s, tag in ((0, ""), (1, "_seed1")):
         spec = runs[names.index(f"pedestrian_no_rotation{tag}")]
         assert spec.seed == s
         assert study.train_config(cfg, spec, tmp_path, tmp_path).seed == s
@@ -257,8 +264,11 @@ def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path,
     for flag in ("--keep-best", "--bucket"):
         assert flag in cmd
     assert cmd[cmd.index("--val-seeds") + 1] == str(cfg.val_seeds[0])
-    assert cmd[cmd.index("--patience") + 1] == "3" and cmd[cmd.index("--epochs") + 1] == "3"
-    assert int(cmd[cmd.index("--max-windows") + 1]) >= 10 ** 9  # every training window
+    # the shipped recipe: 30 epochs over a 10k-window subset, 8k validation windows; the
+    # patience of 30 never stops it (the curve's plateau verdict judges it)
+    assert cmd[cmd.index("--patience") + 1] == "30" and cmd[cmd.index("--epochs") + 1] == "30"
+    assert cmd[cmd.index("--max-windows") + 1] == "10000"
+    assert cmd[cmd.index("--val-max-windows") + 1] == "8000"
     log = tmp_path / "metrics.jsonl"
     log.write_text("".join(json.dumps({"epoch": e, "nll": 3.0 - e / 10, "val_ade_m": a}) + "\n"
                            for e, a in ((1, 1.2), (2, 1.0), (3, 1.1))))
@@ -284,7 +294,7 @@ def test_mtp_row_is_the_full_rasternet_with_three_modes_for_both_types_and_every
     cfg = PRESETS["cpu"]
     runs = {r.name: r for r in study_runs(cfg)}
     for atype in ("bicycle", "pedestrian"):
-        for tag, s in (("", 0), ("_seed1", 1), ("_seed2", 2)):
+        for tag, s in (("", 0), ("_seed1", 1)):
             mtp, full = runs[f"{atype}_mtp3{tag}"], runs[f"{atype}_paper{tag}"]
             assert (mtp.modes, mtp.seed, mtp.actor_type) == (MTP_MODES, s, atype) == (3, s, atype)
             assert dataclasses.replace(mtp, name=full.name, modes=1) == full  # only the head differs
@@ -380,13 +390,15 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
                       test_seeds=(2,), raster_size=TINY, iterations=4, vehicle_iterations=4,
                       batch=4, val_every=2, val_max_samples=8, workers=0, eval_stride=5,
                       max_samples=None, highway_env=None)
-    real_train, real_make = study.train_run, registry.make_predictor
+    import metrics.study.training as training
+
+    real_train, real_make = training.train_run, registry.make_predictor
     trained = []
 
-    def train_run(cfg_, spec, data, runs, log, raster_cache=None):
+    def train_run(cfg_, spec, data, runs, log, raster_cache=None, study_log=None):
         if spec.name in ("pedestrian_paper", "pedestrian_mtp3"):
             trained.append(spec.name)
-            return real_train(cfg_, spec, data, runs, log, raster_cache)
+            return real_train(cfg_, spec, data, runs, log, raster_cache, study_log)
         return runs / spec.name
 
     def make_predictor(spec):
@@ -398,7 +410,7 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
     (out / "runs" / "social_lstm").mkdir(parents=True)
     (out / "runs" / "social_lstm" / "metrics.jsonl").write_text("")
     monkeypatch.setattr(study, "ensure_data", lambda *a: None)
-    monkeypatch.setattr(study, "train_run", train_run)
+    monkeypatch.setattr(training, "train_run", train_run)
     monkeypatch.setattr(study, "train_social_lstm", lambda cfg_, d, runs, log: runs / "social_lstm")
     monkeypatch.setattr(registry, "make_predictor", make_predictor)
     md = study.run_study(cfg, out, results, ["--preset", "toy"], "toy", prefix="t")
@@ -406,6 +418,16 @@ def test_study_trains_the_mtp_row_and_reports_it_beside_the_unimodal_rasternet(t
     run = json.loads((out / "runs" / "pedestrian_mtp3" / "run.json").read_text())
     assert run["model_config"]["modes"] == 3  # the study's modes reached the trainer
     doc = json.loads((results / "t.json").read_text())
+    # the training record: every run has a line, the trained ones their epochs and a curve
+    training = {r["run"]: r for r in doc["training"]}
+    assert set(training) >= {r.name for r in study.study_runs(cfg)}
+    ped = training["pedestrian_paper"]
+    assert ped["length"] == 4 and ped["epochs"] == pytest.approx(16 / ped["train_samples"])
+    assert ped["plateaued"] is False  # 2 validation points: too few to judge
+    assert training["bicycle_paper"]["reason"].startswith("no training record")
+    assert "## Training: iterations, epochs and plateau" in md
+    assert "| pedestrian_paper | pedestrian | 4 it |" in md
+    assert (results / "t_val_curves_pedestrian.png").stat().st_size > 0
     modal = {(r["actor_type"], r["predictor"]): r for r in doc["multimodal"]}
     for atype in ("bicycle", "pedestrian"):
         mtp, full = modal[(atype, MTP_ROW)], modal[(atype, FULL_ROW)]
@@ -453,3 +475,50 @@ def test_a_finished_run_is_reused_only_with_the_same_training_config(tmp_path):
     done.write_text("{")
     with pytest.raises(ValueError, match="not readable"):
         _check_done(done, cfg)
+
+
+def test_train_runs_runs_children_side_by_side_and_waits_for_init(tmp_path, monkeypatch):
+    """`parallel` runs at a time; a fine-tuned run starts only after the run it starts from has
+    finished; a failure stops new starts and is raised after the runs in flight end."""
+    import threading
+    import time
+
+    import metrics.study.training as training
+
+    cfg = dataclasses.replace(PRESETS["tiny"], parallel=2)
+    plan = study_runs(cfg)
+    events, lock, live, peak = [], threading.Lock(), [0], [0]
+
+    def fake(cfg_, spec, data, runs, log, raster_cache=None, study_log=None):
+        with lock:
+            events.append(("start", spec.name))
+            live[0] += 1
+            peak[0] = max(peak[0], live[0])
+        time.sleep(0.01)
+        with lock:
+            live[0] -= 1
+            events.append(("end", spec.name))
+        return runs / spec.name
+
+    monkeypatch.setattr(training, "train_run", fake)
+    training.train_runs(cfg, plan, tmp_path, tmp_path / "runs", tmp_path / "log", progress=False)
+    assert peak[0] == 2 and sorted(n for e, n in events if e == "end") == sorted(r.name for r in plan)
+    for r in plan:
+        if r.init:
+            assert events.index(("end", r.init)) < events.index(("start", r.name)), r.name
+
+    def failing(cfg_, spec, *a, **k):
+        if spec.name == plan[0].name:
+            raise RuntimeError("boom")
+        return fake(cfg_, spec, *a, **k)
+
+    events.clear()
+    monkeypatch.setattr(training, "train_run", failing)
+    with pytest.raises(RuntimeError, match="boom"):
+        training.train_runs(cfg, plan, tmp_path, tmp_path / "runs", tmp_path / "log",
+                            progress=False)
+    assert len([e for e in events if e[0] == "start"]) <= 1  # nothing new after the failure
+    orphan = [dataclasses.replace(plan[0], name="ft", init="not_in_plan")]
+    with pytest.raises(RuntimeError, match="not in the study's plan"):
+        training.train_runs(cfg, orphan, tmp_path, tmp_path / "runs", tmp_path / "log",
+                            progress=False)

@@ -52,6 +52,7 @@ def test_end_to_end_run_and_predictor(toy_data_dir, tmp_path, capsys):
     assert [r["seed"] for r in run["splits"]["train"]] == [0]
     assert [r["seed"] for r in run["splits"]["val"]] == [1]
     assert [r["seed"] for r in run["splits"]["test"]] == [2]
+    assert run["samples"]["val"] == 16 and run["samples"]["train"] > 16  # for the run's epochs
     assert run["git_revision"] == load_checkpoint(out / "best.pt").git_rev  # one provenance
     rows = _rows(out)
     assert [r["iteration"] for r in rows] == [1, 2, 3, 4, 5, 6]

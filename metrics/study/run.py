@@ -15,16 +15,23 @@ gets its own section (`metrics.study.modal`): the multimodal table (minADE_M, mi
 at 2 m, most likely mode's ADE) beside the unimodal RasterNet, and MTP - RasterNet paired on the
 same samples with 95 % intervals.
 
-`--preset cpu` (default; estimated 2-3 h on 2 cores, docs/results/benchmarks.md "The cpu
-study's budget"): 64 px rasters (each preset's field of view kept: 0.1 / 0.2 / 0.3 m become 30 / 60 /
-90 m views at 0.47 / 0.94 / 1.41 m/px) with actor boxes drawn >= 2 px and traffic-light
-markers >= 4 px across (`RasterConfig.min_box_px` / `min_tl_px`), 1000 iterations (vehicles 250)
-of batch 32 at lr 1e-3, strided samples, training seeds 0-2 for every VRU RasterNet row, every
-run reading its rasters from one shared raster cache (OUT/raster_cache, `predictor.raster_cache`;
-each row's preset and the train / val split has its own cache folder inside, shared by its
-seeds), and Social-LSTM on every training window for at most 3 epochs (best validation epoch
-kept; early stopping with patience 3 cannot act within 3, so the cap ends it). The work folder defaults to ~/.cache/vru-harness/study-PRESET (outside the checkout), so
-a later run on the same machine resumes it. `--preset paper` runs the
+`--preset cpu` (default; about 6 h on 2 cores, docs/results/benchmarks.md "The cpu study's
+budget"; it may run in several sittings, resuming): every row trained toward a validation plateau
+(issue 23). 64 px rasters (each preset's field of view kept: 0.1 / 0.2 / 0.3 m become 30 / 60 /
+90 m views at 0.47 / 0.94 / 1.41 m/px) with actor boxes drawn >= 2 px and traffic-light markers
+>= 4 px across (`RasterConfig.min_box_px` / `min_tl_px`); every training sample (stride 5); 8,000
+iterations (vehicles 1,000) of batch 32 at lr 1e-3, x0.3 at 1/3 and 2/3 of the run; validation 20
+times a run on 4,096 samples (vehicles 1,024), so the plateau rule (`predictor.plateau`) has 5
+points in the last quarter; training seeds 0-1 for every VRU RasterNet row; two one-thread
+training children side by side (`StudyConfig.parallel`), every run reading its rasters from one
+shared raster cache (OUT/raster_cache, `predictor.raster_cache`; each row's preset and the
+train / val split has its own cache folder inside, shared by its seeds), each child's output in
+OUT/runs/logs/NAME.log; and Social-LSTM for 30 epochs over a 10,000-window subset, validated on
+8,000 windows (best epoch kept). The page's "Training" section (`metrics.study.convergence`)
+states every run's iterations, epochs and plateau verdict, beside the validation curves of each
+actor type's rows overlaid (PREFIX_val_curves_TYPE.png). The work folder defaults to
+~/.cache/vru-harness/study-PRESET (outside the checkout), so a later run on the same machine
+resumes it. `--preset paper` runs the
 paper's settings (300 px, 0.2 m, batch 64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
 
 The training driver (data, one `predictor.train` child per run, Social-LSTM) is
@@ -41,7 +48,7 @@ from pathlib import Path
 
 from metrics.study.modal import MTP_MODES, MTP_ROW
 from predictor.baselines.ukf_rollout import decay_record
-from metrics.study.training import ensure_data, model_fields, train_config, train_run, \
+from metrics.study.training import ensure_data, model_fields, train_config, train_runs, \
     train_social_lstm
 
 __all__ = ["PRESETS", "StudyConfig", "StudyRun", "study_runs", "train_config", "main"]
@@ -67,17 +74,23 @@ class StudyConfig:
     vehicle_iterations: int = 250
     batch: int = 32
     lr: float = 1e-3
+    lr_decay: float = 0.9  # StepLR factor
     lr_decay_every: int = 20_000
+    lr_decays_per_run: int | None = None  # K: decay every iterations // K (overrides _every)
     stride: int = 5
     max_samples: int | None = 20_000
     val_every: int = 125
     val_max_samples: int = 256
+    vehicle_val_every: int | None = None  # None: val_every
+    vehicle_val_max_samples: int | None = None  # None: val_max_samples
     eval_stride: int = 30  # every 3 s: all VRUs of a frame share one predictor call
     eval_max_samples: int | None = None
     social_lstm_epochs: int = 30  # at most: stops after `social_lstm_patience` epochs without
     social_lstm_patience: int = 3  # a better validation ADE, and keeps the best epoch
     social_lstm_windows: int | None = None  # None: every training window
     workers: int = 1
+    parallel: int = 1  # training children at a time (each one OpenMP thread)
+    social_lstm_val_windows: int | None = None  # validation windows (None: all)
     seed: int = 0
     model_seeds: tuple[int, ...] = (0,)  # training seeds of every VRU RasterNet row
     highway_env: str | None = "intersection-v1"  # second vehicle source for pre-training
@@ -86,8 +99,8 @@ class StudyConfig:
         overlap = set(self.train_seeds) & (set(self.val_seeds) | set(self.test_seeds))
         if overlap or set(self.val_seeds) & set(self.test_seeds):
             raise ValueError(f"study seeds overlap between splits: {sorted(overlap)}")
-        if self.iterations < 1 or self.batch < 1:
-            raise ValueError("iterations and batch must be >= 1")
+        if self.iterations < 1 or self.batch < 1 or self.parallel < 1:
+            raise ValueError("iterations, batch and parallel must be >= 1")
         if not self.model_seeds or len(set(self.model_seeds)) != len(self.model_seeds):
             raise ValueError(f"model_seeds must be distinct and non-empty: {self.model_seeds}")
         from sim.common.seeds import MAX_SEED
@@ -99,9 +112,20 @@ class StudyConfig:
 
 
 PRESETS = {
-    # Social-LSTM: every training window (215k), capped at 3 epochs (~12 min each on one core)
-    "cpu": StudyConfig(model_seeds=(0, 1, 2), iterations=1000, raster_min_box_px=2.0,
-                       raster_min_tl_px=4.0, social_lstm_epochs=3),
+    # Trained to a plateau (issue 23; docs/results/benchmarks.md "The cpu study's budget"): the
+    # shipped models' schedule (lr 1e-3, x0.3 at 1/3 and 2/3 of the run, so the last decay comes
+    # before the last quarter) on every training sample, validated 20 times a run on 4,096
+    # samples; two one-thread training children at a time. Cut to fit ~6 h of 2 cores: 8,000
+    # iterations (the shipped models' 12,000 plateaued, and their curve gains < 2 % after 8,000),
+    # two training seeds (three before), the vehicle rows (Table I) at 1,000 iterations.
+    # Social-LSTM: the shipped recipe, 30 epochs over a 10k-window subset, 8k validation windows.
+    "cpu": StudyConfig(model_seeds=(0, 1), iterations=8000, vehicle_iterations=1000,
+                       lr_decay=0.3, lr_decays_per_run=3, max_samples=None,
+                       val_every=400, val_max_samples=4096, vehicle_val_every=50,
+                       vehicle_val_max_samples=1024, raster_min_box_px=2.0,
+                       raster_min_tl_px=4.0, workers=0, parallel=2, social_lstm_epochs=30,
+                       social_lstm_patience=30, social_lstm_windows=10_000,
+                       social_lstm_val_windows=8000),
     "tiny": StudyConfig(scenarios=("urban_grid",), heldout_scenarios=("midblock",), duration_s=60,
                         highway_env=None,
                         raster_size=64, iterations=20, vehicle_iterations=20, batch=8,
@@ -207,10 +231,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     print(f"[study] data -> {data} (log: {log})", flush=True)
     ensure_data(cfg, data, log)
     plan = study_runs(cfg)
-    from tqdm import tqdm
-
-    for study_run in tqdm(plan, desc="study runs", unit="run"):
-        train_run(cfg, study_run, data, runs, log, raster_cache)
+    train_runs(cfg, plan, data, runs, log, raster_cache)
     slstm = train_social_lstm(cfg, data, runs, log)
     import torch
 
@@ -265,6 +286,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     _, res1 = _evaluate(cfg, data, arch_preds, ["vehicle"], split_from)
     table1 = res1.summary_rows(seed=cfg.seed)
     results.mkdir(parents=True, exist_ok=True)
+    training, training_md = _training_record(cfg, plan, runs, slstm, results, prefix)
     types = ["bicycle", "pedestrian"]
     scen = sorted({r["scenario"] for r in table2 if "scenario" in r})
     md = [f"# Study: Table II (VRUs) and Table I ADE (vehicles), preset `{preset}`", "",
@@ -273,7 +295,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
           f"Test split: seeds {list(cfg.test_seeds)} of {list(cfg.scenarios)} plus the held-out "
           f"scenario(s) {list(cfg.heldout_scenarios)} (maps never seen in training). ADE in metres "
           "with the half-width of its 95 % bootstrap interval.", "",
-          verdict_section(verdicts, claims), "",
+          verdict_section(verdicts, claims), "", training_md, "",
           "## Table II: all test shards", "",
           f"RasterNet rows show training seed {cfg.model_seeds[0]}; the JSON holds every seed "
           "(labels `[seed N]`).", "", _table(table2, order2, types), ""]
@@ -299,6 +321,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
                                                        "config": dataclasses.asdict(cfg),
                                                        "models": models,
+                                                       "training": training,
                                                        "ukf_rollout": {"decay_tau_s": decay_record()},
                                                        "verdicts": verdicts, "claims": claims,
                                                        "table2": table2,
@@ -313,6 +336,16 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
              results / f"{prefix}_table1_ade.png", "Table I ADE (vehicles)")
     learning_curve(slstm / "metrics.jsonl", results / f"{prefix}_social_lstm_curve.png")
     return text
+
+
+def _training_record(cfg: StudyConfig, plan: list, runs: Path, slstm: Path, results: Path,
+                     prefix: str) -> tuple[list[dict], str]:
+    """Every run's iterations, epochs and plateau verdict, and the curve plots (`convergence`)."""
+    from metrics.study import convergence
+
+    rows = convergence.training_rows(plan, runs, slstm)
+    plots = convergence.curve_plots(plan, runs, results, prefix, slstm, cfg.model_seeds[0])
+    return rows, convergence.section(rows, plots)
 
 
 def main(argv=None) -> int:

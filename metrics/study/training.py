@@ -20,8 +20,8 @@ from sim.common.outputs import write_text_atomic
 if TYPE_CHECKING:
     from metrics.study.run import StudyConfig, StudyRun
 
-__all__ = ["ensure_data", "train_config", "train_run", "model_fields", "MODEL_FIELDS",
-           "train_social_lstm"]
+__all__ = ["ensure_data", "train_config", "train_run", "train_runs", "model_fields",
+           "MODEL_FIELDS", "train_social_lstm"]
 
 
 def _run(cmd: list[str], log: Path) -> None:
@@ -64,15 +64,19 @@ def train_config(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path,
     `raster_cache`: the raster cache root every run shares (None: rasterize on the fly)."""
     from predictor.train import TrainConfig
 
+    vehicle = study_run.actor_type == "vehicle"
     return TrainConfig(
         data_dir=str(data.parent / "data_highway" if study_run.source == "highway" else data),
         out_dir=str(runs / study_run.name), actor_type=study_run.actor_type, arch=study_run.arch,
         fusion=study_run.fusion, raster=study_run.raster, raster_size=cfg.raster_size or None,
         init=str(runs / study_run.init / "best.pt") if study_run.init else None,
-        iterations=cfg.vehicle_iterations if study_run.actor_type == "vehicle" else cfg.iterations,
-        batch=cfg.batch, lr=cfg.lr, lr_decay_every=cfg.lr_decay_every, val_seeds=cfg.val_seeds,
+        iterations=cfg.vehicle_iterations if vehicle else cfg.iterations,
+        batch=cfg.batch, lr=cfg.lr, lr_decay=cfg.lr_decay, lr_decay_every=cfg.lr_decay_every,
+        lr_decays_per_run=cfg.lr_decays_per_run, val_seeds=cfg.val_seeds,
         test_seeds=cfg.test_seeds, test_scenarios=cfg.heldout_scenarios, stride=cfg.stride,
-        val_every=cfg.val_every, val_max_samples=cfg.val_max_samples, workers=cfg.workers,
+        val_every=(cfg.vehicle_val_every or cfg.val_every) if vehicle else cfg.val_every,
+        val_max_samples=(cfg.vehicle_val_max_samples or cfg.val_max_samples) if vehicle
+        else cfg.val_max_samples, workers=cfg.workers,
         seed=study_run.seed, max_samples=cfg.max_samples or None, modes=study_run.modes,
         raster_min_box_px=cfg.raster_min_box_px, raster_min_tl_px=cfg.raster_min_tl_px,
         raster_cache=str(raster_cache) if raster_cache else None)
@@ -106,13 +110,53 @@ def _check_done(done_json: Path, config: dict) -> None:
                              f"wants {config.get(k)!r}; use another --out (or remove the folder)")
 
 
+def train_runs(cfg: StudyConfig, plan: list[StudyRun], data: Path, runs: Path, log: Path,
+               raster_cache: Path | None = None, progress: bool = True) -> None:
+    """Train every run of `plan` that is not done, `cfg.parallel` children at a time, each
+    child's output in RUNS/logs/NAME.log (one line per run in the study log). A run that starts
+    from another's best.pt (`StudyRun.init`) waits for it. The first failure stops new starts;
+    the runs in flight finish, then it is raised."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    from tqdm import tqdm
+
+    (runs / "logs").mkdir(parents=True, exist_ok=True)
+    pending, running, done, failed = list(plan), {}, set(), None
+    bar = tqdm(total=len(plan), desc="study runs", unit="run", disable=not progress)
+    with ThreadPoolExecutor(max_workers=cfg.parallel) as pool:
+        while pending or running:
+            ready = [r for r in pending if r.init is None or r.init in done]
+            while failed is None and ready and len(running) < cfg.parallel:
+                r = ready.pop(0)
+                pending.remove(r)
+                running[pool.submit(train_run, cfg, r, data, runs, runs / "logs" / f"{r.name}.log",
+                                    raster_cache, log)] = r
+            if not running:  # nothing can start: a failure, or an init no run of the plan makes
+                if failed is None:
+                    failed = RuntimeError(f"runs {[r.name for r in pending]} wait for runs "
+                                          f"that are not in the study's plan")
+                break
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                r = running.pop(fut)
+                try:
+                    fut.result()
+                    done.add(r.name)
+                    bar.update()
+                except (RuntimeError, ValueError, OSError) as e:
+                    failed = failed or e
+    bar.close()
+    if failed is not None:
+        raise failed
+
+
 def train_run(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path, log: Path,
-              raster_cache: Path | None = None) -> Path:
+              raster_cache: Path | None = None, study_log: Path | None = None) -> Path:
     """Train one run unless done; resume an interrupted one. Returns the run folder.
 
     The run's TrainConfig goes whole to a `predictor.train --config` child process (its JSON
     beside the run, train_config.json): a fresh process per run, one OpenMP thread (`_run`), its
-    output in the study log."""
+    output appended to `log`; `study_log`, if given, gets a line when it starts and ends."""
     tcfg = train_config(cfg, study_run, data, runs, raster_cache)
     out = Path(tcfg.out_dir)
     if (out / "done.json").is_file():
@@ -127,12 +171,25 @@ def train_run(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path, log
     elif _started(out):  # killed before its first checkpoint: the study owns it, start afresh
         cmd.append("--overwrite")
     start = time.perf_counter()
+    _note(study_log, f"start {study_run.name} (log: {log})")
     _run(cmd, log)
     plateau = _plateau(out)
+    _note(study_log, f"done {study_run.name} in {time.perf_counter() - start:.0f} s, plateaued: "
+                     f"{(plateau or {}).get('plateaued')}")
     write_text_atomic(out / "done.json", json.dumps({"wall_s": time.perf_counter() - start,
                                                      "command": cmd[1:], "config": tcfg.as_json(),
                                                      "plateau": plateau}, indent=2) + "\n")
     return out
+
+
+_NOTE_LOCK = __import__("threading").Lock()
+
+
+def _note(log: Path | None, line: str) -> None:
+    """One time-stamped line appended to the study log (whole lines: runs end in threads)."""
+    if log is not None:
+        with _NOTE_LOCK, open(log, "a") as f:
+            f.write(f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] {line}\n")
 
 
 MODEL_FIELDS = ("arch", "fusion", "head_form", "modes", "spread", "raster")
@@ -162,6 +219,8 @@ def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Pa
           *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
           "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
           "--max-windows", str(cfg.social_lstm_windows or 10 ** 9),
+          *(["--val-max-windows", str(cfg.social_lstm_val_windows)]
+            if cfg.social_lstm_val_windows else []),
           "--seed", str(cfg.seed)]
     made_by = out / "study_command.json"  # what trained model.pt, to refuse it under other settings
     if (out / "model.pt").is_file():
