@@ -103,6 +103,14 @@ def test_bicycle_vtype_fields_are_written_only_when_set(tmp_path):
     assert (bike["desiredMaxSpeed"], bike["accel"], bike["decel"], bike["sigma"]) == \
         ("3.8", "2", "3", "0.3")
     assert bike["speedFactor"] == "normc(1.1,0.3,0.2,2)" and bike["maxSpeed"] == "12"
+    assert not any(k.startswith("jmIgnore") for k in bike)  # riders yield unless asked
+    blind = DemandSpec(bike_ignore_foe_prob=1.0, bike_red_violation_prob=0.3)
+    root = ET.parse(write_vtypes(blind, tmp_path / "c.xml")).getroot()
+    for vtype in ("bike_ok", "bike_red"):  # both members of the red-running distribution
+        bike = root.find(f"vType[@id='{vtype}']").attrib
+        assert (bike["jmIgnoreFoeProb"], bike["jmIgnoreJunctionFoeProb"],
+                bike["jmIgnoreFoeSpeed"]) == ("1", "1", "100"), vtype
+    assert "bike_ignore_foe_prob" not in load_scenario("urban_grid").to_dict()["demand"]
 
 
 @pytest.mark.parametrize("field,value,message", [

@@ -81,6 +81,9 @@ def _speed_factor(dev: float) -> str:
     return f"normc(1,{dev:g},0.2,2)"
 
 
+IGNORE_FOE_SPEED_MPS = 100.0  # jmIgnoreFoeSpeed: foes slower than this may be ignored (all)
+
+
 def _bike_optional(demand: DemandSpec) -> dict[str, str]:
     """The bicycle vType attributes that are written only when set (unset: SUMO's defaults,
     and the file keeps the bytes it had before these fields existed)."""
@@ -90,6 +93,10 @@ def _bike_optional(demand: DemandSpec) -> dict[str, str]:
                         ("sigma", demand.bike_sigma)):
         if value is not None:
             out[attr] = f"{value:g}"
+    if demand.bike_ignore_foe_prob is not None:  # riders who do not yield (spec.DemandSpec)
+        p = f"{demand.bike_ignore_foe_prob:g}"
+        out.update({"jmIgnoreFoeProb": p, "jmIgnoreJunctionFoeProb": p,
+                    "jmIgnoreFoeSpeed": f"{IGNORE_FOE_SPEED_MPS:g}"})
     if demand.bike_speed_factor_mean is not None:
         out["speedFactor"] = (f"normc({demand.bike_speed_factor_mean:g},"
                               f"{demand.bike_speed_dev:g},0.2,2)")
@@ -98,8 +105,8 @@ def _bike_optional(demand: DemandSpec) -> dict[str, str]:
 
 def write_vtypes(demand: DemandSpec, path: Path) -> Path:
     """Write the vType additional file: compliant and red-walking pedestrians (mixed by a
-    vTypeDistribution), a sublane bicycle (its `desiredMaxSpeed`, `accel`, `decel`, `sigma` and
-    speedFactor mean only when set) and a passenger car."""
+    vTypeDistribution), a sublane bicycle (its `desiredMaxSpeed`, `accel`, `decel`, `sigma`,
+    speedFactor mean and junction-foe ignoring only when set) and a passenger car."""
     root = ET.Element("additional")
     ped = {"vClass": "pedestrian", "speedFactor": _speed_factor(demand.ped_speed_dev),
            "jmCrossingGap": f"{demand.jm_crossing_gap_m:g}",

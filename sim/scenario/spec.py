@@ -200,10 +200,14 @@ class DemandSpec(Checked):
     bike_decel_mps2: float | None = spec(None, gt=0, le=10)
     bike_sigma: float | None = spec(None, ge=0, le=1)
     bike_speed_factor_mean: float | None = spec(None, ge=0.2, le=2)
+    # Riders who do not yield to vehicles at junctions: SUMO's jmIgnoreFoeProb and
+    # jmIgnoreJunctionFoeProb at this probability, for foes of any speed (jmIgnoreFoeSpeed 100
+    # m/s). 1: a rider rides on whatever the ego does (the closed loop's interaction scenarios).
+    bike_ignore_foe_prob: float | None = spec(None, ge=0, le=1)
 
     OPTIONAL_FIELDS: typing.ClassVar[tuple[str, ...]] = (
         "bike_desired_max_speed_mps", "bike_accel_mps2", "bike_decel_mps2", "bike_sigma",
-        "bike_speed_factor_mean")
+        "bike_speed_factor_mean", "bike_ignore_foe_prob")
 
 
 @dataclasses.dataclass(frozen=True)
