@@ -16,18 +16,19 @@ def test_levels_are_the_issue_grid_and_their_specs_build():
     assert [lv.value for lv in LEVELS["noise"]] == [0, 0.1, 0.25, 0.5, 1.0]
     assert [lv.value for lv in LEVELS["latency"]] == [0, 0.3, 1.0]
     assert [lv.value for lv in LEVELS["heading"]] == [0, 15, 45]
-    assert [lv.value for lv in LEVELS["drop"]] == [0, 0.1, 0.3]
+    assert [lv.value for lv in LEVELS["drop"]] == [0, 0.1, 0.3, 1.0]  # 1: blind to motion
     assert [lv.value for lv in LEVELS["noise_persistent"]] == [0, 0.1, 0.25, 0.5, 1.0]
     specs = level_specs()
-    assert specs[0] == "oracle" and len(specs) == 15 and len(set(map(spec_label, specs))) == 15
+    assert specs[0] == "oracle" and len(specs) == 16 and len(set(map(spec_label, specs))) == 16
     built = make_predictors(specs)  # unbound; labels unique
     assert built["noise_0p25"].degradation.noise_k_mps == 0.25
     assert built["noise_0p25"].degradation.noise_tau_s == 0.0
     persistent = built["noise_persistent_0p25"].degradation
     assert (persistent.noise_k_mps, persistent.noise_tau_s) == (0.25, 2.0)
     assert built["drop_0p3"].degradation.drop_frac == 0.3
+    assert built["drop_1"].degradation.drop_frac == 1.0
     runs = sweep_specs(["a", "b"], [0, 1], duration_s=5, warmup_s=2)
-    assert len(runs) == 60 and runs[0].predictor == "oracle"
+    assert len(runs) == 64 and runs[0].predictor == "oracle"
     assert {r.oracle_passes for r in runs} == {3}
 
 
