@@ -522,3 +522,26 @@ def test_train_runs_runs_children_side_by_side_and_waits_for_init(tmp_path, monk
     with pytest.raises(RuntimeError, match="not in the study's plan"):
         training.train_runs(cfg, orphan, tmp_path, tmp_path / "runs", tmp_path / "log",
                             progress=False)
+
+
+def test_training_record_reads_each_run_and_social_lstm_epochs(tmp_path):
+    """The study page's Training section: the shipped runs' own files give their length, best
+    validation ADE and plateau verdict (models/README.md has the same numbers)."""
+    from metrics.study.convergence import curve_plots, section, training_rows
+    from metrics.study.run import StudyRun
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    plan = [StudyRun("fmnet_pedestrian", "pedestrian"), StudyRun("fmnet_bicycle", "bicycle")]
+    rows = training_rows(plan, models, models / "social_lstm")
+    ped, bike, slstm = rows
+    assert (ped["length"], ped["unit"], ped["plateaued"]) == (12000, "iteration", True)
+    assert ped["best_val_ade_m"] == pytest.approx(0.607, abs=5e-4)
+    assert ped["gain"] == pytest.approx(0.0069, abs=1e-4) and ped["epochs"] is None  # no count
+    assert (slstm["unit"], slstm["length"], slstm["train_samples"]) == ("epoch", 30, 10000)
+    assert slstm["plateaued"] is False and slstm["epochs"] == 30
+    md = section(rows, curve_plots(plan, models, tmp_path, "t", models / "social_lstm"))
+    assert "**2 of 3 runs plateaued.**" in md
+    assert "| fmnet_pedestrian | pedestrian | 12,000 it | — | — | 0.607 | +0.69 % | yes |" in md
+    assert "| social_lstm | social_lstm | 30 epochs | 10,000 | 30.0 |" in md
+    assert {p.name for p in tmp_path.iterdir()} == {
+        "t_val_curves_pedestrian.png", "t_val_curves_bicycle.png", "t_val_curves_social_lstm.png"}
