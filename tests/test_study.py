@@ -506,18 +506,36 @@ def test_train_runs_runs_children_side_by_side_and_waits_for_init(tmp_path, monk
     for r in plan:
         if r.init:
             assert events.index(("end", r.init)) < events.index(("start", r.name)), r.name
+    # a fine-tuned run next in line still waits for its (slow) init run, with a free slot
+    by = {r.name: r for r in plan}
+    pair = [by["vehicle_fmnet_spatial"], by["pedestrian_finetuned"]]
+
+    def slow_init(cfg_, spec, *a, **k):
+        if spec.name == "vehicle_fmnet_spatial":
+            time.sleep(0.2)
+        return fake(cfg_, spec, *a, **k)
+
+    events.clear()
+    monkeypatch.setattr(training, "train_run", slow_init)
+    training.train_runs(cfg, pair, tmp_path, tmp_path / "runs", tmp_path / "log", progress=False)
+    assert events == [("start", "vehicle_fmnet_spatial"), ("end", "vehicle_fmnet_spatial"),
+                      ("start", "pedestrian_finetuned"), ("end", "pedestrian_finetuned")]
 
     def failing(cfg_, spec, *a, **k):
-        if spec.name == plan[0].name:
-            raise RuntimeError("boom")
+        if spec.name in (plan[0].name, plan[1].name):
+            time.sleep(0.05 if spec.name == plan[1].name else 0)
+            raise RuntimeError(f"boom {spec.name}")
         return fake(cfg_, spec, *a, **k)
 
     events.clear()
     monkeypatch.setattr(training, "train_run", failing)
-    with pytest.raises(RuntimeError, match="boom"):
+    with pytest.raises(RuntimeError, match=f"boom {plan[0].name}"):  # the first failure
         training.train_runs(cfg, plan, tmp_path, tmp_path / "runs", tmp_path / "log",
                             progress=False)
-    assert len([e for e in events if e[0] == "start"]) <= 1  # nothing new after the failure
+    assert not events  # both slots failed: nothing new started after the first failure
+    logged = (tmp_path / "log").read_text()
+    assert f"failed {plan[0].name}: RuntimeError" in logged  # every failure in the study log
+    assert f"failed {plan[1].name}: RuntimeError" in logged
     orphan = [dataclasses.replace(plan[0], name="ft", init="not_in_plan")]
     with pytest.raises(RuntimeError, match="not in the study's plan"):
         training.train_runs(cfg, orphan, tmp_path, tmp_path / "runs", tmp_path / "log",
@@ -545,3 +563,25 @@ def test_training_record_reads_each_run_and_social_lstm_epochs(tmp_path):
     assert "| social_lstm | social_lstm | 30 epochs | 10,000 | 30.0 |" in md
     assert {p.name for p in tmp_path.iterdir()} == {
         "t_val_curves_pedestrian.png", "t_val_curves_bicycle.png", "t_val_curves_social_lstm.png"}
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"lr_decays_per_run": 3, "iterations": 2}, "do not fit 2 iterations"),
+    ({"vehicle_val_every": 0}, "vehicle_val_every must be >= 1"),
+    ({"social_lstm_val_windows": 0}, "social_lstm_val_windows must be >= 1"),
+    ({"parallel": 0}, "parallel must be >= 1"),
+])
+def test_study_config_refuses_settings_that_cannot_run(fields, message):
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(PRESETS["cpu"], **fields)
+
+
+def test_iterations_override_keeps_twenty_validation_points(tmp_path, monkeypatch):
+    import metrics.study.run as study
+
+    seen = {}
+    monkeypatch.setattr(study, "run_study", lambda cfg, *a, **k: seen.setdefault("cfg", cfg) and "")
+    assert study.main(["--iterations", "1000", "--out", str(tmp_path / "w"),
+                       "--results", str(tmp_path / "r")]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.iterations, cfg.val_every, cfg.vehicle_val_every) == (1000, 50, 50)

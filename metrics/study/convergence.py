@@ -38,8 +38,8 @@ def _run_row(name: str, actor_type: str, folder: Path) -> dict:
            "plateaued": verdict.plateaued, "gain": verdict.as_json()["gain"],
            "reason": verdict.reason, "train_samples": None, "epochs": None, "batch": None}
     if row["unit"] == "epoch":  # Social-LSTM: its length is in epochs over a window subset
-        cfg = json.loads((folder / "config.json").read_text())
-        row.update(epochs=float(total), train_samples=cfg.get("train_windows"))
+        cfg = json.loads((folder / "config.json").read_text())  # epochs run (early stopping)
+        row.update(epochs=float(max(its, default=0)), train_samples=cfg.get("train_windows"))
     else:
         doc = json.loads((folder / "run.json").read_text())
         n, batch = (doc.get("samples") or {}).get("train"), doc["config"]["batch"]
@@ -64,8 +64,9 @@ def curve_plots(plan: list[StudyRun], runs: Path, results: Path, prefix: str,
 
     out = {}
     for atype in CURVE_TYPES[:3]:
-        folders = {r.name: runs / r.name for r in plan
-                   if r.actor_type == atype and r.seed == first_seed and _readable(runs / r.name)}
+        folders = {r.name: runs / r.name for r in plan  # vehicles have one seed, whichever
+                   if r.actor_type == atype and (atype == "vehicle" or r.seed == first_seed)
+                   and _readable(runs / r.name)}
         if folders:
             out[atype] = results / f"{prefix}_val_curves_{atype}.png"
             plot_val_curves(folders, out[atype], title=f"{atype} rows: validation ADE "
@@ -98,8 +99,8 @@ def section(rows: list[dict], plots: dict[str, Path]) -> str:
              f"Plateau rule (`predictor/plateau.py`): best validation ADE of the last quarter of a "
              f"run less than 2 % better than the best before it, with at least 4 validation "
              f"points in that quarter. **{n_yes} of {len(rows)} runs plateaued.** Epochs: "
-             f"iterations x batch / training samples (Social-LSTM: epochs over its window "
-             f"subset).", "",
+             f"iterations x batch / training samples (Social-LSTM: the epochs it ran over its "
+             f"window subset; its length is the configured epochs).", "",
              "| run | type | length | training samples | epochs | best val ADE (m) | "
              "last-quarter gain | plateaued |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:

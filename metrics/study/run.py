@@ -101,6 +101,15 @@ class StudyConfig:
             raise ValueError(f"study seeds overlap between splits: {sorted(overlap)}")
         if self.iterations < 1 or self.batch < 1 or self.parallel < 1:
             raise ValueError("iterations, batch and parallel must be >= 1")
+        for name in ("vehicle_val_every", "vehicle_val_max_samples", "social_lstm_val_windows",
+                     "lr_decays_per_run"):
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise ValueError(f"{name} must be >= 1 (or None), got {v}")
+        if self.lr_decays_per_run is not None and self.lr_decays_per_run > min(
+                self.iterations, self.vehicle_iterations):
+            raise ValueError(f"lr_decays_per_run {self.lr_decays_per_run} decays do not fit "
+                             f"{min(self.iterations, self.vehicle_iterations)} iterations")
         if not self.model_seeds or len(set(self.model_seeds)) != len(self.model_seeds):
             raise ValueError(f"model_seeds must be distinct and non-empty: {self.model_seeds}")
         from sim.common.seeds import MAX_SEED
@@ -113,11 +122,13 @@ class StudyConfig:
 
 PRESETS = {
     # Trained to a plateau (issue 23; docs/results/benchmarks.md "The cpu study's budget"): the
-    # shipped models' schedule (lr 1e-3, x0.3 at 1/3 and 2/3 of the run, so the last decay comes
-    # before the last quarter) on every training sample, validated 20 times a run on 4,096
-    # samples; two one-thread training children at a time. Cut to fit ~6 h of 2 cores: 8,000
-    # iterations (the shipped models' 12,000 plateaued, and their curve gains < 2 % after 8,000),
-    # two training seeds (three before), the vehicle rows (Table I) at 1,000 iterations.
+    # shipped models' schedule (lr 1e-3, x0.3 every third of the run: at 2,666 and 5,332, so the
+    # last real decay comes before the last quarter, and a third at 7,998 that acts on two
+    # iterations) on every training sample, validated 20 times a run on 4,096 samples; two
+    # one-thread training children at a time. Cut to fit ~6 h of 2 cores: 8,000 iterations (the
+    # shipped 12,000-iteration runs gained 0.69 % (pedestrian) and 2.94 % (bicycle) after 8,000:
+    # a row may end just short of the 2 % rule, which its page line says), two training seeds
+    # (three before), the vehicle rows (Table I) at 1,000 iterations.
     # Social-LSTM: the shipped recipe, 30 epochs over a 10k-window subset, 8k validation windows.
     "cpu": StudyConfig(model_seeds=(0, 1), iterations=8000, vehicle_iterations=1000,
                        lr_decay=0.3, lr_decays_per_run=3, max_samples=None,
@@ -363,7 +374,9 @@ def main(argv=None) -> int:
                    help="rasterize on the fly in every run (slower; same results)")
     p.add_argument("--results", type=Path, default=Path("docs/results"),
                    help="where the tables and plots go")
-    p.add_argument("--iterations", type=int, default=None, help="override the preset's")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="override the preset's (VRU and vehicle rows alike; validation every "
+                        "iterations // 20)")
     from sim.common.seeds import SeedsAction
 
     p.add_argument("--model-seeds", action=SeedsAction, nargs="+", default=None,
@@ -401,9 +414,11 @@ def main(argv=None) -> int:
         print(f"metrics.study: {e}", file=sys.stderr)
         return 2
     try:
-        if args.iterations is not None:
+        if args.iterations is not None:  # validation keeps its 20 points a run
             cfg = dataclasses.replace(cfg, iterations=args.iterations,
-                                      vehicle_iterations=args.iterations)
+                                      vehicle_iterations=args.iterations,
+                                      val_every=max(1, args.iterations // 20),
+                                      vehicle_val_every=max(1, args.iterations // 20))
         if args.model_seeds is not None:
             cfg = dataclasses.replace(cfg, model_seeds=tuple(args.model_seeds))
         if not args.prefix or not args.prefix.replace("_", "").replace("-", "").isalnum():

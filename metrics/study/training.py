@@ -1,9 +1,10 @@
 """The training driver of `python -m metrics.study` (`metrics.study.run`): the dataset the study
 needs (`ensure_data`), one `predictor.train` child process per run (`train_config`,
 `train_run`: a finished run is reused only when it was trained with the same config, an
-interrupted one resumes), the model each run trained as (`model_fields`, into the study JSON) and
-the Social-LSTM baseline (`train_social_lstm`). Every child runs with one OpenMP thread, its output
-appended to the study log.
+interrupted one resumes), `cfg.parallel` such children at a time (`train_runs`: each child's
+output in RUNS/logs/NAME.log, a start / done / failed line per run in the study log), the model
+each run trained as (`model_fields`, into the study JSON) and the Social-LSTM baseline
+(`train_social_lstm`, its output in the study log). Every child runs with one OpenMP thread.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -24,17 +26,29 @@ __all__ = ["ensure_data", "train_config", "train_run", "train_runs", "model_fiel
            "MODEL_FIELDS", "train_social_lstm"]
 
 
+_CHILDREN: set[subprocess.Popen] = set()  # children in flight (`train_runs` stops them)
+_CHILDREN_LOCK = threading.Lock()
+
+
 def _run(cmd: list[str], log: Path) -> None:
     """Run a child command, its output appended to `log`; raise RuntimeError on failure."""
     import os
 
-    # One OpenMP thread per child: the DataLoader worker takes the other core, and torch threads
-    # spinning against busy cores slow training by up to 10x on a shared 2-core machine.
+    # One OpenMP thread per child: the other core is a second child's (`cfg.parallel`) or the
+    # DataLoader worker's, and torch threads spinning against busy cores slow training by up to
+    # 10x on a shared 2-core machine.
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
     with open(log, "a") as f:
         f.write(f"\n$ {' '.join(cmd)}\n")
         f.flush()
-        r = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+        r = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+        with _CHILDREN_LOCK:
+            _CHILDREN.add(r)
+        try:
+            r.wait()
+        finally:
+            with _CHILDREN_LOCK:
+                _CHILDREN.discard(r)
     if r.returncode:
         tail = log.read_text().splitlines()[-5:]
         raise RuntimeError(f"{cmd[2]} failed (exit {r.returncode}); see {log}: " + " | ".join(tail))
@@ -113,41 +127,59 @@ def _check_done(done_json: Path, config: dict) -> None:
 def train_runs(cfg: StudyConfig, plan: list[StudyRun], data: Path, runs: Path, log: Path,
                raster_cache: Path | None = None, progress: bool = True) -> None:
     """Train every run of `plan` that is not done, `cfg.parallel` children at a time, each
-    child's output in RUNS/logs/NAME.log (one line per run in the study log). A run that starts
-    from another's best.pt (`StudyRun.init`) waits for it. The first failure stops new starts;
-    the runs in flight finish, then it is raised."""
-    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+    child's output in RUNS/logs/NAME.log (a start / done / failed line per run in the study log).
+    A run that starts from another's best.pt (`StudyRun.init`) waits for it. The first failure
+    stops new starts; the runs in flight finish (each failure is logged), then the first is
+    raised. An interrupt (Ctrl-C, SIGINT to this process) terminates the children in flight; an
+    interrupted run resumes from its last.pt next time."""
+    from concurrent.futures import ThreadPoolExecutor
 
     from tqdm import tqdm
 
     (runs / "logs").mkdir(parents=True, exist_ok=True)
-    pending, running, done, failed = list(plan), {}, set(), None
     bar = tqdm(total=len(plan), desc="study runs", unit="run", disable=not progress)
-    with ThreadPoolExecutor(max_workers=cfg.parallel) as pool:
-        while pending or running:
-            ready = [r for r in pending if r.init is None or r.init in done]
-            while failed is None and ready and len(running) < cfg.parallel:
-                r = ready.pop(0)
-                pending.remove(r)
-                running[pool.submit(train_run, cfg, r, data, runs, runs / "logs" / f"{r.name}.log",
-                                    raster_cache, log)] = r
-            if not running:  # nothing can start: a failure, or an init no run of the plan makes
-                if failed is None:
-                    failed = RuntimeError(f"runs {[r.name for r in pending]} wait for runs "
-                                          f"that are not in the study's plan")
-                break
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                r = running.pop(fut)
-                try:
-                    fut.result()
-                    done.add(r.name)
-                    bar.update()
-                except (RuntimeError, ValueError, OSError) as e:
-                    failed = failed or e
-    bar.close()
+    try:
+        with ThreadPoolExecutor(max_workers=cfg.parallel) as pool:
+            try:
+                failed = _schedule(pool, cfg, plan, data, runs, log, raster_cache, bar)
+            except BaseException:  # an interrupt: stop the children, whose threads then return
+                with _CHILDREN_LOCK:
+                    for child in _CHILDREN:
+                        child.terminate()
+                raise
+    finally:
+        bar.close()
     if failed is not None:
         raise failed
+
+
+def _schedule(pool, cfg: StudyConfig, plan: list[StudyRun], data: Path, runs: Path, log: Path,
+              raster_cache: Path | None, bar) -> Exception | None:
+    """`train_runs`' loop: start what is ready, wait for one to end; returns the first failure."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    pending, running, done, failed = list(plan), {}, set(), None
+    while pending or running:
+        ready = [r for r in pending if r.init is None or r.init in done]
+        while failed is None and ready and len(running) < cfg.parallel:
+            r = ready.pop(0)
+            pending.remove(r)
+            running[pool.submit(train_run, cfg, r, data, runs, runs / "logs" / f"{r.name}.log",
+                                raster_cache, log)] = r
+        if not running:  # nothing can start: a failure, or an init no run of the plan makes
+            return failed or RuntimeError(f"runs {[r.name for r in pending]} wait for runs that "
+                                          f"are not in the study's plan")
+        finished, _ = wait(running, return_when=FIRST_COMPLETED)
+        for fut in finished:
+            r = running.pop(fut)
+            try:
+                fut.result()
+                done.add(r.name)
+                bar.update()
+            except Exception as e:  # every failure logged; the first one raised
+                _note(log, f"failed {r.name}: {type(e).__name__}: {e}")
+                failed = failed or e
+    return failed
 
 
 def train_run(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path, log: Path,
