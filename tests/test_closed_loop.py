@@ -226,15 +226,16 @@ def test_an_ego_arriving_in_the_first_half_step_of_a_tick_ends_the_episode():
 @pytest.mark.slow
 def test_iterated_replay_oracle_removes_the_replay_divergence():
     """red_runners seed 3: the VRUs behind the cv planner's ego (the first pass) move
-    differently behind the oracle's (measured on the motion-layer world: up to 3.38 m, ADE 0.021
-    m; on SUMO's own world right_hook seed 0 diverged by up to 47 m); one more pass, bound to the
-    recording behind the oracle's own ego, is a fixed point (gap 0)."""
+    differently behind the oracle's (measured with riders who do not yield: up to 0.89 m, ADE
+    0.014 m; with riders who yield 3.38 m; on SUMO's own world right_hook seed 0 diverged by up
+    to 47 m); one more pass, bound to the recording behind the oracle's own ego, is a fixed
+    point (gap 0)."""
     one = run_closed_loop(RunSpec("red_runners", 3, "oracle", duration_s=60.0, warmup_s=20.0,
                                   oracle_passes=1)).metrics
     four = run_closed_loop(RunSpec("red_runners", 3, "oracle", duration_s=60.0, warmup_s=20.0,
                                    oracle_passes=4)).metrics
     assert one["oracle_passes_used"] == 1 and one["oracle_passes_asked"] == 1
-    assert one["oracle_replay_gap_max_m"] > 2.0 and one["ade_all_m"] > 0.01
+    assert one["oracle_replay_gap_max_m"] > 0.5 and one["ade_all_m"] > 0.01
     # pass 2 (bound to the cv pass) differs, pass 3 (bound to pass 2) repeats it: a fixed
     # point after 3 of the 4 passes asked, and the scored run is bound to pass 2's recording
     assert four["oracle_passes_used"] == 3 and four["oracle_passes_asked"] == 4

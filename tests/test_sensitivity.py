@@ -88,8 +88,10 @@ def test_page_on_a_hand_built_table(tmp_path):
            "from 0.1 m/s" in text
     assert "**hard brakes** on noise: flat" in text
     assert ("Safety scores that worsen monotonically with every degradation and are resolved "
-            "between the oracle and the last noise level: **VRU conflicts (proximity)**.") in text
-    assert "- TTC conflicts (TTC < 1 s, ego moving): worsens monotonically on no axis" in text
+            "between the oracle and the last level of a noise axis: **VRU conflicts (proximity) "
+            "(resolved on noise)**.") in text
+    assert ("- TTC conflicts (TTC < 1 s, ego moving): worsens monotonically on no axis "
+            "(of noise); not resolved at noise 1 m/s") in text
     from metrics.closed_loop.sensitivity_page import load_rows
     from metrics.closed_loop.compare import paired_table
 

@@ -120,28 +120,40 @@ SAFETY = ("at_fault_vru_collisions", "vru_collisions", "conflicts", "ttc_conflic
           "min_ttc_capped_s", "ttc_within_bound", "min_vru_gap_m")  # the safety scores of SCORES
 
 
+NOISE_AXES = ("noise", "noise_persistent")  # k m/s of noise: fresh every call, or persisting
+
+
 def safety_summary(table, levels: dict, rows) -> str:
     """The computed sentence of issue 24's test: which safety scores worsen monotonically on
     every axis of `levels` (the mean paired difference never moves toward better from one
     level to the next, and ends worse than the oracle) and are resolved between the oracle and
-    the last noise level (its interval excludes 0 on the worse side)."""
+    the last level (k = 1 m/s) of a noise axis (its interval excludes 0 on the worse side). Both
+    noise axes are judged and named: `noise` draws a fresh velocity error every call, which a
+    planner that re-plans every tick averages out; `noise_persistent` keeps each actor's error
+    for ~2 s, as a real predictor's error on one actor persists."""
     better = {m: b for m, _, b in SCORES}
     labels = {m: lab for m, lab, _ in SCORES}
     passing, report = [], []
     for m in SAFETY:
         curves = {axis: axis_curve(table, lvs, m, rows) for axis, lvs in levels.items()}
         mono = [axis for axis, c in curves.items() if _shape(c, better[m]) == "worsening"]
-        noise = curves.get("noise", [])
-        last = noise[-1] if len(noise) >= 2 else None
-        resolved = last is not None and (last[3] > 0 if better[m] < 0 else last[4] < 0)
-        if len(mono) == len(curves) and resolved:
-            passing.append(labels[m])
+        at = {}  # noise axis -> (last level, resolved)
+        for axis in NOISE_AXES:
+            c = curves.get(axis, [])
+            if len(c) >= 2:
+                last = c[-1]
+                at[axis] = (last[0], last[3] > 0 if better[m] < 0 else last[4] < 0)
+        won = [axis for axis, (_, ok) in at.items() if ok]
+        if len(mono) == len(curves) and won:
+            passing.append(f"{labels[m]} (resolved on {', '.join(won)})")
+        where = "; ".join(f"{'resolved' if ok else 'not resolved'} at {axis} {lv.value:g} m/s"
+                          for axis, (lv, ok) in at.items()) or "no noise axis"
         report.append(f"{labels[m]}: worsens monotonically on {', '.join(mono) or 'no axis'}"
                       f"{'' if len(mono) == len(curves) else ' (of ' + ', '.join(curves) + ')'}; "
-                      f"{'resolved' if resolved else 'not resolved'} at noise "
-                      f"{last[0].value:g} m/s" if last is not None else f"{labels[m]}: no noise axis")
+                      f"{where}")
     head = (f"Safety scores that worsen monotonically with every degradation and are resolved "
-            f"between the oracle and the last noise level: **{', '.join(passing) or 'none'}**.")
+            f"between the oracle and the last level of a noise axis: "
+            f"**{', '.join(passing) or 'none'}**.")
     return head + "\n\n" + "\n".join(f"- {r}" for r in report)
 
 
