@@ -557,7 +557,7 @@ def test_training_record_reads_each_run_and_social_lstm_epochs(tmp_path):
     assert ped["gain"] == pytest.approx(0.0069, abs=1e-4) and ped["epochs"] is None  # no count
     assert (slstm["unit"], slstm["length"], slstm["train_samples"]) == ("epoch", 30, 10000)
     assert slstm["plateaued"] is False and slstm["epochs"] == 30
-    md = section(rows, curve_plots(plan, models, tmp_path, "t", models / "social_lstm"))
+    md = section(rows, curve_plots(rows, plan, models, tmp_path, "t", models / "social_lstm"))
     assert "**2 of 3 runs plateaued.**" in md
     assert "| fmnet_pedestrian | pedestrian | 12,000 it | — | — | 0.607 | +0.69 % | yes |" in md
     assert "| social_lstm | social_lstm | 30 epochs | 10,000 | 30.0 |" in md

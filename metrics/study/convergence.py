@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from metrics.study.run import StudyRun
+    from metrics.study.config import StudyRun
 
 __all__ = ["training_rows", "curve_plots", "section", "CURVE_TYPES"]
 
@@ -25,18 +25,17 @@ def _run_row(name: str, actor_type: str, folder: Path) -> dict:
     from predictor.plateau import plateau_of
     from predictor.train_curves import run_curve, run_unit
 
+    row = {"run": name, "actor_type": actor_type, "unit": "iteration", "length": None,
+           "val_points": 0, "best_val_ade_m": None, "plateaued": False, "gain": None,
+           "reason": "", "train_samples": None, "epochs": None, "batch": None}
     try:
         its, ade, total = run_curve(folder)
     except ValueError as e:  # no record: said in the row, never a silent "plateaued"
-        return {"run": name, "actor_type": actor_type, "unit": "iteration", "length": None,
-                "val_points": 0, "best_val_ade_m": None, "plateaued": False, "gain": None,
-                "reason": f"no training record ({e})", "train_samples": None, "epochs": None,
-                "batch": None}
+        return dict(row, reason=f"no training record ({e})")
     verdict = plateau_of(its, ade, iterations=total)
-    row = {"run": name, "actor_type": actor_type, "unit": run_unit(folder), "length": total,
-           "val_points": len(its), "best_val_ade_m": min(ade) if ade else None,
-           "plateaued": verdict.plateaued, "gain": verdict.as_json()["gain"],
-           "reason": verdict.reason, "train_samples": None, "epochs": None, "batch": None}
+    row.update(unit=run_unit(folder), length=total, val_points=len(its),
+               best_val_ade_m=min(ade) if ade else None, plateaued=verdict.plateaued,
+               gain=verdict.as_json()["gain"], reason=verdict.reason)
     if row["unit"] == "epoch":  # Social-LSTM: its length is in epochs over a window subset
         cfg = json.loads((folder / "config.json").read_text())  # epochs run (early stopping)
         row.update(epochs=float(max(its, default=0)), train_samples=cfg.get("train_windows"))
@@ -55,37 +54,30 @@ def training_rows(plan: list[StudyRun], runs: Path, social_lstm: Path | None = N
     return rows
 
 
-def curve_plots(plan: list[StudyRun], runs: Path, results: Path, prefix: str,
-                social_lstm: Path | None = None, first_seed: int = 0) -> dict[str, Path]:
+def curve_plots(rows: list[dict], plan: list[StudyRun], runs: Path, results: Path,
+                prefix: str, social_lstm: Path | None = None,
+                first_seed: int = 0) -> dict[str, Path]:
     """PREFIX_val_curves_TYPE.png per actor type: the validation curve of every row's first
     training seed (`first_seed`) overlaid, each labelled with its plateau verdict; and one for
-    Social-LSTM. Returns {type: png path}."""
+    Social-LSTM. `rows` (`training_rows` of the same runs) says which runs have a record.
+    Returns {type: png path}."""
     from predictor.train_curves import plot_val_curves
 
+    recorded = {r["run"] for r in rows if r["length"] is not None}
     out = {}
     for atype in CURVE_TYPES[:3]:
         folders = {r.name: runs / r.name for r in plan  # vehicles have one seed, whichever
                    if r.actor_type == atype and (atype == "vehicle" or r.seed == first_seed)
-                   and _readable(runs / r.name)}
+                   and r.name in recorded}
         if folders:
             out[atype] = results / f"{prefix}_val_curves_{atype}.png"
             plot_val_curves(folders, out[atype], title=f"{atype} rows: validation ADE "
                             f"(training seed {first_seed}; grey: start of the last quarter)")
-    if social_lstm is not None and _readable(social_lstm):
+    if social_lstm is not None and "social_lstm" in recorded:
         out["social_lstm"] = results / f"{prefix}_val_curves_social_lstm.png"
         plot_val_curves({"Social-LSTM": social_lstm}, out["social_lstm"],
                         title="Social-LSTM: validation ADE per epoch")
     return out
-
-
-def _readable(folder: Path) -> bool:
-    from predictor.train_curves import run_curve
-
-    try:
-        run_curve(folder)
-        return True
-    except ValueError:
-        return False
 
 
 def _cell(v, fmt: str) -> str:

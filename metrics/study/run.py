@@ -211,7 +211,7 @@ def _training_record(cfg: StudyConfig, plan: list, runs: Path, slstm: Path, resu
     from metrics.study import convergence
 
     rows = convergence.training_rows(plan, runs, slstm)
-    plots = convergence.curve_plots(plan, runs, results, prefix, slstm, cfg.model_seeds[0])
+    plots = convergence.curve_plots(rows, plan, runs, results, prefix, slstm, cfg.model_seeds[0])
     return rows, convergence.section(rows, plots)
 
 

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from sim.common.outputs import write_text_atomic
 
 if TYPE_CHECKING:
-    from metrics.study.run import StudyConfig, StudyRun
+    from metrics.study.config import StudyConfig, StudyRun
 
 __all__ = ["ensure_data", "train_config", "train_run", "train_runs", "model_fields",
            "MODEL_FIELDS", "train_social_lstm"]
@@ -205,16 +205,16 @@ def train_run(cfg: StudyConfig, study_run: StudyRun, data: Path, runs: Path, log
     start = time.perf_counter()
     _note(study_log, f"start {study_run.name} (log: {log})")
     _run(cmd, log)
-    plateau = _plateau(out)
-    _note(study_log, f"done {study_run.name} in {time.perf_counter() - start:.0f} s, plateaued: "
+    wall_s, plateau = time.perf_counter() - start, _plateau(out)
+    _note(study_log, f"done {study_run.name} in {wall_s:.0f} s, plateaued: "
                      f"{(plateau or {}).get('plateaued')}")
-    write_text_atomic(out / "done.json", json.dumps({"wall_s": time.perf_counter() - start,
+    write_text_atomic(out / "done.json", json.dumps({"wall_s": wall_s,
                                                      "command": cmd[1:], "config": tcfg.as_json(),
                                                      "plateau": plateau}, indent=2) + "\n")
     return out
 
 
-_NOTE_LOCK = __import__("threading").Lock()
+_NOTE_LOCK = threading.Lock()
 
 
 def _note(log: Path | None, line: str) -> None:
