@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from metrics.closed_loop.run import CLOSED_LOOP_VERSION, MAX_ORACLE_PASSES, RunResult, RunSpec
+from sim.closed_loop.pdm_planner import PLANNERS
 from sim.common.errors import one_line
 from sim.common.outputs import atomic_path, write_text_atomic
 
@@ -189,7 +190,8 @@ def write_results(results: list[RunResult], out: Path, *, failures=(), counts: s
 
     for spec, error in failures:
         row = {"run_id": spec.run_id, "scenario": spec.scenario, "seed": spec.seed,
-               "predictor": spec_label(spec.predictor), "predictor_spec": spec.predictor}
+               "predictor": spec_label(spec.predictor), "predictor_spec": spec.predictor,
+               "planner": spec.planner}
         for k in keys:
             runs[k].append(row.get(k))
         runs["latencies_s"].append([])
@@ -270,6 +272,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="oracle runs: passes the replayed truth is iterated over, 1..10; 1 is the "
                         "one-pass replay behind the cv planner (default %(default)s; "
                         "docs/closed_loop.md)")
+    p.add_argument("--planner", choices=PLANNERS, default="yield",
+                   help="the ego's planner: yield (stop before the nearest predicted conflict, the "
+                        "baseline) or pdm (PDM-Closed-style scored IDM proposals; "
+                        "docs/closed_loop.md) (default %(default)s)")
     return p
 
 
@@ -341,8 +347,8 @@ def main(argv=None) -> int:
         print(f"metrics.batch: {one_line(e)}", file=sys.stderr)
         return 2
     specs = [RunSpec(sc, sd, p, args.duration, args.warmup, args.predict_hz,
-                     str(args.rrd_dir / f"{RunSpec(sc, sd, p).run_id}.rrd") if args.rrd_dir else None,
-                     oracle_passes=args.oracle_passes)
+                     str(args.rrd_dir / f"{RunSpec(sc, sd, p, planner=args.planner).run_id}.rrd") if args.rrd_dir else None,
+                     oracle_passes=args.oracle_passes, planner=args.planner)
              for sc in args.scenarios for sd in seeds for p in args.predictors]
     try:
         summary = execute(specs, args.out, workers=args.workers,

@@ -82,11 +82,14 @@ def _spec_dict(spec: RunSpec) -> dict:
     oracle's passes for a predictor that is not an oracle (`RunSpec.uses_oracle_passes`); the
     code version that made it is (`CLOSED_LOOP_VERSION`), and so is the scenario's content
     (`scenario_sha256`: a scenario named like a stored run's but with other settings, e.g. a
-    built-in file edited since, makes the run again instead of reusing it)."""
+    built-in file edited since, makes the run again instead of reusing it). The planner is
+    stored when it is not the baseline "yield"."""
     d = dataclasses.asdict(spec) | {"rrd_path": None, "closed_loop_version": CLOSED_LOOP_VERSION,
                                     "scenario_sha256": _scenario_sha256(spec.scenario)}
     if not spec.uses_oracle_passes:
         d["oracle_passes"] = None
+    if spec.planner == "yield":  # the baseline's results from before the field existed stay valid
+        del d["planner"]
     return d
 
 
@@ -134,7 +137,7 @@ def _run_one(spec: RunSpec) -> RunResult:
 
     recorder = None
     if spec.rrd_path:
-        from metrics.closed_loop.run import RerunRecorder
+        from metrics.closed_loop.rerun_recorder import RerunRecorder
         from predictor.predictors import spec_label
 
         recorder = RerunRecorder(spec.rrd_path, label=spec_label(spec.predictor))

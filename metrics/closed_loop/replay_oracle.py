@@ -100,23 +100,25 @@ class ReplayGap:
 
 def oracle_record(spec, env_config, predictor, hz: float) -> tuple[dict, int]:
     """(recording, passes driven) the oracle `predictor` of `spec` is bound to for its scored run:
-    a first pass behind the cv planner, then up to spec.oracle_passes - 1 passes of the
-    oracle's own planner, each bound to the last recording; stops at a fixed point (a pass
+    a first pass behind the cv predictor, then up to spec.oracle_passes - 1 passes of the
+    oracle's own, all with spec.planner, each bound to the last recording; stops at a fixed point (a pass
     whose VRUs did exactly what the recording it was bound to says). Module docstring."""
     from predictor.baselines.cv import ConstantVelocityPredictor
     from predictor.predictors import bind_truth
     from sim.closed_loop.env import VRUHarnessEnv
-    from sim.closed_loop.planner import PlannerConfig, PredictivePlanner
+    from sim.closed_loop.pdm_planner import make_planner
+    from sim.closed_loop.planner import DEFAULT_PLANNER, PlannerConfig
 
     radius = PlannerConfig().radius_m
     record, _ = record_pass(VRUHarnessEnv(env_config),
-                             PredictivePlanner(ConstantVelocityPredictor(), PlannerConfig()),
+                             make_planner(spec.planner, ConstantVelocityPredictor(),
+                                          DEFAULT_PLANNER.predict_hz),
                              spec.seed, radius_m=radius)
     passes = 1
     while passes < spec.oracle_passes:
         env = VRUHarnessEnv(env_config)
         (bound,) = bind_truth({"p": predictor}, RecordedFuture(record, env)).values()
-        planner = PredictivePlanner(bound, PlannerConfig(predict_hz=hz))
+        planner = make_planner(spec.planner, bound, hz)
         nxt, gap = record_pass(env, planner, spec.seed, radius_m=radius, bound_to=record)
         passes += 1
         if gap.is_exact:  # a fixed point: the next pass would drive this one again

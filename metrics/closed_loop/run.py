@@ -43,7 +43,7 @@ only: an oracle run's passes take 1-4 times as long again (mind `--run-timeout`)
 actor's recorded future is missing the oracle holds the last position, and `oracle_fill_frac`
 reports the fraction of steps so filled.
 
-`recorder`: a `Recorder` (e.g. `RerunRecorder`, writing a Rerun .rrd) called from the run loop.
+`recorder`: a `Recorder` (e.g. `metrics.closed_loop.rerun_recorder.RerunRecorder`, writing a Rerun .rrd) called from the run loop.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ from metrics.scoring.displacement import ade, fde
 from predictor.predictors import spec_label
 from sim.types import HORIZON, ActorType
 
-__all__ = ["RunSpec", "RunResult", "Recorder", "OnlineScorer", "RecordedFuture", "RerunRecorder",
+__all__ = ["RunSpec", "RunResult", "Recorder", "OnlineScorer", "RecordedFuture",
            "run_closed_loop", "HARD_BRAKE_MPS2", "MAX_ORACLE_PASSES", "ORACLE_NAMES",
            "CLOSED_LOOP_VERSION"]
 
@@ -92,7 +92,8 @@ class RunSpec:
     """One closed-loop run. duration_s: ego driving time (s); warmup_s before the ego enters;
     predict_hz: planner prediction rate (None: the predictor's own, `predict_hz_of`);
     oracle_passes: recordings an oracle's truth is iterated over, 1..10 (module docstring; other
-    predictors ignore it)."""
+    predictors ignore it); planner: "yield" (`sim.closed_loop.planner`, the baseline) or "pdm"
+    (`sim.closed_loop.pdm_planner`, PDM-Closed-style), which also drives an oracle's passes."""
 
     scenario: str
     seed: int
@@ -102,8 +103,14 @@ class RunSpec:
     predict_hz: float | None = None
     rrd_path: str | None = None
     oracle_passes: int = 3
+    planner: str = "yield"
 
     def __post_init__(self):
+        from sim.closed_loop.pdm_planner import PLANNERS
+
+        if self.planner not in PLANNERS:
+            raise ValueError(f"RunSpec.planner: expected one of {', '.join(PLANNERS)}, "
+                             f"got {self.planner!r}")
         n = self.oracle_passes
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_ORACLE_PASSES:
             raise ValueError(f"RunSpec.oracle_passes: must be an integer in 1..{MAX_ORACLE_PASSES}, "
@@ -122,7 +129,8 @@ class RunSpec:
     def run_id(self) -> str:
         """A file-name-safe id: a scenario given as a .toml path is named by its file stem and
         a short hash of the path, so its results stay inside the batch folder."""
-        return f"{scenario_label(self.scenario)}_s{self.seed:03d}_{spec_label(self.predictor)}"
+        tail = "" if self.planner == "yield" else f"_{self.planner}"  # the baseline's ids as before
+        return f"{scenario_label(self.scenario)}_s{self.seed:03d}_{spec_label(self.predictor)}{tail}"
 
 
 def scenario_label(scenario: str) -> str:
@@ -232,7 +240,8 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
 
     from predictor.predictors import NeedsTruth, bind_truth, make_predictors, predict_hz_of
     from sim.closed_loop.env import EnvConfig, VRUHarnessEnv
-    from sim.closed_loop.planner import PlannerConfig, PredictivePlanner
+    from sim.closed_loop.pdm_planner import make_planner
+    from sim.closed_loop.planner import PlannerConfig
 
     # One intra-op thread: SUMO, the tracker and the planner share the cores with the model, and
     # OpenMP threads spinning against them made FMNet calls ~10x slower (measured: 29 ms vs
@@ -250,9 +259,10 @@ def run_closed_loop(spec: RunSpec, *, recorder: Recorder | None = None,
             env = VRUHarnessEnv(env_config)
             (predictor,) = bind_truth({"p": predictor}, RecordedFuture(record, env)).values()
         env = env or VRUHarnessEnv(env_config)
-        planner = PredictivePlanner(predictor, PlannerConfig(predict_hz=hz))
+        planner = make_planner(spec.planner, predictor, hz)
         result = _drive(spec, env, planner, recorder, progress, hz,
                         ReplayGap(record, PlannerConfig().radius_m))
+        result.metrics["planner"] = spec.planner
         result.metrics["oracle_passes_used"] = passes
         result.metrics["oracle_passes_asked"] = spec.oracle_passes if record is not None else 0
         return result
@@ -326,70 +336,3 @@ def _drive(spec, env, planner, recorder, progress, hz, replay_gap) -> RunResult:
         metrics[f"ade_{label}_m"] = float(preds["ade_m"][sel].mean()) if sel.any() else float("nan")
         metrics[f"fde_{label}_m"] = float(preds["fde_m"][sel].mean()) if sel.any() else float("nan")
     return RunResult(spec, metrics, preds, lat)
-
-
-class RerunRecorder:
-    """Run-loop recorder writing one Rerun .rrd through `sim.rerun.recorder.ClosedLoopRecorder`: static
-    map and route, then per tick the ground-truth actors, the tracks, the ego, the planner's
-    latest predictions and the ego's acceleration, on the `sim_time` timeline. `label`: the
-    predictions' entity name (world/predictions/{label}; the run's `spec_label`), else the
-    predictor's own `name`."""
-
-    def __init__(self, path, *, max_rasters: int = 6, raster_every: int = 10,
-                 label: str | None = None):
-        self.path = str(path)
-        self.label = label
-        self._rec = None
-        self._rasterizer = None
-        self.max_rasters = int(max_rasters)
-        self.raster_every = int(raster_every)
-        self._ticks = 0
-
-    def on_reset(self, env) -> None:
-        from sim.rerun.recorder import ClosedLoopRecorder
-
-        from predictor.raster import PAPER, Rasterizer
-
-        self._rec = ClosedLoopRecorder(self.path, env.hdmap, app_id="vru_closed_loop",
-                                       max_rasters=self.max_rasters)
-        self._rec.log_route(env.route.xy_m)
-        self._rasterizer = Rasterizer(env.hdmap, PAPER)
-        self._ticks = 0
-
-    def _rasters(self, env, context, ids, xy_now):
-        """PAPER rasters of the predicted VRUs nearest the ego (every `raster_every` ticks)."""
-        if self._ticks % self.raster_every or not len(ids):
-            return None
-        tracks = context.tracks
-        live = [i for i, a in enumerate(ids) if a in set(tracks.actor_ids)]
-        if not live:
-            return None
-        d = np.linalg.norm(np.asarray(xy_now)[live] - np.asarray(env.ego.xy_m), axis=-1)
-        chosen = [ids[live[k]] for k in np.argsort(d)[:self.max_rasters]]
-        cols = tracks.index_of(chosen)
-        chosen = [a for a, c in zip(chosen, cols) if tracks.valid[-1, c]]
-        if not chosen:
-            return None
-        batch = self._rasterizer.render(tracks, context.signals, chosen)
-        return np.array(chosen, dtype=object), batch.images
-
-    def on_tick(self, env, plan_result, planner) -> None:
-        from metrics.scoring.palette import predictor_rgb
-
-        preds, rasters = {}, None
-        context = env.prediction_context()
-        pred = planner.last_prediction
-        name = self.label or planner.predictor.name
-        if pred is not None and pred.num:
-            preds[name] = (pred.actor_ids.astype(object), pred.xy_m)
-            rasters = self._rasters(env, context, list(pred.actor_ids), pred.xy_m[:, 0])
-        self._ticks += 1
-        self._rec.on_tick(env.t_s, env.tick.actors, tracked=context.tracks,
-                          ego_xy_m=tuple(env.ego.xy_m), ego_heading_rad=env.ego.heading_rad,
-                          planned_speed_mps=env.ego.speed_mps, predictions=preds,
-                          prediction_rgb={name: predictor_rgb(name)}, rasters=rasters,
-                          scalars={"ego/accel_mps2": plan_result.accel_mps2})
-
-    def close(self) -> None:
-        if self._rec is not None:
-            self._rec.close()

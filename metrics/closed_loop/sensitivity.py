@@ -81,9 +81,10 @@ def level_specs(levels: dict = LEVELS) -> list[str]:
 
 
 def sweep_specs(scenarios: list[str], seeds: list[int], *, duration_s: float, warmup_s: float,
-                levels: dict = LEVELS, oracle_passes: int = RunSpec.oracle_passes) -> list[RunSpec]:
+                levels: dict = LEVELS, oracle_passes: int = RunSpec.oracle_passes,
+                planner: str = "yield") -> list[RunSpec]:
     """One RunSpec per (scenario, seed, level spec), the oracle's first in every pair."""
-    return [RunSpec(sc, sd, p, duration_s, warmup_s, oracle_passes=oracle_passes)
+    return [RunSpec(sc, sd, p, duration_s, warmup_s, oracle_passes=oracle_passes, planner=planner)
             for sc in scenarios for sd in seeds for p in level_specs(levels)]
 
 
@@ -116,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
                    help="passes every oracle's replayed truth is iterated over, 1..10 (default "
                         "%(default)s; metrics.closed_loop.run)")
+    p.add_argument("--planner", choices=("yield", "pdm"), default="yield",
+                   help="the ego's planner for every run (metrics.batch --planner; default "
+                        "%(default)s)")
     return p
 
 
@@ -160,7 +164,7 @@ def main(argv=None) -> int:
         return 2
     levels = _levels(args.axes)
     specs = sweep_specs(args.scenarios, seeds, duration_s=args.duration, warmup_s=args.warmup,
-                        levels=levels, oracle_passes=args.oracle_passes)
+                        levels=levels, oracle_passes=args.oracle_passes, planner=args.planner)
     try:
         summary = execute(specs, args.out, workers=args.workers, run_timeout_s=args.run_timeout)
     except JobError as e:
@@ -174,7 +178,8 @@ def main(argv=None) -> int:
              f"seeds ({min(seeds)}..{max(seeds)}) x {len(level_specs(levels))} predictors = "
              f"{len(specs)} runs ({summary.line()}); {args.duration:g} s episodes after "
              f"{args.warmup:g} s warm-up; every oracle's truth iterated over up to "
-             f"{args.oracle_passes} passes; closed-loop code version {CLOSED_LOOP_VERSION}")
+             f"{args.oracle_passes} passes; the {args.planner} planner; closed-loop code version "
+             f"{CLOSED_LOOP_VERSION}")
     page = write_page(args.out / "runs.parquet", args.page or args.out, levels=levels,
                       scale=scale, seed=args.seed, place=args.place)
     for spec, error in failures:

@@ -149,7 +149,7 @@ def _diagnose(row: dict, duration_s: float, warmup_s: float, oracle_passes: int)
     from metrics.closed_loop.run import RunSpec, run_closed_loop
 
     spec = RunSpec(row["scenario"], int(row["seed"]), row["predictor_spec"], duration_s, warmup_s,
-                   oracle_passes=oracle_passes)
+                   oracle_passes=oracle_passes, planner=row.get("planner") or "yield")
     rec = CauseRecorder()
     result = run_closed_loop(spec, recorder=rec)
     vrus = [summarise_vru(ticks, rec.yielded.get(a), run_id=spec.run_id, scenario=spec.scenario,
@@ -289,6 +289,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True, help="folder for causes.md / causes.json")
     p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
                    help="the sweep's --oracle-passes (default %(default)s)")
+    p.add_argument("--planner", choices=("yield", "pdm"), default="yield",
+                   help="the sweep's --planner (default %(default)s)")
     args = p.parse_args(argv)
     from metrics.closed_loop.batch import BatchInputError, check_oracle_passes
 
@@ -299,7 +301,7 @@ def main(argv=None) -> int:
         print(f"metrics.closed_loop.sensitivity_causes: {e}", file=sys.stderr)
         return 2
     specs = [RunSpec(sc, sd, "oracle", args.duration, args.warmup,
-                     oracle_passes=args.oracle_passes)
+                     oracle_passes=args.oracle_passes, planner=args.planner)
              for sc in args.scenarios for sd in seeds]
     found = [(s, load_result(args.sweep, s)) for s in specs]
     missing = [s.run_id for s, r in found if r is None]

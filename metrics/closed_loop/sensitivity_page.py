@@ -55,6 +55,11 @@ def load_rows(path: Path) -> dict:
     return rows
 
 
+def planners(rows: dict) -> list[str]:
+    """The planners a runs table's rows used (a run made before RunSpec.planner: "yield")."""
+    return sorted({p or "yield" for p in rows.get("planner", [None] * len(rows["run_id"]))})
+
+
 def pooled_ade(rows: dict, label: str, kind: str = "all") -> float:
     """ADE (m) of `label`'s runs, pooled over runs weighted by their scored predictions."""
     ade, n = [], []
@@ -219,6 +224,9 @@ def _placed(place: Path, rows: dict, seed: int) -> tuple[dict, list[str]]:
     other = {k: [v[i] for i in keep] for k, v in other.items()}
     if "oracle" not in other["predictor"]:
         return {}, [f"{place}: no oracle runs on this sweep's pairs; nothing placed."]
+    if planners(other) != planners(rows):
+        return {}, [f"{place}: its runs used the {', '.join(planners(other))} planner, this sweep's "
+                    f"the {', '.join(planners(rows))}; nothing placed."]
     table = paired_table(other, "oracle", seed=seed, metrics=SCORES)
     labels = [p for p in dict.fromkeys(other["predictor"]) if p != "oracle"]
     placed: dict = {m: {} for m, _, _ in SCORES}

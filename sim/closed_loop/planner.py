@@ -33,7 +33,8 @@ import numpy as np
 
 from sim.types import DT_S, ActorType, Prediction, PredictionContext, predict_modes
 
-__all__ = ["PlannerConfig", "DEFAULT_PLANNER", "FMNET_PLANNER", "PlanResult", "PredictivePlanner"]
+__all__ = ["PlannerConfig", "DEFAULT_PLANNER", "FMNET_PLANNER", "PlanResult", "PredictivePlanner",
+           "idm_accel", "stop_accel"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +92,7 @@ class PlanResult:
     conflict_prob: float = float("nan")
 
 
-def _stop_accel(v: float, d_m: float, cfg: PlannerConfig) -> float:
+def stop_accel(v: float, d_m: float, cfg: PlannerConfig) -> float:
     """Acceleration to stop within d_m metres from speed v (m/s)."""
     if d_m <= 0.1:
         return -cfg.emergency_decel_mps2 if v > 0.05 else -cfg.comfort_decel_mps2
@@ -99,6 +100,18 @@ def _stop_accel(v: float, d_m: float, cfg: PlannerConfig) -> float:
     if need > cfg.comfort_decel_mps2:
         return -min(need, cfg.emergency_decel_mps2)
     return cfg.approach_gain * (np.sqrt(cfg.comfort_decel_mps2 * d_m) - v)  # b = comfort / 2
+
+
+def idm_accel(v, limit: float, lead: tuple[float, float] | None, cfg: PlannerConfig):
+    """IDM acceleration at speed v (m/s, scalar or array) toward `limit` behind `lead` (bumper
+    gap m, lead speed m/s; gap may be an array like v), or free road when lead is None."""
+    free = cfg.max_accel_mps2 * (1.0 - (v / max(limit, 0.1)) ** 4)
+    if lead is None:
+        return free
+    gap, v_lead = lead
+    s_star = cfg.min_gap_m + v * cfg.headway_s + v * (v - v_lead) / (
+        2 * np.sqrt(cfg.max_accel_mps2 * cfg.comfort_decel_mps2))
+    return free - cfg.max_accel_mps2 * (np.maximum(s_star, 0) / np.maximum(gap, 0.1)) ** 2
 
 
 class PredictivePlanner:
@@ -155,7 +168,7 @@ class PredictivePlanner:
         yields = []
         for s_c, cid, m, p in zip(*self._conflicts(ego, route, t_s, limit)):
             d = s_c - ego.s_m - ego.length_m / 2 - cfg.stop_buffer_m
-            a_stop = _stop_accel(v, d, cfg)
+            a_stop = stop_accel(v, d, cfg)
             w = min(1.0, p / cfg.full_yield_prob)
             a_mode = a_stop if w >= 1.0 else a_follow + w * (a_stop - a_follow)
             yields.append((a_mode, s_c, cid, int(m), float(p)))
@@ -209,28 +222,32 @@ class PredictivePlanner:
 
     def _follow_accel(self, context, ego, route, limit: float) -> float:
         """IDM acceleration toward the speed limit behind the nearest tracked vehicle ahead."""
-        cfg = self.config
-        v = ego.speed_mps
-        free = cfg.max_accel_mps2 * (1.0 - (v / max(limit, 0.1)) ** 4)
+        return idm_accel(ego.speed_mps, limit, self._lead_vehicle(context, ego, route), self.config)
+
+    def _lead_vehicle(self, context, ego, route) -> tuple[float, float] | None:
+        """(bumper gap m, speed m/s) of the nearest tracked vehicle ahead on the route, or None."""
         tracks = context.tracks
         veh = (tracks.actor_type == ActorType.VEHICLE) & tracks.valid_now
         cols = np.flatnonzero(veh & (np.linalg.norm(tracks.xy_now_m - ego.xy_m, axis=1) < 80.0))
         if cols.size == 0:
-            return free
+            return None
         s, lat = route.project(tracks.xy_now_m[cols], ego.s_m, ego.s_m + 80.0)
         ahead = (s > ego.s_m + 0.5) & (np.abs(lat) < ego.width_m / 2 + 0.7)
         if not ahead.any():
-            return free
+            return None
         j = np.flatnonzero(ahead)[np.argmin(s[ahead])]
         c = cols[j]
         gap = s[j] - ego.s_m - (ego.length_m + tracks.length_m[c]) / 2
-        v_lead = float(np.linalg.norm(tracks.vel_now_mps[c]))
-        s_star = cfg.min_gap_m + v * cfg.headway_s + v * (v - v_lead) / (
-            2 * np.sqrt(cfg.max_accel_mps2 * cfg.comfort_decel_mps2))
-        return cfg.max_accel_mps2 * (1.0 - (v / max(limit, 0.1)) ** 4 - (max(s_star, 0) / max(gap, 0.1)) ** 2)
+        return float(gap), float(np.linalg.norm(tracks.vel_now_mps[c]))
 
     def _signal_stop(self, context, ego, route) -> float | None:
         """Acceleration to stop at the next red (or stoppable yellow) signal on the route."""
+        d = self._signal_stop_m(context, ego, route)
+        return None if d is None else stop_accel(ego.speed_mps, d, self.config)
+
+    def _signal_stop_m(self, context, ego, route) -> float | None:
+        """Distance (m) from the ego's front to where it must stop for the next red (or
+        stoppable yellow) signal on the route, or None when it need not stop."""
         cfg = self.config
         front = ego.s_m + ego.length_m / 2
         ahead = np.flatnonzero((route.stop_s_m > front - 0.5) & (route.stop_s_m < front + 100.0))
@@ -246,4 +263,4 @@ class PredictivePlanner:
             return None  # cannot stop comfortably at yellow: go
         if d < -0.5 or v * v / (2 * max(d, 0.1)) > cfg.emergency_decel_mps2:
             return None  # already at / over the line: clear the junction
-        return _stop_accel(v, d, cfg)
+        return float(d)

@@ -1,0 +1,223 @@
+"""A PDM-Closed-style planner: a set of IDM speed proposals scored on predicted VRU occupancy.
+
+After Dauner et al. 2023 ("Parting with Misconceptions about Learning-based Vehicle Motion
+Planning", PDM-Closed), reduced to the ego's one route (no lateral offsets). Every tick:
+
+1. **Proposals.** IDM toward `speed_fractions` x the speed limit, a comfortable stop
+   (-comfort_decel) and an emergency stop (-emergency_decel), each also bounded by the nearest
+   tracked vehicle ahead (IDM, the lead held at its present speed) and a red signal's stop line
+   (the baseline's stop law). Each is rolled
+   out `horizon_s` at 10 Hz; a lower target than the present speed slows at most at
+   comfort_decel (the IDM free term is clipped there).
+2. **Predicted occupancy.** The predictor is called as by `PredictivePlanner` (same rate, radius
+   and reuse between calls); each VRU mode of probability >= mode_min_prob is projected on the
+   route. A rollout step *collides* with a mode when that mode's predicted point at the same
+   time lies in the ego's box at that step (|ds| <= length/2 + margin, |lat| <= width/2 + margin
+   + VRU width/2); it is a *TTC violation* when the ego's box, moved on at that step's speed,
+   reaches the mode's point within `ttc_s` (checked every 0.1 s, ego faster than 0.5 m/s).
+3. **Score** (PDM's form): no_collision x (w_ttc TTC + w_progress progress + w_comfort comfort)
+   / (sum of weights), with no_collision and TTC the probabilities, over the actors, of no
+   colliding / violating mode (product over actors of 1 - the summed probability of the actor's
+   colliding modes), progress the proposal's arc length over the longest of the proposals
+   without a certain collision (1 when that is under `progress_min_m`), comfort 1 when the
+   rollout's accelerations stay within nuPlan's comfort bounds [-4.05, 2.40] m/s^2 (the step
+   that comes to rest is left out: at 10 Hz it ends a stop with whatever speed is left).
+4. **Choice.** The best score; proposals within `score_tol` of it count as tied and the one
+   with the highest speed target wins (so ending a few cm further does not pick a slower plan).
+   When every proposal has a certain collision, the one whose first collision comes latest (ties:
+   the slower one). The ego takes the chosen rollout's first acceleration.
+
+`PlanResult.mode` is "yield" when VRU predictions cost the full-speed proposal score and the
+chosen one is slower (conflict_id: the VRU most likely to collide with, or else closest to a TTC
+violation of, the full-speed rollout; conflict_s_m where), else "signal", "follow" or "cruise"
+for what bounds the first acceleration, as in `PredictivePlanner`. See docs/closed_loop.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from sim.closed_loop.planner import (PlannerConfig, PlanResult, PredictivePlanner, idm_accel,
+                                     stop_accel)
+from sim.types import DT_S
+
+__all__ = ["PdmConfig", "PdmPlanner", "PLANNERS", "make_planner"]
+
+PLANNERS = ("yield", "pdm")  # RunSpec.planner: the yield-to-conflict baseline, PDM-Closed-style
+
+
+@dataclasses.dataclass(frozen=True)
+class PdmConfig(PlannerConfig):
+    """`PlannerConfig` plus the proposal set and the score's weights (module docstring)."""
+
+    horizon_s: float = 4.0
+    speed_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
+    ttc_s: float = 1.0
+    ttc_moving_mps: float = 0.5
+    w_ttc: float = 5.0
+    w_progress: float = 5.0
+    w_comfort: float = 2.0
+    progress_min_m: float = 5.0
+    score_tol: float = 0.01  # proposals this close to the best score count as tied
+    comfort_min_accel_mps2: float = -4.05  # nuPlan's comfort bounds on longitudinal acceleration
+    comfort_max_accel_mps2: float = 2.40
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 0 < self.horizon_s <= 6.0:
+            raise ValueError(f"PdmConfig.horizon_s: must be in (0, 6] s, got {self.horizon_s}")
+        if not self.speed_fractions or any(not 0 < f <= 1.5 for f in self.speed_fractions):
+            raise ValueError("PdmConfig.speed_fractions: one or more fractions in (0, 1.5] required")
+        if min(self.w_ttc, self.w_progress, self.w_comfort) < 0 or (
+                self.w_ttc + self.w_progress + self.w_comfort) <= 0:
+            raise ValueError("PdmConfig: weights must be >= 0 with a positive sum")
+        if not 0 < self.ttc_s <= self.horizon_s:
+            raise ValueError("PdmConfig.ttc_s: must be in (0, horizon_s]")
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.horizon_s / DT_S))
+
+
+def make_planner(kind: str, predictor, predict_hz: float):
+    """The planner named `kind` (one of PLANNERS) around `predictor` at `predict_hz`."""
+    if kind == "yield":
+        return PredictivePlanner(predictor, PlannerConfig(predict_hz=predict_hz))
+    if kind == "pdm":
+        return PdmPlanner(predictor, PdmConfig(predict_hz=predict_hz))
+    raise ValueError(f"planner: expected one of {', '.join(PLANNERS)}, got {kind!r}")
+
+
+class PdmPlanner(PredictivePlanner):
+    """`PredictivePlanner`'s prediction and interface; the plan from scored proposals.
+    `last_scores` holds the last tick's (P,) proposal scores, in the order of `proposal_names`."""
+
+    def __init__(self, predictor, config: PdmConfig | None = None):
+        super().__init__(predictor, config or PdmConfig())
+        self.last_scores = np.zeros(0)
+        fr = self.config.speed_fractions
+        self._rank = sorted(range(len(fr)), key=lambda i: -fr[i]) + [len(fr), len(fr) + 1]
+
+    def plan(self, context, ego, route, t_s: float) -> PlanResult:
+        cfg = self.config
+        predicted = False
+        if self._ticks % cfg.predict_every == 0 or self.last_prediction is None:
+            predicted = self._predict(context, ego, t_s)
+        self._ticks += 1
+        limit = route.speed_limit_at(ego.s_m)
+        stop_m = self._signal_stop_m(context, ego, route)
+        s, v, a = self._rollouts(ego, limit, self._lead_vehicle(context, ego, route), stop_m)
+        occ = self._occupancy(ego, route, t_s, s, v)
+        scores = self._scores(s, v, a, occ["collide"], occ["ttc"])
+        rank = self._rank  # the proposals from the highest speed target down to the hard stop
+        if np.any(occ["collide"] < 1.0):  # some may be safe: the first within score_tol of the best
+            best = next(i for i in rank if scores[i] >= scores.max() - cfg.score_tol)
+        else:  # every proposal collides for sure: the latest first collision, then the slowest
+            best = max(reversed(rank), key=lambda i: occ["first"][i])
+        self.last_scores = scores
+        accel = float(np.clip(a[best, 0], -cfg.emergency_decel_mps2, cfg.max_accel_mps2))
+        full = int(np.argmax(cfg.speed_fractions))
+        if s[best, -1] < s[full, -1] - 1e-6 and (occ["collide"][full] > 0 or occ["ttc"][full] > 0):
+            cost = 2.0 * occ["p_hit"][full] + occ["p_viol"][full]  # (K,)
+            j = int(np.argmax(cost))
+            return PlanResult(accel, "yield", float(occ["s_near"][j]), str(occ["ids"][j]),
+                              predicted, 0, float(max(occ["p_hit"][full, j], occ["p_viol"][full, j])))
+        sig = None if stop_m is None else stop_accel(ego.speed_mps, stop_m, cfg)
+        if sig is not None and sig <= accel + 1e-9:
+            mode = "signal"
+        elif accel >= cfg.max_accel_mps2 * 0.5 and ego.speed_mps < limit:
+            mode = "cruise"
+        else:
+            mode = "follow"
+        return PlanResult(accel, mode, np.nan, "", predicted)
+
+    def _rollouts(self, ego, limit: float, lead, stop_m):
+        """(s (P, N+1) m, v (P, N+1) m/s, a (P, N) m/s^2): each proposal rolled out N steps, in
+        the order of `proposal_names`."""
+        cfg = self.config
+        n, fr = cfg.steps, np.asarray(cfg.speed_fractions, np.float64)
+        p = fr.size + 2
+        s, v, a = np.zeros((p, n + 1)), np.zeros((p, n + 1)), np.zeros((p, n))
+        s[:, 0], v[:, 0] = ego.s_m, ego.speed_mps
+        target = np.maximum(fr * limit, 0.1)
+        brake = np.array([cfg.comfort_decel_mps2, cfg.emergency_decel_mps2])
+        for k in range(n):
+            vk, travelled = v[:, k], s[:, k] - ego.s_m
+            free = np.maximum(cfg.max_accel_mps2 * (1.0 - (vk[:fr.size] / target) ** 4),
+                              -cfg.comfort_decel_mps2)
+            acc = np.concatenate([free, -brake])
+            if lead is not None:  # held at its present speed
+                gap = lead[0] + lead[1] * k * DT_S - travelled
+                acc = np.minimum(acc, idm_accel(vk, 1e9, (gap, lead[1]), cfg))
+            if stop_m is not None:  # the stop line is a standing lead
+                acc = np.minimum(acc, [stop_accel(float(x), float(stop_m - d), cfg)
+                                       for x, d in zip(vk, travelled)])
+            acc = np.clip(acc, -cfg.emergency_decel_mps2, cfg.max_accel_mps2)
+            a[:, k] = acc = np.maximum(acc, -vk / DT_S)  # a stop, not a reverse
+            v[:, k + 1] = vk + acc * DT_S
+            s[:, k + 1] = s[:, k] + vk * DT_S + 0.5 * acc * DT_S ** 2
+        return s, v, a
+
+    @property
+    def proposal_names(self) -> tuple[str, ...]:
+        return tuple(f"v{f:g}" for f in self.config.speed_fractions) + ("stop", "emergency")
+
+    def _occupancy(self, ego, route, t_s: float, s, v) -> dict:
+        """The rollouts (P proposals) against the predicted VRU modes: `collide` and `ttc` (P,)
+        the probabilities of some collision / TTC violation (module docstring), `first` (P,) the
+        first colliding step (inf: none), `p_hit` / `p_viol` (P, K) per actor, `s_near` (K,) the
+        arc length of each actor's nearest predicted point in the corridor (inf: none), `ids`."""
+        cfg = self.config
+        p, n1 = s.shape
+        pred = self.last_prediction
+        out = {"collide": np.zeros(p), "ttc": np.zeros(p), "first": np.full(p, np.inf),
+               "p_hit": np.zeros((p, 0)), "p_viol": np.zeros((p, 0)), "s_near": np.zeros(0),
+               "ids": np.zeros(0, object)}
+        if pred is None or not pred.num:
+            return out
+        mm = pred.multimodal()
+        shift = int(round((t_s - pred.t_s) / DT_S))
+        h = min(mm.xy_m.shape[2] - shift, n1 - 1)
+        if h <= 0:
+            return out
+        xy = mm.xy_m[:, :, shift:shift + h]  # (K, M, h, 2): index j is (j + 1) * DT_S from now
+        k, m = xy.shape[:2]
+        sv, lat = route.project(xy.reshape(-1, 2), ego.s_m - ego.length_m - 20.0,
+                                float(s.max()) + ego.length_m + 20.0)
+        sv, lat = sv.reshape(k, m, h), lat.reshape(k, m, h)
+        prob = np.where(mm.prob >= cfg.mode_min_prob, mm.prob, 0.0)  # (K, M)
+        lateral = (np.abs(lat) <= ego.width_m / 2 + cfg.margin_m + pred.width_m[:, None, None] / 2) \
+            & (prob[:, :, None] > 0)  # (K, M, h)
+        half_l = ego.length_m / 2 + cfg.margin_m
+        ego_s, ego_v = s[:, 1:h + 1], v[:, 1:h + 1]  # (P, h) the ego at the predicted steps
+        hit = lateral[None] & (np.abs(sv[None] - ego_s[:, None, None]) <= half_l)  # (P, K, M, h)
+        viol = hit.copy()
+        for j in range(1, min(int(round(cfg.ttc_s / DT_S)), h - 1) + 1):
+            ahead = ego_s[:, :h - j] + ego_v[:, :h - j] * j * DT_S  # the box moved on j steps
+            moving = (ego_v[:, :h - j] > cfg.ttc_moving_mps)[:, None, None]
+            viol[..., :h - j] |= moving & lateral[None, :, :, j:] & (
+                np.abs(sv[None, :, :, j:] - ahead[:, None, None]) <= half_l)
+        p_hit = np.minimum((hit.any(axis=3) * prob[None]).sum(axis=2), 1.0)  # (P, K)
+        p_viol = np.minimum((viol.any(axis=3) * prob[None]).sum(axis=2), 1.0)
+        any_hit = hit.any(axis=(1, 2))  # (P, h)
+        in_front = lateral & (sv > ego.s_m - ego.length_m / 2)
+        out.update(collide=1.0 - np.prod(1.0 - p_hit, axis=1), ttc=1.0 - np.prod(1.0 - p_viol, axis=1),
+                   first=np.where(any_hit.any(axis=1), np.argmax(any_hit, axis=1), np.inf),
+                   p_hit=p_hit, p_viol=p_viol, s_near=np.where(in_front, sv, np.inf).min(axis=(1, 2)),
+                   ids=pred.actor_ids.astype(str))
+        return out
+
+    def _scores(self, s, v, a, collide, ttc) -> np.ndarray:
+        cfg = self.config
+        progress = s[:, -1] - s[:, 0]
+        safe = collide < 1.0
+        top = progress[safe].max() if safe.any() else 0.0
+        prog = np.ones_like(progress) if top < cfg.progress_min_m else np.clip(progress / top, 0, 1)
+        moving = v[:, 1:] > 0  # the step that comes to rest is left out: 10 Hz cuts its end short
+        comfort = ((np.where(moving, a, 0.0).min(axis=1) >= cfg.comfort_min_accel_mps2)
+                   & (a.max(axis=1) <= cfg.comfort_max_accel_mps2)).astype(float)
+        wsum = cfg.w_ttc + cfg.w_progress + cfg.w_comfort
+        return (1.0 - collide) * (cfg.w_ttc * (1.0 - ttc) + cfg.w_progress * prog
+                                  + cfg.w_comfort * comfort) / wsum

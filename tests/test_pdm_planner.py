@@ -1,0 +1,131 @@
+"""PdmPlanner (PDM-Closed-style scored IDM proposals) on the synthetic straight route of
+test_planner: it slows for a VRU predicted to cross in front of the ego, keeps going for one
+beside the path or crossing after the ego has passed, brakes hard for one standing close in the
+path, follows a lead vehicle and stops for a red. The predictor is a controlled input (the
+scripted stub of test_planner); no SUMO."""
+
+import numpy as np
+import pytest
+
+from sim.closed_loop.pdm_planner import PLANNERS, PdmConfig, PdmPlanner, make_planner
+from sim.closed_loop.planner import PredictivePlanner
+from sim.types import HISTORY, ActorType, PredictionContext, SignalStates, Tracks
+from tests.test_planner import ScriptedPredictor, _context, _ego, _route
+
+
+def test_slows_for_a_vru_predicted_to_cross_in_front():
+    # 30 m ahead, 4 m left, crossing at 1.4 m/s: in the path at ~2.9 s, when the full-speed
+    # rollout (10 m/s) is there
+    planner = PdmPlanner(ScriptedPredictor([0.0, -1.4]))
+    r = planner.plan(_context([80.0, 4.0]), _ego(), _route(), t_s=0.0)
+    names = planner.proposal_names
+    assert r.mode == "yield" and r.conflict_id == "p0"
+    assert r.accel_mps2 < 0
+    full = names.index("v1")
+    assert planner.last_scores[full] == 0.0  # the full-speed rollout collides
+    assert planner.last_scores.max() > 0.5
+    assert 75.0 < r.conflict_s_m < 85.0
+
+
+def test_keeps_going_for_a_vru_beside_the_path():
+    planner = PdmPlanner(ScriptedPredictor([1.4, 0.0]))  # on the sidewalk, 4 m left
+    r = planner.plan(_context([80.0, 4.0]), _ego(), _route(), t_s=0.0)
+    assert r.mode in ("cruise", "follow") and r.accel_mps2 > 0
+    assert not np.isfinite(r.conflict_s_m)
+    assert planner.last_scores[planner.proposal_names.index("v1")] == pytest.approx(1.0)
+
+
+def test_keeps_going_when_the_vru_crosses_after_the_ego_has_passed():
+    planner = PdmPlanner(ScriptedPredictor([0.0, -1.4]))  # 8 m away: in the path at ~5.7 s
+    r = planner.plan(_context([58.0, 8.0]), _ego(speed=12.0), _route(), t_s=0.0)
+    assert r.mode != "yield" and r.accel_mps2 > -0.5
+
+
+def test_brakes_hard_for_a_vru_standing_close_in_the_path():
+    planner = PdmPlanner(ScriptedPredictor([0.0, 0.0]))
+    r = planner.plan(_context([65.0, 0.0]), _ego(speed=12.0), _route(), t_s=0.0)
+    # 12.5 m to the pedestrian's centre from the ego's front: a comfortable stop (3 m/s^2 needs
+    # 24 m) collides, the emergency stop (6 m/s^2, 12 m) does not
+    assert r.mode == "yield" and r.accel_mps2 == pytest.approx(-6.0)
+
+
+def test_stops_for_a_red_signal():
+    sig = SignalStates(np.array(["J"], object), np.array([3], np.int32), np.array(["r"]))
+    planner = PdmPlanner(ScriptedPredictor([0.0, 0.0]))
+    r = planner.plan(_context([200.0, 30.0], sig), _ego(speed=8.0), _route(stops=[(65.0, "J", 3)]),
+                     t_s=0.0)
+    assert r.mode == "signal" and r.accel_mps2 < 0
+    s, v, _ = planner._rollouts(_ego(speed=8.0), 13.0, None, 65.0 - 52.5 - 1.0)
+    assert (s[:, -1] <= 64.0 + 1e-6).all()  # no rollout runs the red
+
+
+def _lead_context(gap_m, v_lead):
+    t = HISTORY + 1
+    xy = np.zeros((t, 2, 2))
+    xy[:, 0] = [200.0, 30.0]  # a pedestrian far away
+    xy[:, 1] = [50.0 + 2.5 + 2.5 + gap_m, 0.0]  # a vehicle ahead on the route
+    vel = np.zeros((t, 2, 2))
+    vel[:, 1, 0] = v_lead
+    tracks = Tracks(np.array(["p0", "v0"], object),
+                    np.array([ActorType.PEDESTRIAN, ActorType.VEHICLE], np.int8),
+                    np.array([0.5, 5.0]), np.array([0.6, 1.8]), np.arange(t) * 0.1,
+                    np.ones((t, 2), bool), xy, vel, np.zeros((t, 2, 2)), np.zeros((t, 2)),
+                    np.zeros((t, 2)))
+    ctx = _context([200.0, 30.0])
+    return PredictionContext(ctx.hdmap, tracks, SignalStates.empty())
+
+
+def test_follows_a_slower_lead_vehicle_like_the_baseline():
+    ctx = _lead_context(gap_m=8.0, v_lead=5.0)
+    pdm = PdmPlanner(ScriptedPredictor([0.0, 0.0])).plan(ctx, _ego(speed=10.0), _route(), 0.0)
+    base = PredictivePlanner(ScriptedPredictor([0.0, 0.0])).plan(ctx, _ego(speed=10.0), _route(), 0.0)
+    assert pdm.mode == "follow" and pdm.accel_mps2 < 0
+    # the fastest proposal's first step is the baseline's IDM (clipped the same way)
+    assert pdm.accel_mps2 == pytest.approx(base.accel_mps2, abs=1e-6)
+
+
+def test_rollouts_never_reverse_and_reach_their_targets():
+    planner = PdmPlanner(ScriptedPredictor([0.0, 0.0]), PdmConfig(horizon_s=6.0))
+    s, v, a = planner._rollouts(_ego(speed=2.0), 13.0, None, None)
+    assert (v >= -1e-12).all() and (np.diff(s, axis=1) >= -1e-12).all()
+    assert v[planner.proposal_names.index("stop"), -1] == 0.0
+    assert v[planner.proposal_names.index("v1"), -1] > 10.0  # toward the 13 m/s limit
+
+
+def test_make_planner_and_config_checks():
+    assert isinstance(make_planner("yield", ScriptedPredictor([0, 0]), 10.0), PredictivePlanner)
+    assert isinstance(make_planner("pdm", ScriptedPredictor([0, 0]), 2.0), PdmPlanner)
+    assert set(PLANNERS) == {"yield", "pdm"}
+    with pytest.raises(ValueError, match="planner"):
+        make_planner("lattice", ScriptedPredictor([0, 0]), 10.0)
+    with pytest.raises(ValueError, match="horizon_s"):
+        PdmConfig(horizon_s=0.0)
+    with pytest.raises(ValueError, match="speed_fractions"):
+        PdmConfig(speed_fractions=())
+
+
+def test_run_spec_planner_keeps_the_baselines_ids_and_stored_specs():
+    from metrics.closed_loop.batch_exec import _spec_dict
+    from metrics.closed_loop.run import RunSpec
+
+    base, pdm = RunSpec("zebra", 0, "cv"), RunSpec("zebra", 0, "cv", planner="pdm")
+    assert base.run_id == "zebra_s000_cv" and pdm.run_id == "zebra_s000_cv_pdm"
+    assert "planner" not in _spec_dict(base)  # a result stored before the field still matches
+    assert _spec_dict(pdm)["planner"] == "pdm" and _spec_dict(pdm) != _spec_dict(base)
+    with pytest.raises(ValueError, match="RunSpec.planner"):
+        RunSpec("zebra", 0, "cv", planner="lattice")
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_a_pdm_run_in_sumo_drives_the_oracle_passes_and_the_scored_run():
+    """right_hook seed 0, the replay oracle with the PDM planner: its passes reach a fixed point
+    like the baseline's (gap 0 after at most 3 passes), the ego makes progress and the run
+    records its planner."""
+    from metrics.closed_loop.run import RunSpec, run_closed_loop
+
+    m = run_closed_loop(RunSpec("right_hook", 0, "oracle", duration_s=30.0, warmup_s=20.0,
+                                planner="pdm")).metrics
+    assert m["planner"] == "pdm" and m["ticks"] > 0
+    assert m["oracle_passes_used"] <= 3 and m["oracle_replay_gap_max_m"] < 0.5
+    assert m["distance_m"] > 20.0
