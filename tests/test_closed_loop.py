@@ -106,7 +106,7 @@ def test_tally_collisions_conflicts_and_minima():
     tally.add(info(0.0, gap=2.0, other=["car9"], vru=["p2"], ttc_conflict=["p2"]))
     assert tally.vru_hits == {"p2"} and tally.other_hits == {"car9"}
     assert tally.conflict_ids == {"p1", "p2"} and tally.conflict_ticks == 2
-    assert tally.ttc_conflict_ids == {"p2"}
+    assert tally.ttc_conflict_ids == {"p2"} and tally.ttc_conflict_ticks == 2  # 0.2 s exposed
     assert tally.min_gap == 0.4 and tally.min_ttc == 0.5
     assert tally.hard_brakes == 0 and tally.max_decel == 0.0
 

@@ -10,8 +10,9 @@ returns a `RunResult`:
   whose future runs past the episode end are not scored);
 - safety: ego-VRU collisions reported by SUMO, conflicts (a VRU within 1.5 m of the ego's box or
   with a time to collision under 1 s; counted per VRU), TTC conflicts (`ttc_conflicts`: a VRU
-  with a time to collision under 1 s while the ego moved faster than 0.1 m/s; per VRU), minimum
-  gap and TTC to any VRU;
+  with a time to collision under 1 s while the ego moved faster than 0.1 m/s; per VRU), the
+  time exposed to such a TTC (`ttc_exposure_s`, the classic surrogate safety measure TET: 0.1 s
+  for every tick with a TTC conflict), minimum gap and TTC to any VRU;
 - comfort / progress: hard-brake events (deceleration > 4 m/s^2, counted once per episode of
   braking);
 - the scores of `metrics.scoring.closed_loop.score_run` (VRU encounters, at-fault collisions,
@@ -59,7 +60,7 @@ from metrics.closed_loop.replay_oracle import RecordedFuture, ReplayGap, oracle_
 from metrics.scoring.closed_loop import TrackLog
 from metrics.scoring.displacement import ade, fde
 from predictor.predictors import spec_label
-from sim.types import HORIZON, ActorType
+from sim.types import DT_S, HORIZON, ActorType
 
 __all__ = ["RunSpec", "RunResult", "Recorder", "OnlineScorer", "RecordedFuture",
            "run_closed_loop", "HARD_BRAKE_MPS2", "MAX_ORACLE_PASSES", "ORACLE_NAMES",
@@ -213,7 +214,7 @@ class _Tally:
     def __init__(self):
         self.vru_hits, self.other_hits, self.conflict_ids = set(), set(), set()
         self.ttc_conflict_ids: set = set()
-        self.conflict_ticks = self.hard_brakes = 0
+        self.conflict_ticks = self.ttc_conflict_ticks = self.hard_brakes = 0
         self.min_gap, self.min_ttc, self.max_decel = np.inf, np.inf, 0.0
         self._braking = False
 
@@ -223,6 +224,7 @@ class _Tally:
         self.conflict_ids.update(info["conflict_ids"])
         self.ttc_conflict_ids.update(info["ttc_conflict_ids"])
         self.conflict_ticks += bool(info["conflict_ids"])
+        self.ttc_conflict_ticks += bool(info["ttc_conflict_ids"])
         self.min_gap = min(self.min_gap, info["min_vru_gap_m"])
         self.min_ttc = min(self.min_ttc, info["min_vru_ttc_s"])
         decel = -info["ego_accel_mps2"]
@@ -315,6 +317,7 @@ def _drive(spec, env, planner, recorder, progress, hz, replay_gap) -> RunResult:
         "vru_collisions": len(tally.vru_hits), "other_collisions": len(tally.other_hits),
         "conflicts": len(tally.conflict_ids), "conflict_ticks": tally.conflict_ticks,
         "ttc_conflicts": len(tally.ttc_conflict_ids),
+        "ttc_exposure_s": tally.ttc_conflict_ticks * DT_S,
         "min_vru_gap_m": tally.min_gap, "min_vru_ttc_s": tally.min_ttc,
         "hard_brakes": tally.hard_brakes, "max_decel_mps2": tally.max_decel,
         "completed": bool(terminated), "distance_m": env.ego.s_m - s0, "route_length_m": env.route.length_m,

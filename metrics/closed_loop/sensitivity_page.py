@@ -29,6 +29,7 @@ SCORES = (  # (column, label, better: -1 lower is better, +1 higher)
     ("vru_collisions", "VRU collisions (any)", -1),
     ("conflicts", "VRU conflicts (proximity)", -1),
     ("ttc_conflicts", "TTC conflicts (TTC < 1 s, ego moving)", -1),
+    ("ttc_exposure_s", "time exposed to TTC < 1 s (s)", -1),
     ("min_ttc_capped_s", f"min TTC in corridor (s, cap {TTC_CAP_S:g})", +1),
     ("ttc_within_bound", "TTC >= 1 s (share)", +1),
     ("min_vru_gap_m", "min VRU gap (m)", +1),
@@ -122,7 +123,7 @@ def verdict(curve: list, label: str, better: int) -> str:
 
 
 SAFETY = ("at_fault_vru_collisions", "vru_collisions", "conflicts", "ttc_conflicts",
-          "min_ttc_capped_s", "ttc_within_bound", "min_vru_gap_m")  # the safety scores of SCORES
+          "ttc_exposure_s", "min_ttc_capped_s", "ttc_within_bound", "min_vru_gap_m")  # the safety scores of SCORES
 
 
 NOISE_AXES = ("noise", "noise_persistent")  # k m/s of noise: fresh every call, or persisting
