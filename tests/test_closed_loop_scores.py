@@ -96,6 +96,30 @@ def test_at_fault_rules():
     assert m["no_at_fault_collision"] == 1.0 and m["pdm_score"] > 0
 
 
+def test_vru_hits_beside_or_behind_a_moving_ego_are_not_its_fault():
+    """nuPlan's collision types on a 5 x 1.8 m ego (zones 0.5 m): a rider riding into the ego's
+    side at lon +0.7, lat +1.7 (right_hook seed 14, measured) is lateral; one at the front
+    corner (lon +2.3) a front hit; one from behind a rear hit; only the front hit is at fault."""
+    from metrics.scoring.closed_loop import collision_kind
+
+    side = CollisionEvent(3, "bike_side", True, 0.2, 0.7, 1.7)
+    corner = CollisionEvent(4, "ped_corner", True, 3.0, 2.3, -1.1)
+    behind = CollisionEvent(5, "bike_behind", True, 2.0, -2.4, 0.3)
+    under = CollisionEvent(6, "ped_under", True, 2.0, 0.5, 0.4)  # inside the width: a front hit
+    stood = CollisionEvent(7, "ped_stood", True, 0.05, 2.6, 0.0)
+    kinds = [collision_kind(c, 5.0, 1.8) for c in (side, corner, behind, under, stood)]
+    assert kinds == ["lateral", "front", "rear", "front", "stopped_ego"]
+    route, ego = straight_route(), ego_track()
+    m = score_run(ego, VruRows.empty(), [side, corner, behind, stood], route, completed=False,
+                  episode_s=10.0, route_length_m=200.0)
+    assert m["at_fault_vru_collisions"] == 1 and m["vru_collisions_ego_moving"] == 3
+    assert m["vru_collisions_lateral"] == 1 and m["vru_collisions_rear"] == 1
+    # a VRU hit on several ticks is at fault when any of them is a front hit
+    m = score_run(ego, VruRows.empty(), [side, CollisionEvent(4, "bike_side", True, 1.0, 2.4, 0.9)],
+                  route, completed=False, episode_s=10.0, route_length_m=200.0)
+    assert m["at_fault_vru_collisions"] == 1 and m["vru_collisions_lateral"] == 0
+
+
 def test_progress_travel_time_and_the_pdm_formula():
     route, ego = straight_route(), ego_track(seconds=10.0)  # 100 m of 200 m: timed out
     m = score_run(ego, VruRows.empty(), [], route, completed=False, episode_s=10.0,

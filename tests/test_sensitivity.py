@@ -121,13 +121,16 @@ def test_cause_classifier_takes_the_first_cause_that_fits():
 def test_causes_page_counts_causes_and_places_the_collisions():
     moving = [_tick(frame=f, mode="yield", yielding_to=True, hit_ego_speed_mps=float("nan"))
               for f in (10, 11)] + [_tick(frame=f, hit=True, hit_ego_speed_mps=v, mode="yield",
-                                          yielding_to=True) for f, v in ((12, 0.0), (13, 3.0))]
+                                          yielding_to=True, hit_lon_lat_m=at)
+                                    for f, v, at in ((12, 0.0, [2.6, 0.0]), (13, 3.0, [0.7, 1.7]),
+                                                     (14, 3.0, [2.4, 0.2]))]
     beside = [_tick(lat_m=3.0, ttc_s=float("inf"), mode="cruise", yielding_to=False,
                     hit_ego_speed_mps=float("nan"))]
     ids = {"run_id": "right_hook_s000_oracle", "scenario": "right_hook", "seed": 0}
     vrus = [summarise_vru(moving, 9, vru="p0", **ids), summarise_vru(beside, None, vru="p1", **ids)]
     assert [v["cause"] for v in vrus] == ["yielded_late", "beside_path"]
-    assert [v["in_path_moving_ticks"] for v in vrus] == [4, 0]
+    assert [v["in_path_moving_ticks"] for v in vrus] == [5, 0]
+    assert vrus[0]["hit_kinds"] == ["front", "lateral", "stopped_ego"]
     assert [v["ttc_conflict"] for v in vrus] == [True, False]
     assert vrus[0]["hit_at"]["frame"] == 12 and vrus[1]["hit_at"] is None
     assert vrus[0]["max_hit_ego_speed_mps"] == 3.0 and np.isnan(vrus[1]["max_hit_ego_speed_mps"])
@@ -140,7 +143,7 @@ def test_causes_page_counts_causes_and_places_the_collisions():
     assert "never in the ego's path while it moved (>= 0.5 m/s): 1 of 2; TTC conflicts" in text
     assert "the runs' `ttc_conflicts`): 1 of 2." in text
     assert "| right_hook_s000_oracle | p0 | yielded_late | 0.0 | 3.0 | +5.0 | +0.0 | yield | yes | " \
-        "yes |" in text
+        "front, lateral, stopped_ego | yes |" in text
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):

@@ -72,8 +72,9 @@ MAX_ORACLE_PASSES = 10
 # env, the planner, the oracle's replay, the scores), so a batch folder's older results are run
 # again instead of reused (metrics.closed_loop.batch_exec). 2: the ego's lane-change mode;
 # 3: arrivals and collisions read over both SUMO half-steps of a motion-layer tick (only the
-# last half-step's were read).
-CLOSED_LOOP_VERSION = 3
+# last half-step's were read); 4: at-fault collisions in nuPlan's form (a VRU hit beside the
+# ego's body or from behind is not the ego's fault; metrics.scoring.closed_loop.collision_kind).
+CLOSED_LOOP_VERSION = 4
 ORACLE_NAMES = frozenset({"oracle", "degraded_oracle"})  # the built-ins bound to a recording
 
 

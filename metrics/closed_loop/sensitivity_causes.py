@@ -84,6 +84,8 @@ class CauseRecorder:
             return
         gap, ttc = vru_safety(ego, vrus)
         hit_speed = {e["id"]: e["ego_speed_mps"] for e in env.collision_events if e["is_vru"]}
+        hit_at = {e["id"]: (e["other_lon_m"], e["other_lat_m"]) for e in env.collision_events
+                  if e["is_vru"]}
         hit_ids = set(hit_speed)
         lon, lat = rotate_to_actor((vrus.xy_m - ego.xy_m)[None], [ego.heading_rad])[0].T
         proximity, _ = conflict_masks(gap, ttc, ego.speed_mps, dist_m=CONFLICT_DIST_M,
@@ -96,9 +98,11 @@ class CauseRecorder:
                 "gap_m": float(gap[k]), "ttc_s": float(ttc[k]), "lon_m": float(lon[k]),
                 "lat_m": float(lat[k]), "half_corridor_m": float(ego.width_m / 2 + 0.5 +
                                                                vrus.width_m[k] / 2),
-                "rear_m": float(-ego.length_m / 2), "miss_1s_m": miss,
+                "rear_m": float(-ego.length_m / 2), "ego_width_m": float(ego.width_m),
+                "miss_1s_m": miss,
                 "type": int(vrus.actor_type[k]), "hit": bool(a in hit_ids),
                 "hit_ego_speed_mps": float(hit_speed.get(a, float("nan"))),
+                "hit_lon_lat_m": [float(x) for x in hit_at.get(a, (np.nan, np.nan))],
                 "mode": str(plan_result.mode),
                 "yielding_to": bool(plan_result.mode == "yield" and plan_result.conflict_id == a)})
 
@@ -142,7 +146,18 @@ def summarise_vru(ticks: list[dict], yielded_frame: int | None, **ids) -> dict:
             "first": _brief(ticks[0]),
             "hit_at": next((_brief(t) for t in ticks if t["hit"]), None),
             "max_hit_ego_speed_mps": max((t["hit_ego_speed_mps"] for t in ticks if t["hit"]),
-                                         default=float("nan"))}
+                                         default=float("nan")),
+            "hit_kinds": _hit_kinds(ticks)}
+
+
+def _hit_kinds(ticks: list[dict]) -> list[str]:
+    """The nuPlan-form kinds (`collision_kind`) of a VRU's hit ticks, sorted."""
+    from metrics.scoring.closed_loop import CollisionEvent, collision_kind
+
+    return sorted({collision_kind(CollisionEvent(t["frame"], "", True, t["hit_ego_speed_mps"],
+                                                 *t.get("hit_lon_lat_m", (np.nan, np.nan))),
+                                  -2 * t["rear_m"], t.get("ego_width_m", 1.8))
+                   for t in ticks if t["hit"]})
 
 
 def _diagnose(row: dict, duration_s: float, warmup_s: float, oracle_passes: int) -> dict:
@@ -258,18 +273,19 @@ def _collision_lines(vrus: list[dict]) -> list[str]:
     moving = ScoreConfig().moving_mps
     lines = ["", "Collisions: where the VRU was at the first hit tick (ego frame: lon ahead of "
              "the ego's centre, lat left), the ego's speed then and its highest at any tick of "
-             "the overlap, what the planner was doing, and whether it counts as at fault (ego "
-             f"faster than {moving:g} m/s just before a hit tick: metrics.scoring.closed_loop).",
+             "the overlap, what the planner was doing, the kinds of its hit ticks in nuPlan's "
+             "form and whether it counts as at fault (a front hit while the ego moved faster "
+             f"than {moving:g} m/s: metrics.scoring.closed_loop.collision_kind).",
              "", "| run | VRU | cause | ego speed (m/s) | max ego speed in overlap (m/s) | lon (m) | "
-             "lat (m) | planner mode | yielding to it | at fault |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "lat (m) | planner mode | yielding to it | hit kinds | at fault |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for v in hits:
         h = v["hit_at"]
         lines.append(f"| {v['run_id']} | {v['vru']} | {v['cause']} | "
                      f"{h['hit_ego_speed_mps']:.1f} | {v['max_hit_ego_speed_mps']:.1f} | "
                      f"{h['lon_m']:+.1f} | {h['lat_m']:+.1f} | {h['mode']} | "
-                     f"{'yes' if h['yielding_to'] else 'no'} | "
-                     f"{'yes' if v['max_hit_ego_speed_mps'] > moving else 'no'} |")
+                     f"{'yes' if h['yielding_to'] else 'no'} | {', '.join(v['hit_kinds'])} | "
+                     f"{'yes' if 'front' in v['hit_kinds'] else 'no'} |")
     return lines
 
 

@@ -263,18 +263,21 @@ class VRUHarnessEnv(gym.Env):
         return arrived, vru_hits, other_hits
 
     def _collision_event(self, other: str, is_vru: bool, prev) -> dict:
-        """{id, is_vru, ego_speed_mps (just before), other_lon_m (the other's centroid along the
-        ego's heading from the ego's centroid; nan when unknown)} of one ego collision."""
+        """{id, is_vru, ego_speed_mps (just before), other_lon_m / other_lat_m (the other's
+        centroid along / left of the ego's heading from the ego's centroid; nan when unknown),
+        ego_length_m, ego_width_m} of one ego collision."""
         ids = self.tick.actors.actor_ids
         hit = np.flatnonzero(ids == other)
-        lon = float("nan")
+        lon = lat = float("nan")
         if hit.size and prev is not None:
             rel = self.tick.actors.xy_m[hit[0]] - prev.xy_m
-            lon = float(rel[0] * np.cos(prev.heading_rad) + rel[1] * np.sin(prev.heading_rad))
+            c, s = np.cos(prev.heading_rad), np.sin(prev.heading_rad)
+            lon, lat = float(rel[0] * c + rel[1] * s), float(-rel[0] * s + rel[1] * c)
         return {"id": str(other), "is_vru": bool(is_vru),
                 "ego_speed_mps": float(prev.speed_mps) if prev is not None else 0.0,
-                "other_lon_m": lon,
-                "ego_length_m": float(prev.length_m) if prev is not None else 5.0}
+                "other_lon_m": lon, "other_lat_m": lat,
+                "ego_length_m": float(prev.length_m) if prev is not None else 5.0,
+                "ego_width_m": float(prev.width_m) if prev is not None else 1.8}
 
     def _type_of(self, actor_id: str):
         ids = self.tick.actors.actor_ids
