@@ -99,24 +99,42 @@ def test_at_fault_rules():
 def test_vru_hits_beside_or_behind_a_moving_ego_are_not_its_fault():
     """nuPlan's collision types on a 5 x 1.8 m ego (zones 0.5 m): a rider riding into the ego's
     side at lon +0.7, lat +1.7 (right_hook seed 14, measured) is lateral; one at the front
-    corner (lon +2.3) a front hit; one from behind a rear hit; only the front hit is at fault."""
-    from metrics.scoring.closed_loop import collision_kind
+    corner (lon +2.3) a front hit; one from behind a rear hit; a standing pedestrian clipped by
+    the side a stopped-track hit. Front and stopped-track hits are at fault, a lateral one only
+    with the ego inside a junction."""
+    from metrics.scoring.closed_loop import at_fault, collision_kind
 
-    side = CollisionEvent(3, "bike_side", True, 0.2, 0.7, 1.7)
-    corner = CollisionEvent(4, "ped_corner", True, 3.0, 2.3, -1.1)
-    behind = CollisionEvent(5, "bike_behind", True, 2.0, -2.4, 0.3)
-    under = CollisionEvent(6, "ped_under", True, 2.0, 0.5, 0.4)  # inside the width: a front hit
-    stood = CollisionEvent(7, "ped_stood", True, 0.05, 2.6, 0.0)
-    kinds = [collision_kind(c, 5.0, 1.8) for c in (side, corner, behind, under, stood)]
-    assert kinds == ["lateral", "front", "rear", "front", "stopped_ego"]
+    side = CollisionEvent(3, "bike_side", True, 0.2, 0.7, 1.7, 4.0)
+    corner = CollisionEvent(4, "ped_corner", True, 3.0, 2.3, -1.1, 1.2)
+    behind = CollisionEvent(5, "bike_behind", True, 2.0, -2.4, 0.3, 5.0)
+    under = CollisionEvent(6, "ped_under", True, 2.0, 0.5, 0.4, 1.0)  # inside the width: front
+    stood = CollisionEvent(7, "ped_stood", True, 0.05, 2.6, 0.0, 1.0)
+    still = CollisionEvent(8, "ped_still", True, 2.0, 0.3, 1.2, 0.0)  # it stood, the ego did not
+    events = (side, corner, behind, under, stood, still)
+    kinds = [collision_kind(c, 5.0, 1.8) for c in events]
+    assert kinds == ["lateral", "front", "rear", "front", "stopped_ego", "stopped_track"]
+    assert [at_fault(c, k) for c, k in zip(events, kinds)] == [False, True, False, True, False, True]
+    turning = CollisionEvent(3, "bike_side", True, 0.2, 0.7, 1.7, 4.0, ego_in_junction=True)
+    assert at_fault(turning, collision_kind(turning, 5.0, 1.8))
     route, ego = straight_route(), ego_track()
     m = score_run(ego, VruRows.empty(), [side, corner, behind, stood], route, completed=False,
                   episode_s=10.0, route_length_m=200.0)
     assert m["at_fault_vru_collisions"] == 1 and m["vru_collisions_ego_moving"] == 3
     assert m["vru_collisions_lateral"] == 1 and m["vru_collisions_rear"] == 1
-    # a VRU hit on several ticks is at fault when any of them is a front hit
-    m = score_run(ego, VruRows.empty(), [side, CollisionEvent(4, "bike_side", True, 1.0, 2.4, 0.9)],
-                  route, completed=False, episode_s=10.0, route_length_m=200.0)
+
+
+def test_a_contact_is_classified_on_its_first_tick():
+    # lateral at tick 3, then the ego creeps on into the rider (front at tick 4): one contact
+    # that began lateral, not at fault; a new contact at tick 10 that begins front is
+    route, ego = straight_route(), ego_track()
+    side = CollisionEvent(3, "bike", True, 0.2, 0.7, 1.7, 4.0)
+    on = CollisionEvent(4, "bike", True, 1.0, 2.4, 0.9, 4.0)
+    m = score_run(ego, VruRows.empty(), [on, side], route, completed=False, episode_s=10.0,
+                  route_length_m=200.0)
+    assert m["at_fault_vru_collisions"] == 0 and m["vru_collisions_lateral"] == 1
+    again = CollisionEvent(10, "bike", True, 3.0, 2.6, 0.0, 4.0)
+    m = score_run(ego, VruRows.empty(), [side, on, again], route, completed=False,
+                  episode_s=10.0, route_length_m=200.0)
     assert m["at_fault_vru_collisions"] == 1 and m["vru_collisions_lateral"] == 0
 
 
@@ -175,3 +193,25 @@ def test_shapes_are_validated():
         score_run(bad, VruRows.empty(), [], straight_route(), completed=False, episode_s=1.0,
                   route_length_m=1.0)
 
+
+
+def test_the_envs_collision_event_places_the_other_in_the_egos_frame_after_the_tick():
+    """No SUMO: a stub tick with the ego facing +y at (10, 0) after the tick and a rider at
+    (8.3, 0.7): 0.7 m ahead, 1.7 m to the left; the ego on a junction's internal lane."""
+    import types
+
+    from sim.closed_loop.env import EGO_ID, EgoState, VRUHarnessEnv
+    from sim.types import ActorStates, ActorType
+
+    env = object.__new__(VRUHarnessEnv)
+    env.tick = types.SimpleNamespace(actors=ActorStates(
+        np.array([EGO_ID, "bike_0"], object),
+        np.array([ActorType.EGO, ActorType.BICYCLE], np.int8),
+        np.array([[10.0, 0.0], [8.3, 0.7]]), np.array([np.pi / 2, 0.0]), np.array([0.2, 4.0]),
+        np.array([5.0, 1.8]), np.array([1.8, 0.6])))
+    vehicle = types.SimpleNamespace(getIDList=lambda: [EGO_ID], getLaneID=lambda v: ":J3_0_0")
+    env.world = types.SimpleNamespace(traci=types.SimpleNamespace(vehicle=vehicle))
+    prev = EgoState(np.array([10.0, -0.02]), np.pi / 2, 0.2, 0.0, 40.0, 5.0, 1.8)
+    e = env._collision_event("bike_0", True, prev)
+    assert e["other_lon_m"] == pytest.approx(0.7) and e["other_lat_m"] == pytest.approx(1.7)
+    assert e["other_speed_mps"] == 4.0 and e["ego_in_junction"] and e["ego_speed_mps"] == 0.2

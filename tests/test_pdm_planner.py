@@ -10,7 +10,7 @@ import pytest
 from sim.closed_loop.pdm_planner import PLANNERS, PdmConfig, PdmPlanner, make_planner
 from sim.closed_loop.planner import PredictivePlanner
 from sim.types import HISTORY, ActorType, PredictionContext, SignalStates, Tracks
-from tests.test_planner import ScriptedPredictor, _context, _ego, _route
+from tests.test_planner import ScriptedPredictor, WaitsOrCrosses, _context, _ego, _route
 
 
 def test_slows_for_a_vru_predicted_to_cross_in_front():
@@ -43,9 +43,13 @@ def test_keeps_going_when_the_vru_crosses_after_the_ego_has_passed():
 
 def test_brakes_hard_for_a_vru_standing_close_in_the_path():
     planner = PdmPlanner(ScriptedPredictor([0.0, 0.0]))
-    r = planner.plan(_context([65.0, 0.0]), _ego(speed=12.0), _route(), t_s=0.0)
-    # 12.5 m to the pedestrian's centre from the ego's front: a comfortable stop (3 m/s^2 needs
-    # 24 m) collides, the emergency stop (6 m/s^2, 12 m) does not
+    r = planner.plan(_context([69.0, 0.0]), _ego(speed=12.0), _route(), t_s=0.0)
+    # 16.5 m from the ego's front to the pedestrian's centre, 14.25 m to its grown box (margin
+    # 0.5 + half length 0.25 + buffer 1.0): the comfortable stop (3 m/s^2) needs 24 m and
+    # collides, the emergency stop (6 m/s^2) needs 12 m and does not
+    names = planner.proposal_names
+    assert planner.last_scores[names.index("stop")] == 0.0
+    assert planner.last_scores[names.index("emergency")] > 0.0
     assert r.mode == "yield" and r.accel_mps2 == pytest.approx(-6.0)
 
 
@@ -56,7 +60,52 @@ def test_stops_for_a_red_signal():
                      t_s=0.0)
     assert r.mode == "signal" and r.accel_mps2 < 0
     s, v, _ = planner._rollouts(_ego(speed=8.0), 13.0, None, 65.0 - 52.5 - 1.0)
-    assert (s[:, -1] <= 64.0 + 1e-6).all()  # no rollout runs the red
+    assert (s[:, -1] + 2.5 <= 64.0 + 1e-6).all()  # no rollout's front runs the red
+    assert (v[:, -1] == 0.0).all()
+
+
+def test_a_vru_passing_a_standing_ego_is_no_collision_for_waiting():
+    # a rider 1 m left of the standing ego's centre line, 3.5 m behind its centre, overtaking at
+    # 4 m/s along its side: any proposal that moves meets it beside the body; waiting does not
+    # (a contact while the ego stands is not the ego's), so waiting scores and is taken
+    planner = PdmPlanner(ScriptedPredictor([4.0, 0.0]))
+    r = planner.plan(_context([46.5, 1.0]), _ego(speed=0.0), _route(), t_s=0.0)
+    names = planner.proposal_names
+    assert planner.last_scores[names.index("stop")] > 0.5
+    assert planner.last_scores[names.index("v1")] == 0.0
+    assert r.accel_mps2 == 0.0 and r.mode == "yield"
+
+
+def test_a_near_certain_multimodal_collision_is_not_driven_into():
+    # both modes of the pedestrian collide with the full-speed rollout (it stands 40 m ahead in
+    # the path, or walks across it); their probabilities sum to 1 only within 1e-6
+    class AllHit(WaitsOrCrosses):
+        def predict_modes(self, context, actor_ids):
+            m = super().predict_modes(context, actor_ids)
+            return type(m)(m.xy_m, m.prob * (1 - 1e-7))
+
+    planner = PdmPlanner(AllHit(0.5))
+    r = planner.plan(_context([90.0, 0.0]), _ego(speed=10.0), _route(), t_s=0.0)
+    assert r.mode == "yield" and r.accel_mps2 < 0
+    assert r.conflict_id == "p0" and r.conflict_mode in (0, 1) and 0.4 < r.conflict_prob <= 0.5
+
+
+def test_a_likely_crossing_mode_slows_the_ego_and_names_the_mode():
+    planner = PdmPlanner(WaitsOrCrosses(0.4))
+    r = planner.plan(_context([80.0, 4.0]), _ego(), _route(), t_s=0.0)
+    assert r.mode == "yield" and r.conflict_mode == 1 and r.conflict_prob == pytest.approx(0.4)
+    assert r.accel_mps2 < 0
+
+
+def test_ties_within_the_tolerance_go_to_the_highest_speed_target():
+    # nothing to avoid, already at the limit: every IDM proposal ends within cm of the others
+    # over 4 s only when it keeps speed; the full-speed one must win over a slower tie
+    planner = PdmPlanner(ScriptedPredictor([0.0, 0.0]))
+    r = planner.plan(_context([200.0, 30.0]), _ego(speed=13.0), _route(), t_s=0.0)
+    assert r.accel_mps2 == pytest.approx(0.0, abs=1e-9) and r.mode == "follow"
+    lenient = PdmPlanner(ScriptedPredictor([0.0, 0.0]), PdmConfig(score_tol=0.5))
+    r = lenient.plan(_context([200.0, 30.0]), _ego(speed=13.0), _route(), t_s=0.0)
+    assert r.accel_mps2 == pytest.approx(0.0, abs=1e-9)  # still the fastest of the tied
 
 
 def _lead_context(gap_m, v_lead):
@@ -76,12 +125,14 @@ def _lead_context(gap_m, v_lead):
 
 
 def test_follows_a_slower_lead_vehicle_like_the_baseline():
-    ctx = _lead_context(gap_m=8.0, v_lead=5.0)
-    pdm = PdmPlanner(ScriptedPredictor([0.0, 0.0])).plan(ctx, _ego(speed=10.0), _route(), 0.0)
-    base = PredictivePlanner(ScriptedPredictor([0.0, 0.0])).plan(ctx, _ego(speed=10.0), _route(), 0.0)
-    assert pdm.mode == "follow" and pdm.accel_mps2 < 0
-    # the fastest proposal's first step is the baseline's IDM (clipped the same way)
-    assert pdm.accel_mps2 == pytest.approx(base.accel_mps2, abs=1e-6)
+    for gap, v_lead in ((25.0, 9.0), (30.0, 10.0), (8.0, 5.0)):  # unsaturated, and clipped
+        ctx = _lead_context(gap_m=gap, v_lead=v_lead)
+        pdm = PdmPlanner(ScriptedPredictor([0.0, 0.0])).plan(ctx, _ego(speed=10.0), _route(), 0.0)
+        base = PredictivePlanner(ScriptedPredictor([0.0, 0.0])).plan(ctx, _ego(speed=10.0),
+                                                                      _route(), 0.0)
+        # the full-speed proposal's first step is the baseline's IDM (clipped the same way)
+        assert pdm.accel_mps2 == pytest.approx(base.accel_mps2, abs=1e-9), (gap, v_lead)
+        assert pdm.mode == "follow"
 
 
 def test_rollouts_never_reverse_and_reach_their_targets():

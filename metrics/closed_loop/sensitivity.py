@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 
 from metrics.closed_loop.run import CLOSED_LOOP_VERSION, RunSpec
+from sim.closed_loop.pdm_planner import PLANNERS
 
 __all__ = ["Level", "LEVELS", "REFERENCE", "level_specs", "sweep_specs", "main"]
 
@@ -117,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
                    help="passes every oracle's replayed truth is iterated over, 1..10 (default "
                         "%(default)s; metrics.closed_loop.run)")
-    p.add_argument("--planner", choices=("yield", "pdm"), default="yield",
+    p.add_argument("--planner", choices=PLANNERS, default="yield",
                    help="the ego's planner for every run (metrics.batch --planner; default "
                         "%(default)s)")
     return p

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.closed_loop.env_config import EnvConfig
+from sim.closed_loop.pdm_planner import PLANNERS
 
 __all__ = ["CauseRecorder", "classify", "summarise_vru", "causes_markdown", "CAUSES", "main"]
 
@@ -305,7 +306,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True, help="folder for causes.md / causes.json")
     p.add_argument("--oracle-passes", type=int, default=RunSpec.oracle_passes,
                    help="the sweep's --oracle-passes (default %(default)s)")
-    p.add_argument("--planner", choices=("yield", "pdm"), default="yield",
+    p.add_argument("--planner", choices=PLANNERS, default="yield",
                    help="the sweep's --planner (default %(default)s)")
     args = p.parse_args(argv)
     from metrics.closed_loop.batch import BatchInputError, check_oracle_passes
@@ -324,7 +325,7 @@ def main(argv=None) -> int:
     if missing:
         print(f"metrics.closed_loop.sensitivity_causes: {args.sweep}: no finished run "
               f"{', '.join(missing)} with these settings (run the sweep first, with the same "
-              f"--duration, --warmup and --oracle-passes; a folder made by another "
+              f"--duration, --warmup, --oracle-passes and --planner; a folder made by another "
               f"CLOSED_LOOP_VERSION of the code is not read: re-run the sweep)", file=sys.stderr)
         return 2
     runs = [_diagnose(r.metrics, args.duration, args.warmup, args.oracle_passes)

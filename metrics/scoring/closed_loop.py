@@ -18,14 +18,16 @@ Inputs are what a run records each tick (`metrics.closed_loop.run` fills them): 
   occupancy [first, last] such tick; the ego's occupancy runs from its front
   reaching the point to its rear leaving it. PET = the gap between the two intervals (0 when they
   overlap); VRUs the ego never reached are skipped; nan when no VRU has one.
-- *At fault*, in nuPlan's form (`collision_kind`): a collision while the ego stood (<= 0.1 m/s)
-  is never the ego's fault; one while it moved is a *rear* hit when the other's centroid is behind
-  the ego's rear + `zone_m` (0.5 m), a *front* hit when it is ahead of the ego's front -
-  `zone_m` or inside the ego's width, else *lateral* (beside the body, the other came into the
-  ego's side). A VRU collision is at fault when it is a front hit (nuPlan counts lateral hits
-  only for an ego straddling lanes, which SUMO's lane keeping rules out here); a vehicle
-  collision when it is not a rear hit. `vru_collisions_ego_moving` keeps the earlier rule (any
-  VRU collision while the ego moved), `vru_collisions_lateral` / `_rear` the hits not counted.
+- *At fault*, in nuPlan's form (`collision_kind`, on the first tick of each contact, as nuPlan
+  classifies only new collisions): a contact that starts while the ego stands (<= 0.1 m/s) is
+  never the ego's fault; one with the ego moving is *stopped_track* when the other stood (<= 0.05
+  m/s, at fault), *rear* when the other's centroid is behind the ego's rear + `zone_m` (0.5 m),
+  *front* when it is ahead of the ego's front - `zone_m` or inside the ego's width (at fault),
+  else *lateral* (beside the body), at fault only when the ego was on a junction's internal lane
+  (nuPlan: an ego in several lanes; a turning ego spans the junction's connectors). A vehicle
+  collision is at fault unless it is a rear or stopped-ego contact. `vru_collisions_ego_moving`
+  keeps the earlier rule (any VRU contact tick with the ego moving), `vru_collisions_lateral` /
+  `vru_collisions_rear` the VRUs whose contacts were only lateral outside a junction / rear.
 - *Comfort*: acceleration smoothed over `smooth_s`, jerk its time derivative; `comfort` = share
   of ticks within nuPlan's longitudinal bounds (accel in [-4.05, 2.40] m/s^2, |jerk| <= 4.13
   m/s^3); hard brakes = episodes of deceleration > 4 m/s^2 (raw acceleration).
@@ -43,9 +45,8 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["ScoreConfig", "EgoTrack", "VruRows", "CollisionEvent", "collision_kind", "score_run",
-           "time_to_reach",
-           "hard_brake_count", "PDM_WEIGHTS", "TrackLog"]
+__all__ = ["ScoreConfig", "EgoTrack", "VruRows", "CollisionEvent", "collision_kind", "at_fault",
+           "score_run", "time_to_reach", "hard_brake_count", "PDM_WEIGHTS", "TrackLog"]
 
 PDM_WEIGHTS = {"ttc": 5.0, "progress": 5.0, "comfort": 2.0}  # NAVSIM's weighted mean
 
@@ -67,6 +68,7 @@ class ScoreConfig:
     smooth_s: float = 0.5
     dac_tolerance_m: float = 4.8
     zone_m: float = 0.5  # depth of the front and rear zones of `collision_kind`
+    stopped_track_mps: float = 0.05  # nuPlan's stopped-agent speed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,9 +118,9 @@ class VruRows:
 
 @dataclasses.dataclass(frozen=True)
 class CollisionEvent:
-    """One ego collision: tick, other actor id, is_vru, ego_speed_mps just before, other_lon_m /
-    other_lat_m (the other's centroid along / left of the ego's heading from the ego's centroid;
-    nan unknown)."""
+    """One ego collision tick: tick, other actor id, is_vru, ego_speed_mps just before,
+    other_lon_m / other_lat_m (the other's centroid along / left of the ego's heading from the
+    ego's centroid; nan unknown), other_speed_mps (nan unknown), ego_in_junction."""
 
     tick: int
     actor_id: str
@@ -126,15 +128,19 @@ class CollisionEvent:
     ego_speed_mps: float
     other_lon_m: float
     other_lat_m: float = float("nan")
+    other_speed_mps: float = float("nan")
+    ego_in_junction: bool = False
 
 
 def collision_kind(c: CollisionEvent, length_m: float, width_m: float,
                    cfg: "ScoreConfig" = None) -> str:
-    """"stopped_ego", "rear", "front" or "lateral" (module docstring, nuPlan's collision types)
-    of one collision of an ego of that box; an unknown position counts as "front"."""
+    """"stopped_ego", "stopped_track", "rear", "front" or "lateral" (module docstring, nuPlan's
+    collision types) of one contact tick of an ego of that box; an unknown position is "front"."""
     cfg = cfg or ScoreConfig()
     if c.ego_speed_mps <= cfg.moving_mps:
         return "stopped_ego"
+    if np.isfinite(c.other_speed_mps) and c.other_speed_mps <= cfg.stopped_track_mps:
+        return "stopped_track"
     lon, lat = c.other_lon_m, c.other_lat_m
     if not np.isfinite(lon):
         return "front"
@@ -143,6 +149,25 @@ def collision_kind(c: CollisionEvent, length_m: float, width_m: float,
     if lon > length_m / 2 - cfg.zone_m or not np.isfinite(lat) or abs(lat) <= width_m / 2:
         return "front"
     return "lateral"
+
+
+def at_fault(c: CollisionEvent, kind: str) -> bool:
+    """Whether a contact of that kind (`collision_kind`) is the ego's fault (module docstring)."""
+    if c.is_vru:
+        return kind in ("front", "stopped_track") or (kind == "lateral" and c.ego_in_junction)
+    return kind not in ("rear", "stopped_ego")
+
+
+def _contact_starts(collisions) -> list:
+    """The first tick of each contact: per actor, the events whose tick does not follow the
+    actor's previous event tick."""
+    last: dict = {}
+    starts = []
+    for c in sorted(collisions, key=lambda c: (c.actor_id, c.tick)):
+        if last.get(c.actor_id) != c.tick - 1:
+            starts.append(c)
+        last[c.actor_id] = c.tick
+    return starts
 
 
 def time_to_reach(d_m, v_mps, a_mps2: float, v_max_mps) -> np.ndarray:
@@ -233,14 +258,16 @@ def score_run(ego: EgoTrack, vrus: VruRows, collisions, route, *, completed: boo
     ttc_cp = np.maximum(d[moving], 0.0) / v[moving]
     min_ttc = float(ttc_cp.min()) if ttc_cp.size else float("inf")
     pet, n_pet = _pet(ego, vrus, path, s)
-    kinds: dict = {"vru": {}, "veh": {}}  # actor id -> the kinds of its hit ticks
-    for c in collisions:
+    vru_fault, veh_fault, vru_lateral, vru_rear = set(), set(), set(), set()
+    for c in _contact_starts(collisions):
         kind = collision_kind(c, ego.length_m, ego.width_m, cfg)
-        kinds["vru" if c.is_vru else "veh"].setdefault(c.actor_id, set()).add(kind)
-    vru_fault = {a for a, k in kinds["vru"].items() if "front" in k}
-    veh_fault = {a for a, k in kinds["veh"].items() if k & {"front", "lateral"}}
-    vru_moving = {a for a, k in kinds["vru"].items() if k - {"stopped_ego"}}
-    vru_lateral = {a for a in vru_moving - vru_fault if "lateral" in kinds["vru"][a]}
+        if at_fault(c, kind):
+            (vru_fault if c.is_vru else veh_fault).add(c.actor_id)
+        elif c.is_vru and kind in ("lateral", "rear"):
+            (vru_lateral if kind == "lateral" else vru_rear).add(c.actor_id)
+    vru_lateral -= vru_fault
+    vru_rear -= vru_fault | vru_lateral
+    vru_moving = {c.actor_id for c in collisions if c.is_vru and c.ego_speed_mps > cfg.moving_mps}
     distance = float(ego.s_m[-1] - ego.s_m[0]) if t.size else 0.0
     progress = float(np.clip(distance / route_length_m, 0.0, 1.0)) if route_length_m > 0 else 0.0
     if completed:
@@ -260,7 +287,7 @@ def score_run(ego: EgoTrack, vrus: VruRows, collisions, route, *, completed: boo
         "vru_in_corridor": int(np.unique(vrus.actor_id[inside]).size),
         "at_fault_vru_collisions": len(vru_fault), "at_fault_vehicle_collisions": len(veh_fault),
         "vru_collisions_ego_moving": len(vru_moving), "vru_collisions_lateral": len(vru_lateral),
-        "vru_collisions_rear": len(vru_moving - vru_fault - vru_lateral),
+        "vru_collisions_rear": len(vru_rear),
         "min_ttc_conflict_s": min_ttc, "ttc_within_bound": ttc_ok,
         "min_pet_s": pet, "pet_points": n_pet,
         "progress": progress, "timed_out": int(not completed), "travel_time_s": travel,
@@ -289,7 +316,9 @@ class TrackLog:
         if sel.any():
             self.vru.append((k, a.actor_ids[sel], a.xy_m[sel], a.width_m[sel]))
         self.collisions += [CollisionEvent(k, c["id"], c["is_vru"], c["ego_speed_mps"],
-                                           c["other_lon_m"], c.get("other_lat_m", float("nan")))
+                                           c["other_lon_m"], c.get("other_lat_m", float("nan")),
+                                           c.get("other_speed_mps", float("nan")),
+                                           bool(c.get("ego_in_junction", False)))
                             for c in events]
 
     def scores(self, env, *, completed: bool, episode_s: float) -> dict:

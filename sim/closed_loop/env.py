@@ -264,18 +264,25 @@ class VRUHarnessEnv(gym.Env):
 
     def _collision_event(self, other: str, is_vru: bool, prev) -> dict:
         """{id, is_vru, ego_speed_mps (just before), other_lon_m / other_lat_m (the other's
-        centroid along / left of the ego's heading from the ego's centroid; nan when unknown),
-        ego_length_m, ego_width_m} of one ego collision."""
-        ids = self.tick.actors.actor_ids
-        hit = np.flatnonzero(ids == other)
-        lon = lat = float("nan")
-        if hit.size and prev is not None:
-            rel = self.tick.actors.xy_m[hit[0]] - prev.xy_m
-            c, s = np.cos(prev.heading_rad), np.sin(prev.heading_rad)
+        centroid along / left of the ego's heading from the ego's centroid, both after the tick;
+        nan when unknown), other_speed_mps (nan when unknown), ego_in_junction (the ego on a
+        junction's internal lane), ego_length_m, ego_width_m} of one ego collision."""
+        a = self.tick.actors
+        hit = np.flatnonzero(a.actor_ids == other)
+        me = np.flatnonzero(a.actor_type == ActorType.EGO)
+        lon = lat = v_other = float("nan")
+        if hit.size and (me.size or prev is not None):
+            xy, th = (a.xy_m[me[0]], a.heading_rad[me[0]]) if me.size else (prev.xy_m, prev.heading_rad)
+            rel = a.xy_m[hit[0]] - xy
+            c, s = np.cos(th), np.sin(th)
             lon, lat = float(rel[0] * c + rel[1] * s), float(-rel[0] * s + rel[1] * c)
+            v_other = float(a.speed_mps[hit[0]])
+        veh = self.world.traci.vehicle
+        in_junction = EGO_ID in veh.getIDList() and veh.getLaneID(EGO_ID).startswith(":")
         return {"id": str(other), "is_vru": bool(is_vru),
                 "ego_speed_mps": float(prev.speed_mps) if prev is not None else 0.0,
-                "other_lon_m": lon, "other_lat_m": lat,
+                "other_lon_m": lon, "other_lat_m": lat, "other_speed_mps": v_other,
+                "ego_in_junction": bool(in_junction),
                 "ego_length_m": float(prev.length_m) if prev is not None else 5.0,
                 "ego_width_m": float(prev.width_m) if prev is not None else 1.8}
 

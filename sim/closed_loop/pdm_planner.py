@@ -5,32 +5,39 @@ Planning", PDM-Closed), reduced to the ego's one route (no lateral offsets). Eve
 
 1. **Proposals.** IDM toward `speed_fractions` x the speed limit, a comfortable stop
    (-comfort_decel) and an emergency stop (-emergency_decel), each also bounded by the nearest
-   tracked vehicle ahead (IDM, the lead held at its present speed) and a red signal's stop line
-   (the baseline's stop law). Each is rolled
-   out `horizon_s` at 10 Hz; a lower target than the present speed slows at most at
-   comfort_decel (the IDM free term is clipped there).
+   tracked vehicle ahead (IDM, the lead held at its present speed; the full-speed proposal's
+   first step is the baseline planner's IDM) and a red signal's stop line (the baseline's stop
+   law). Each is rolled out `horizon_s` at 10 Hz; a target under the present speed slows at most
+   at comfort_decel (IDM's free-road term is floored there).
 2. **Predicted occupancy.** The predictor is called as by `PredictivePlanner` (same rate, radius
    and reuse between calls); each VRU mode of probability >= mode_min_prob is projected on the
-   route. A rollout step *collides* with a mode when that mode's predicted point at the same
-   time lies in the ego's box at that step (|ds| <= length/2 + margin, |lat| <= width/2 + margin
-   + VRU width/2); it is a *TTC violation* when the ego's box, moved on at that step's speed,
-   reaches the mode's point within `ttc_s` (checked every 0.1 s, ego faster than 0.5 m/s).
+   route. A rollout step *collides* with a mode when the ego moves at that step (> moving_mps)
+   and the mode's predicted point at the same time lies in the ego's box grown by the VRU's
+   half size: |lat| <= width/2 + margin + VRU width/2, and from the ego's rear zone (rear +
+   `rear_zone_m`: a VRU coming up from behind is not the ego's to avoid, as in nuPlan's at-fault
+   rule) to its front + margin + VRU length/2 + `front_buffer_m`. A step is a *TTC violation*
+   when the box, moved on at that step's speed (> ttc_moving_mps), reaches the point within
+   `ttc_s` (checked every 0.1 s).
 3. **Score** (PDM's form): no_collision x (w_ttc TTC + w_progress progress + w_comfort comfort)
    / (sum of weights), with no_collision and TTC the probabilities, over the actors, of no
    colliding / violating mode (product over actors of 1 - the summed probability of the actor's
-   colliding modes), progress the proposal's arc length over the longest of the proposals
-   without a certain collision (1 when that is under `progress_min_m`), comfort 1 when the
-   rollout's accelerations stay within nuPlan's comfort bounds [-4.05, 2.40] m/s^2 (the step
-   that comes to rest is left out: at 10 Hz it ends a stop with whatever speed is left).
-4. **Choice.** The best score; proposals within `score_tol` of it count as tied and the one
-   with the highest speed target wins (so ending a few cm further does not pick a slower plan).
-   When every proposal has a certain collision, the one whose first collision comes latest (ties:
-   the slower one). The ego takes the chosen rollout's first acceleration.
+   colliding modes), progress the proposal's arc length over the longest of the candidates
+   (1 when that is under `progress_min_m`), comfort 1 when the rollout's accelerations stay
+   within nuPlan's comfort bounds [-4.05, 2.40] m/s^2 (the step that comes to rest is left out:
+   at 10 Hz it ends a stop with whatever speed is left).
+4. **Choice**, safety first: the candidates are the proposals whose collision probability is
+   the lowest (within 1e-6); among them the best score, proposals within `score_tol` of it
+   counting as tied and the one with the highest speed target winning (so ending a few cm
+   further does not pick a slower plan). When even the lowest collision probability is 1 (within
+   1e-6), the proposal whose first collision comes latest (ties: the slower one). The ego takes
+   the chosen rollout's first acceleration.
 
-`PlanResult.mode` is "yield" when VRU predictions cost the full-speed proposal score and the
-chosen one is slower (conflict_id: the VRU most likely to collide with, or else closest to a TTC
-violation of, the full-speed rollout; conflict_s_m where), else "signal", "follow" or "cruise"
-for what bounds the first acceleration, as in `PredictivePlanner`. See docs/closed_loop.md.
+`PlanResult.mode` is "yield" when VRU predictions cost the full-speed proposal (a collision or
+TTC violation) and a slower one was chosen (conflict_id: the VRU most likely to collide with the
+full-speed rollout, else the one most likely to violate its TTC; conflict_mode its most likely
+such mode; conflict_s_m its nearest predicted point in the corridor ahead, nan if none), else
+"signal", "follow" or "cruise" for what bounds the first acceleration, as in `PredictivePlanner`.
+See docs/closed_loop.md.
 """
 
 from __future__ import annotations
@@ -56,6 +63,9 @@ class PdmConfig(PlannerConfig):
     speed_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
     ttc_s: float = 1.0
     ttc_moving_mps: float = 0.5
+    moving_mps: float = 0.1  # a collision needs the ego faster than this (the score's at-fault rule)
+    rear_zone_m: float = 0.5  # a VRU centroid within this of the ego's rear is behind it
+    front_buffer_m: float = 1.0  # kept clear ahead of the ego's box, beyond margin_m
     w_ttc: float = 5.0
     w_progress: float = 5.0
     w_comfort: float = 2.0
@@ -99,6 +109,12 @@ class PdmPlanner(PredictivePlanner):
         self.last_scores = np.zeros(0)
         fr = self.config.speed_fractions
         self._rank = sorted(range(len(fr)), key=lambda i: -fr[i]) + [len(fr), len(fr) + 1]
+        self._lengths: dict = {}  # VRU id -> length (m) at the last predictor call
+
+    def _predict(self, context, ego, t_s: float) -> bool:
+        tracks = context.tracks
+        self._lengths = dict(zip(tracks.actor_ids, tracks.length_m))
+        return super()._predict(context, ego, t_s)
 
     def plan(self, context, ego, route, t_s: float) -> PlanResult:
         cfg = self.config
@@ -110,20 +126,25 @@ class PdmPlanner(PredictivePlanner):
         stop_m = self._signal_stop_m(context, ego, route)
         s, v, a = self._rollouts(ego, limit, self._lead_vehicle(context, ego, route), stop_m)
         occ = self._occupancy(ego, route, t_s, s, v)
-        scores = self._scores(s, v, a, occ["collide"], occ["ttc"])
-        rank = self._rank  # the proposals from the highest speed target down to the hard stop
-        if np.any(occ["collide"] < 1.0):  # some may be safe: the first within score_tol of the best
-            best = next(i for i in rank if scores[i] >= scores.max() - cfg.score_tol)
+        collide = occ["collide"]
+        if collide.min() < 1.0 - 1e-6:  # the least likely to collide, then the best score
+            cand = collide <= collide.min() + 1e-6
+            scores = self._scores(s, v, a, collide, occ["ttc"], cand)
+            top = scores[cand].max()
+            best = next(i for i in self._rank if cand[i] and scores[i] >= top - cfg.score_tol)
         else:  # every proposal collides for sure: the latest first collision, then the slowest
-            best = max(reversed(rank), key=lambda i: occ["first"][i])
+            scores = np.zeros(len(collide))
+            best = max(reversed(self._rank), key=lambda i: occ["first"][i])
         self.last_scores = scores
         accel = float(np.clip(a[best, 0], -cfg.emergency_decel_mps2, cfg.max_accel_mps2))
         full = int(np.argmax(cfg.speed_fractions))
-        if s[best, -1] < s[full, -1] - 1e-6 and (occ["collide"][full] > 0 or occ["ttc"][full] > 0):
-            cost = 2.0 * occ["p_hit"][full] + occ["p_viol"][full]  # (K,)
-            j = int(np.argmax(cost))
-            return PlanResult(accel, "yield", float(occ["s_near"][j]), str(occ["ids"][j]),
-                              predicted, 0, float(max(occ["p_hit"][full, j], occ["p_viol"][full, j])))
+        if s[best, -1] < s[full, -1] - 1e-6 and (collide[full] > 0 or occ["ttc"][full] > 0):
+            p_hit, p_viol = occ["p_hit"][full], occ["p_viol"][full]  # (K,)
+            j = max(range(p_hit.size), key=lambda k: (p_hit[k], p_viol[k]))
+            s_near = float(occ["s_near"][j])
+            return PlanResult(accel, "yield", s_near if np.isfinite(s_near) else np.nan,
+                              str(occ["ids"][j]), predicted, int(occ["mode"][j]),
+                              float(p_hit[j] if p_hit[j] > 0 else p_viol[j]))
         sig = None if stop_m is None else stop_accel(ego.speed_mps, stop_m, cfg)
         if sig is not None and sig <= accel + 1e-9:
             mode = "signal"
@@ -141,16 +162,19 @@ class PdmPlanner(PredictivePlanner):
         p = fr.size + 2
         s, v, a = np.zeros((p, n + 1)), np.zeros((p, n + 1)), np.zeros((p, n))
         s[:, 0], v[:, 0] = ego.s_m, ego.speed_mps
-        target = np.maximum(fr * limit, 0.1)
+        target = fr * limit
         brake = np.array([cfg.comfort_decel_mps2, cfg.emergency_decel_mps2])
         for k in range(n):
             vk, travelled = v[:, k], s[:, k] - ego.s_m
-            free = np.maximum(cfg.max_accel_mps2 * (1.0 - (vk[:fr.size] / target) ** 4),
-                              -cfg.comfort_decel_mps2)
-            acc = np.concatenate([free, -brake])
-            if lead is not None:  # held at its present speed
-                gap = lead[0] + lead[1] * k * DT_S - travelled
-                acc = np.minimum(acc, idm_accel(vk, 1e9, (gap, lead[1]), cfg))
+            gap = None if lead is None else (lead[0] + lead[1] * k * DT_S - travelled, lead[1])
+            if gap is None:
+                follow = idm_accel(vk[:fr.size], target, None, cfg, free_floor=-cfg.comfort_decel_mps2)
+                acc = np.concatenate([follow, -brake])
+            else:  # held at its present speed
+                g = (gap[0][:fr.size], gap[1])
+                follow = idm_accel(vk[:fr.size], target, g, cfg, free_floor=-cfg.comfort_decel_mps2)
+                stops = np.minimum(-brake, idm_accel(vk[fr.size:], limit, (gap[0][fr.size:], gap[1]), cfg))
+                acc = np.concatenate([follow, stops])
             if stop_m is not None:  # the stop line is a standing lead
                 acc = np.minimum(acc, [stop_accel(float(x), float(stop_m - d), cfg)
                                        for x, d in zip(vk, travelled)])
@@ -167,14 +191,16 @@ class PdmPlanner(PredictivePlanner):
     def _occupancy(self, ego, route, t_s: float, s, v) -> dict:
         """The rollouts (P proposals) against the predicted VRU modes: `collide` and `ttc` (P,)
         the probabilities of some collision / TTC violation (module docstring), `first` (P,) the
-        first colliding step (inf: none), `p_hit` / `p_viol` (P, K) per actor, `s_near` (K,) the
-        arc length of each actor's nearest predicted point in the corridor (inf: none), `ids`."""
+        first colliding step (inf: none), `p_hit` / `p_viol` (P, K) per actor, `mode` (K,) each
+        actor's most likely mode colliding with (else violating) the full-speed rollout, `s_near`
+        (K,) the arc length of each actor's nearest predicted point in the corridor ahead (inf:
+        none), `ids`."""
         cfg = self.config
         p, n1 = s.shape
         pred = self.last_prediction
         out = {"collide": np.zeros(p), "ttc": np.zeros(p), "first": np.full(p, np.inf),
-               "p_hit": np.zeros((p, 0)), "p_viol": np.zeros((p, 0)), "s_near": np.zeros(0),
-               "ids": np.zeros(0, object)}
+               "p_hit": np.zeros((p, 0)), "p_viol": np.zeros((p, 0)), "mode": np.zeros(0, int),
+               "s_near": np.zeros(0), "ids": np.zeros(0, object)}
         if pred is None or not pred.num:
             return out
         mm = pred.multimodal()
@@ -190,30 +216,41 @@ class PdmPlanner(PredictivePlanner):
         prob = np.where(mm.prob >= cfg.mode_min_prob, mm.prob, 0.0)  # (K, M)
         lateral = (np.abs(lat) <= ego.width_m / 2 + cfg.margin_m + pred.width_m[:, None, None] / 2) \
             & (prob[:, :, None] > 0)  # (K, M, h)
-        half_l = ego.length_m / 2 + cfg.margin_m
+        vru_len = np.array([self._lengths.get(a, w) for a, w in zip(pred.actor_ids, pred.width_m)])
+        ahead_m = (ego.length_m / 2 + cfg.margin_m + vru_len / 2 + cfg.front_buffer_m)[:, None, None]
+        behind_m = ego.length_m / 2 - cfg.rear_zone_m
+
+        def in_box(centre, speed, moving_mps):  # (P, h') ego centre and speed -> (P, K, M, h')
+            rel = sv[None, :, :, -centre.shape[1]:] - centre[:, None, None]
+            return (lateral[None, :, :, -centre.shape[1]:] & (rel >= -behind_m)
+                    & (rel <= ahead_m[None]) & (speed > moving_mps)[:, None, None])
+
         ego_s, ego_v = s[:, 1:h + 1], v[:, 1:h + 1]  # (P, h) the ego at the predicted steps
-        hit = lateral[None] & (np.abs(sv[None] - ego_s[:, None, None]) <= half_l)  # (P, K, M, h)
+        hit = in_box(ego_s, ego_v, cfg.moving_mps)
         viol = hit.copy()
         for j in range(1, min(int(round(cfg.ttc_s / DT_S)), h - 1) + 1):
-            ahead = ego_s[:, :h - j] + ego_v[:, :h - j] * j * DT_S  # the box moved on j steps
-            moving = (ego_v[:, :h - j] > cfg.ttc_moving_mps)[:, None, None]
-            viol[..., :h - j] |= moving & lateral[None, :, :, j:] & (
-                np.abs(sv[None, :, :, j:] - ahead[:, None, None]) <= half_l)
+            moved = in_box(ego_s[:, :h - j] + ego_v[:, :h - j] * j * DT_S, ego_v[:, :h - j],
+                           cfg.ttc_moving_mps)  # the VRU j steps on against the box moved on j
+            viol[..., :h - j] |= moved
         p_hit = np.minimum((hit.any(axis=3) * prob[None]).sum(axis=2), 1.0)  # (P, K)
         p_viol = np.minimum((viol.any(axis=3) * prob[None]).sum(axis=2), 1.0)
         any_hit = hit.any(axis=(1, 2))  # (P, h)
+        full = int(np.argmax(cfg.speed_fractions))
+        mode = np.argmax(np.where(hit[full].any(axis=2), prob + 1.0, 0.0)
+                         + np.where(viol[full].any(axis=2), prob, 0.0), axis=1)  # (K,)
         in_front = lateral & (sv > ego.s_m - ego.length_m / 2)
         out.update(collide=1.0 - np.prod(1.0 - p_hit, axis=1), ttc=1.0 - np.prod(1.0 - p_viol, axis=1),
                    first=np.where(any_hit.any(axis=1), np.argmax(any_hit, axis=1), np.inf),
-                   p_hit=p_hit, p_viol=p_viol, s_near=np.where(in_front, sv, np.inf).min(axis=(1, 2)),
+                   p_hit=p_hit, p_viol=p_viol, mode=mode,
+                   s_near=np.where(in_front, sv, np.inf).min(axis=(1, 2)),
                    ids=pred.actor_ids.astype(str))
         return out
 
-    def _scores(self, s, v, a, collide, ttc) -> np.ndarray:
+    def _scores(self, s, v, a, collide, ttc, cand) -> np.ndarray:
+        """(P,) PDM-form scores; progress relative to the longest of the candidates `cand`."""
         cfg = self.config
         progress = s[:, -1] - s[:, 0]
-        safe = collide < 1.0
-        top = progress[safe].max() if safe.any() else 0.0
+        top = progress[cand].max()
         prog = np.ones_like(progress) if top < cfg.progress_min_m else np.clip(progress / top, 0, 1)
         moving = v[:, 1:] > 0  # the step that comes to rest is left out: 10 Hz cuts its end short
         comfort = ((np.where(moving, a, 0.0).min(axis=1) >= cfg.comfort_min_accel_mps2)

@@ -102,16 +102,23 @@ def stop_accel(v: float, d_m: float, cfg: PlannerConfig) -> float:
     return cfg.approach_gain * (np.sqrt(cfg.comfort_decel_mps2 * d_m) - v)  # b = comfort / 2
 
 
-def idm_accel(v, limit: float, lead: tuple[float, float] | None, cfg: PlannerConfig):
-    """IDM acceleration at speed v (m/s, scalar or array) toward `limit` behind `lead` (bumper
-    gap m, lead speed m/s; gap may be an array like v), or free road when lead is None."""
-    free = cfg.max_accel_mps2 * (1.0 - (v / max(limit, 0.1)) ** 4)
-    if lead is None:
-        return free
-    gap, v_lead = lead
-    s_star = cfg.min_gap_m + v * cfg.headway_s + v * (v - v_lead) / (
-        2 * np.sqrt(cfg.max_accel_mps2 * cfg.comfort_decel_mps2))
-    return free - cfg.max_accel_mps2 * (np.maximum(s_star, 0) / np.maximum(gap, 0.1)) ** 2
+def idm_accel(v, limit, lead: tuple[float, float] | None, cfg: PlannerConfig, *,
+              free_floor: float | None = None):
+    """IDM acceleration at speed v (m/s, scalar or array) toward `limit` (scalar or like v)
+    behind `lead` (bumper gap m, lead speed m/s; gap may be an array like v), or free road when
+    lead is None. `free_floor`: the free-road term a (1 - (v / limit)^4) is not let below it (a
+    target under the present speed slows at most that hard); None: IDM as written."""
+    a = cfg.max_accel_mps2
+    r4 = (v / np.maximum(limit, 0.1)) ** 4
+    q2 = 0.0
+    if lead is not None:
+        gap, v_lead = lead
+        s_star = cfg.min_gap_m + v * cfg.headway_s + v * (v - v_lead) / (
+            2 * np.sqrt(cfg.max_accel_mps2 * cfg.comfort_decel_mps2))
+        q2 = (np.maximum(s_star, 0) / np.maximum(gap, 0.1)) ** 2
+    if free_floor is None:
+        return a * (1.0 - r4 - q2)
+    return np.maximum(a * (1.0 - r4), free_floor) - a * q2
 
 
 class PredictivePlanner:
