@@ -12,10 +12,11 @@ Planning", PDM-Closed), reduced to the ego's one route (no lateral offsets). Eve
 2. **Predicted occupancy.** The predictor is called as by `PredictivePlanner` (same rate, radius
    and reuse between calls); each VRU mode of probability >= mode_min_prob is projected on the
    route. A rollout step *collides* with a mode when the ego moves at that step (> moving_mps)
-   and the mode's predicted point at the same time lies in the ego's box grown by the VRU's
-   half size: |lat| <= width/2 + margin + VRU width/2, and from the ego's rear zone (rear +
-   `rear_zone_m`: a VRU coming up from behind is not the ego's to avoid, as in nuPlan's at-fault
-   rule) to its front + margin + VRU length/2 + `front_buffer_m`. A step is a *TTC violation*
+   and the mode's predicted point at the same time lies in the ego's box (`_box`: front on the
+   route, heading along it there, as SUMO places a vehicle) grown by e = max(VRU length, width)
+   / 2: |lat| <= width/2 + margin + e, and from the ego's rear zone (rear + `rear_zone_m`: a VRU
+   coming up from behind is not the ego's to avoid, as in nuPlan's at-fault rule) to its front +
+   margin + e + `front_buffer_m`. A step is a *TTC violation*
    when the box, moved on at that step's speed (> ttc_moving_mps), reaches the point within
    `ttc_s` (checked every 0.1 s).
 3. **Score** (PDM's form): no_collision x (w_ttc TTC + w_progress progress + w_comfort comfort)
@@ -210,20 +211,22 @@ class PdmPlanner(PredictivePlanner):
             return out
         xy = mm.xy_m[:, :, shift:shift + h]  # (K, M, h, 2): index j is (j + 1) * DT_S from now
         k, m = xy.shape[:2]
-        sv, lat = route.project(xy.reshape(-1, 2), ego.s_m - ego.length_m - 20.0,
-                                float(s.max()) + ego.length_m + 20.0)
-        sv, lat = sv.reshape(k, m, h), lat.reshape(k, m, h)
         prob = np.where(mm.prob >= cfg.mode_min_prob, mm.prob, 0.0)  # (K, M)
-        lateral = (np.abs(lat) <= ego.width_m / 2 + cfg.margin_m + pred.width_m[:, None, None] / 2) \
-            & (prob[:, :, None] > 0)  # (K, M, h)
-        vru_len = np.array([self._lengths.get(a, w) for a, w in zip(pred.actor_ids, pred.width_m)])
-        ahead_m = (ego.length_m / 2 + cfg.margin_m + vru_len / 2 + cfg.front_buffer_m)[:, None, None]
+        # the VRU's half extent either way: a rider crossing at an angle is long sideways
+        ext = np.array([max(self._lengths.get(a, w), w) for a, w in zip(pred.actor_ids, pred.width_m)]) / 2
+        half_w = (ego.width_m / 2 + cfg.margin_m + ext)[:, None, None]  # (K, 1, 1)
+        ahead_m = (ego.length_m / 2 + cfg.margin_m + ext + cfg.front_buffer_m)[:, None, None]
         behind_m = ego.length_m / 2 - cfg.rear_zone_m
+        live = (prob > 0)[:, :, None]  # (K, M, 1)
 
-        def in_box(centre, speed, moving_mps):  # (P, h') ego centre and speed -> (P, K, M, h')
-            rel = sv[None, :, :, -centre.shape[1]:] - centre[:, None, None]
-            return (lateral[None, :, :, -centre.shape[1]:] & (rel >= -behind_m)
-                    & (rel <= ahead_m[None]) & (speed > moving_mps)[:, None, None])
+        def in_box(centre_s, speed, moving_mps):  # (P, h') -> (P, K, M, h')
+            n = centre_s.shape[1]
+            c, u = self._box(route, centre_s, ego.length_m)  # (P, h', 2) each
+            rel = xy[None, :, :, h - n:] - c[:, None, None]  # VRU steps aligned to the ego's
+            lon = (rel * u[:, None, None]).sum(-1)
+            lat = rel[..., 1] * u[:, None, None, :, 0] - rel[..., 0] * u[:, None, None, :, 1]
+            return ((np.abs(lat) <= half_w[None]) & (lon >= -behind_m) & (lon <= ahead_m[None])
+                    & live[None] & (speed > moving_mps)[:, None, None])
 
         ego_s, ego_v = s[:, 1:h + 1], v[:, 1:h + 1]  # (P, h) the ego at the predicted steps
         hit = in_box(ego_s, ego_v, cfg.moving_mps)
@@ -232,6 +235,10 @@ class PdmPlanner(PredictivePlanner):
             moved = in_box(ego_s[:, :h - j] + ego_v[:, :h - j] * j * DT_S, ego_v[:, :h - j],
                            cfg.ttc_moving_mps)  # the VRU j steps on against the box moved on j
             viol[..., :h - j] |= moved
+        sv, lat = route.project(xy.reshape(-1, 2), ego.s_m - ego.length_m - 20.0,
+                                float(s.max()) + ego.length_m + 20.0)
+        sv, lat = sv.reshape(k, m, h), lat.reshape(k, m, h)
+        lateral = (np.abs(lat) <= half_w) & live  # (K, M, h) in the corridor, for s_near
         p_hit = np.minimum((hit.any(axis=3) * prob[None]).sum(axis=2), 1.0)  # (P, K)
         p_viol = np.minimum((viol.any(axis=3) * prob[None]).sum(axis=2), 1.0)
         any_hit = hit.any(axis=(1, 2))  # (P, h)
@@ -245,6 +252,17 @@ class PdmPlanner(PredictivePlanner):
                    s_near=np.where(in_front, sv, np.inf).min(axis=(1, 2)),
                    ids=pred.actor_ids.astype(str))
         return out
+
+    @staticmethod
+    def _box(route, centre_s, length_m: float):
+        """(centre (..., 2), unit heading (..., 2)) of the ego's box at centroid arc lengths
+        centre_s, placed as SUMO places a vehicle: its front on the route at centre_s + length/2,
+        its heading the route's there (so in a turn the body swings off the route polyline)."""
+        front = centre_s + length_m / 2
+        tip, back = route.point_at(front + 0.5), route.point_at(front - 0.5)
+        u = tip - back
+        u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)
+        return route.point_at(front) - u * (length_m / 2), u
 
     def _scores(self, s, v, a, collide, ttc, cand) -> np.ndarray:
         """(P,) PDM-form scores; progress relative to the longest of the candidates `cand`."""
