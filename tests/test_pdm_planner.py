@@ -180,3 +180,27 @@ def test_a_pdm_run_in_sumo_drives_the_oracle_passes_and_the_scored_run():
     assert m["planner"] == "pdm" and m["ticks"] > 0
     assert m["oracle_passes_used"] <= 3 and m["oracle_replay_gap_max_m"] < 0.5
     assert m["distance_m"] > 20.0
+
+
+def test_the_egos_box_follows_the_route_as_sumo_places_a_vehicle():
+    from sim.closed_loop.ego import EgoRoute
+
+    # straight along +x to (50, 0), a right turn of radius 8 m about (50, -8), then down -y
+    arc = np.linspace(np.pi / 2, 0.0, 20)
+    xy = np.concatenate([np.stack([np.linspace(0, 50, 26), np.zeros(26)], 1)[:-1],
+                         np.stack([50 + 8 * np.cos(arc), -8 + 8 * np.sin(arc)], 1)[:-1],
+                         np.stack([np.full(21, 58.0), np.linspace(-8, -50, 21)], 1)])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    route = EgoRoute(("e",), ("e_0",), xy, s, np.full(len(xy) - 1, 13.0), np.zeros(0),
+                     np.zeros(0, object), np.zeros(0, np.int32), np.zeros(0))
+    centre, u = PdmPlanner._box(route, np.array([[20.0, 50.0 + 2 * np.pi]]), 5.0)
+    assert centre[0, 0] == pytest.approx([20.0, 0.0]) and u[0, 0] == pytest.approx([1.0, 0.0])
+    # half way round the turn the body is the chord from its back to its front, both on the
+    # arc (2.5 m of arc either side of 45 deg): heading -45 deg, the centroid inside the turn
+    half = 2.5 / 8.0
+    pts = [np.array([50 + 8 * np.cos(a), -8 + 8 * np.sin(a)]) for a in (np.pi / 4 - half,
+                                                                          np.pi / 4 + half)]
+    assert u[0, 1] == pytest.approx([np.sqrt(0.5), -np.sqrt(0.5)], abs=0.02)
+    assert centre[0, 1] == pytest.approx((pts[0] + pts[1]) / 2, abs=0.05)
+    _, lat = route.project(centre[0, 1:], 40.0, 70.0)
+    assert lat[0] < -0.3  # right of the route = inside a right turn (8 (1 - cos 0.3125) = 0.39 m)

@@ -12,8 +12,9 @@ Planning", PDM-Closed), reduced to the ego's one route (no lateral offsets). Eve
 2. **Predicted occupancy.** The predictor is called as by `PredictivePlanner` (same rate, radius
    and reuse between calls); each VRU mode of probability >= mode_min_prob is projected on the
    route. A rollout step *collides* with a mode when the ego moves at that step (> moving_mps)
-   and the mode's predicted point at the same time lies in the ego's box (`_box`: front on the
-   route, heading along it there, as SUMO places a vehicle) grown by e = max(VRU length, width)
+   and the mode's predicted point at the same time lies in the ego's box (`_box`: front and back
+   on the route, the body the chord between them, as SUMO places a vehicle) grown by e = max(VRU
+   length, width)
    / 2: |lat| <= width/2 + margin + e, and from the ego's rear zone (rear + `rear_zone_m`: a VRU
    coming up from behind is not the ego's to avoid, as in nuPlan's at-fault rule) to its front +
    margin + e + `front_buffer_m`. A step is a *TTC violation*
@@ -256,13 +257,13 @@ class PdmPlanner(PredictivePlanner):
     @staticmethod
     def _box(route, centre_s, length_m: float):
         """(centre (..., 2), unit heading (..., 2)) of the ego's box at centroid arc lengths
-        centre_s, placed as SUMO places a vehicle: its front on the route at centre_s + length/2,
-        its heading the route's there (so in a turn the body swings off the route polyline)."""
-        front = centre_s + length_m / 2
-        tip, back = route.point_at(front + 0.5), route.point_at(front - 0.5)
-        u = tip - back
+        centre_s, placed as SUMO places a vehicle: its front and its back on the route, length_m
+        of arc apart, the body the chord between them (so in a turn the body cuts inside the
+        route polyline, as the ego's measured centroid does)."""
+        front, back = route.point_at(centre_s + length_m / 2), route.point_at(centre_s - length_m / 2)
+        u = front - back
         u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)
-        return route.point_at(front) - u * (length_m / 2), u
+        return (front + back) / 2, u
 
     def _scores(self, s, v, a, collide, ttc, cand) -> np.ndarray:
         """(P,) PDM-form scores; progress relative to the longest of the candidates `cand`."""
