@@ -123,7 +123,7 @@ def test_causes_page_counts_causes_and_places_the_collisions():
               for f in (10, 11)] + [_tick(frame=f, hit=True, hit_ego_speed_mps=v, mode="yield",
                                           yielding_to=True, hit_lon_lat_m=at)
                                     for f, v, at in ((12, 0.0, [2.6, 0.0]), (13, 3.0, [0.7, 1.7]),
-                                                     (14, 3.0, [2.4, 0.2]))]
+                                                     (20, 3.0, [2.4, 0.2]))]  # a second contact, front
     beside = [_tick(lat_m=3.0, ttc_s=float("inf"), mode="cruise", yielding_to=False,
                     hit_ego_speed_mps=float("nan"))]
     ids = {"run_id": "right_hook_s000_oracle", "scenario": "right_hook", "seed": 0}
@@ -131,6 +131,9 @@ def test_causes_page_counts_causes_and_places_the_collisions():
     assert [v["cause"] for v in vrus] == ["yielded_late", "beside_path"]
     assert [v["in_path_moving_ticks"] for v in vrus] == [5, 0]
     assert vrus[0]["hit_kinds"] == ["front", "lateral", "stopped_ego"]
+    assert vrus[0]["hit_at_fault"]  # its second contact starts as a front hit while moving
+    first_only = summarise_vru(moving[:-1], 9, vru="p0", **ids)  # one contact, begun standing
+    assert not first_only["hit_at_fault"]
     assert [v["ttc_conflict"] for v in vrus] == [True, False]
     assert vrus[0]["hit_at"]["frame"] == 12 and vrus[1]["hit_at"] is None
     assert vrus[0]["max_hit_ego_speed_mps"] == 3.0 and np.isnan(vrus[1]["max_hit_ego_speed_mps"])

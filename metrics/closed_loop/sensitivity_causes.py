@@ -85,8 +85,8 @@ class CauseRecorder:
             return
         gap, ttc = vru_safety(ego, vrus)
         hit_speed = {e["id"]: e["ego_speed_mps"] for e in env.collision_events if e["is_vru"]}
-        hit_at = {e["id"]: (e["other_lon_m"], e["other_lat_m"]) for e in env.collision_events
-                  if e["is_vru"]}
+        hit_at = {e["id"]: (e["other_lon_m"], e["other_lat_m"], e["other_speed_mps"],
+                            float(e["ego_in_junction"])) for e in env.collision_events if e["is_vru"]}
         hit_ids = set(hit_speed)
         lon, lat = rotate_to_actor((vrus.xy_m - ego.xy_m)[None], [ego.heading_rad])[0].T
         proximity, _ = conflict_masks(gap, ttc, ego.speed_mps, dist_m=CONFLICT_DIST_M,
@@ -103,7 +103,9 @@ class CauseRecorder:
                 "miss_1s_m": miss,
                 "type": int(vrus.actor_type[k]), "hit": bool(a in hit_ids),
                 "hit_ego_speed_mps": float(hit_speed.get(a, float("nan"))),
-                "hit_lon_lat_m": [float(x) for x in hit_at.get(a, (np.nan, np.nan))],
+                "hit_lon_lat_m": [float(x) for x in hit_at.get(a, (np.nan,) * 4)[:2]],
+                "hit_other_speed_mps": float(hit_at.get(a, (np.nan,) * 4)[2]),
+                "hit_ego_in_junction": bool(hit_at.get(a, (0.0,) * 4)[3] == 1.0),
                 "mode": str(plan_result.mode),
                 "yielding_to": bool(plan_result.mode == "yield" and plan_result.conflict_id == a)})
 
@@ -148,17 +150,40 @@ def summarise_vru(ticks: list[dict], yielded_frame: int | None, **ids) -> dict:
             "hit_at": next((_brief(t) for t in ticks if t["hit"]), None),
             "max_hit_ego_speed_mps": max((t["hit_ego_speed_mps"] for t in ticks if t["hit"]),
                                          default=float("nan")),
-            "hit_kinds": _hit_kinds(ticks)}
+            "hit_kinds": _hit_kinds(ticks), "hit_at_fault": _hit_at_fault(ticks)}
+
+
+def _hit_events(ticks: list[dict]) -> list:
+    """The VRU's hit ticks as `metrics.scoring.closed_loop.CollisionEvent`s."""
+    from metrics.scoring.closed_loop import CollisionEvent
+
+    return [CollisionEvent(t["frame"], "vru", True, t["hit_ego_speed_mps"],
+                           *t.get("hit_lon_lat_m", (np.nan, np.nan)),
+                           t.get("hit_other_speed_mps", np.nan), t.get("hit_ego_in_junction", False))
+            for t in ticks if t["hit"]]
 
 
 def _hit_kinds(ticks: list[dict]) -> list[str]:
     """The nuPlan-form kinds (`collision_kind`) of a VRU's hit ticks, sorted."""
-    from metrics.scoring.closed_loop import CollisionEvent, collision_kind
+    from metrics.scoring.closed_loop import collision_kind
 
-    return sorted({collision_kind(CollisionEvent(t["frame"], "", True, t["hit_ego_speed_mps"],
-                                                 *t.get("hit_lon_lat_m", (np.nan, np.nan))),
-                                  -2 * t["rear_m"], t.get("ego_width_m", 1.8))
-                   for t in ticks if t["hit"]})
+    return sorted({collision_kind(c, -2 * t["rear_m"], t.get("ego_width_m", 1.8))
+                   for c, t in zip(_hit_events(ticks), [t for t in ticks if t["hit"]])})
+
+
+def _hit_at_fault(ticks: list[dict]) -> bool:
+    """The score's verdict: some contact of this VRU starts as an at-fault kind (`at_fault` on
+    each contact's first tick, metrics.scoring.closed_loop)."""
+    from metrics.scoring.closed_loop import at_fault, collision_kind
+
+    hits = [t for t in ticks if t["hit"]]
+    events, last = _hit_events(ticks), None
+    for c, t in zip(events, hits):
+        if last != c.tick - 1 and at_fault(c, collision_kind(c, -2 * t["rear_m"],
+                                                             t.get("ego_width_m", 1.8))):
+            return True
+        last = c.tick
+    return False
 
 
 def _diagnose(row: dict, duration_s: float, warmup_s: float, oracle_passes: int) -> dict:
@@ -275,8 +300,9 @@ def _collision_lines(vrus: list[dict]) -> list[str]:
     lines = ["", "Collisions: where the VRU was at the first hit tick (ego frame: lon ahead of "
              "the ego's centre, lat left), the ego's speed then and its highest at any tick of "
              "the overlap, what the planner was doing, the kinds of its hit ticks in nuPlan's "
-             "form and whether it counts as at fault (a front hit while the ego moved faster "
-             f"than {moving:g} m/s: metrics.scoring.closed_loop.collision_kind).",
+             "form and whether it counts as at fault (a contact that starts as a front or "
+             f"stopped-track hit with the ego faster than {moving:g} m/s, or as a lateral hit "
+             "inside a junction: metrics.scoring.closed_loop.at_fault).",
              "", "| run | VRU | cause | ego speed (m/s) | max ego speed in overlap (m/s) | lon (m) | "
              "lat (m) | planner mode | yielding to it | hit kinds | at fault |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -286,7 +312,7 @@ def _collision_lines(vrus: list[dict]) -> list[str]:
                      f"{h['hit_ego_speed_mps']:.1f} | {v['max_hit_ego_speed_mps']:.1f} | "
                      f"{h['lon_m']:+.1f} | {h['lat_m']:+.1f} | {h['mode']} | "
                      f"{'yes' if h['yielding_to'] else 'no'} | {', '.join(v['hit_kinds'])} | "
-                     f"{'yes' if 'front' in v['hit_kinds'] else 'no'} |")
+                     f"{'yes' if v['hit_at_fault'] else 'no'} |")
     return lines
 
 
