@@ -36,6 +36,7 @@ __all__ = ["METRICS", "paired_table", "bootstrap_mean_ci", "goal_check", "verdic
 METRICS = (  # (column, label, better: -1 lower is better, +1 higher)
     ("pdm_score", "PDM score", +1), ("vru_encounters", "VRU encounters", 0),
     ("conflicts", "VRU conflicts", -1), ("ttc_conflicts", "TTC conflicts", -1),
+    ("ttc_exposure_s", "TTC < 1 s exposure (s)", -1), ("vru_collisions", "VRU coll. (any)", -1),
     ("at_fault_vru_collisions", "at-fault VRU coll.", -1),
     ("at_fault_vehicle_collisions", "at-fault veh. coll.", -1),
     ("min_pet_s", "min PET (s)", +1), ("hard_brakes", "hard brakes", -1),
