@@ -204,3 +204,24 @@ def test_the_egos_box_follows_the_route_as_sumo_places_a_vehicle():
     assert centre[0, 1] == pytest.approx((pts[0] + pts[1]) / 2, abs=0.05)
     _, lat = route.project(centre[0, 1:], 40.0, 70.0)
     assert lat[0] < -0.3  # right of the route = inside a right turn (8 (1 - cos 0.3125) = 0.39 m)
+
+
+def test_a_rider_alongside_is_narrow_and_a_crossing_one_is_long():
+    # a 1.8 m x 0.6 m rider 1.9 m left of the ego's centre line, 15 m ahead: riding along the
+    # ego (half extent across it 0.3 m: 1.9 > 0.9 + 0.5 + 0.3) it is beside the box; the same
+    # rider crossing (half extent across 0.9 m) at that spot would be in it
+    planner = PdmPlanner(ScriptedPredictor([0.0, 0.0]))
+    planner._headings = {"p0": 0.0}
+    along = np.array([[[[65.0, 1.9]] * 3]])  # (K=1, M=1, h=3, 2), standing: tracked heading 0
+    assert planner._directions(along, ["p0"])[0, 0, 0] == pytest.approx([1.0, 0.0])
+    crossing = along + np.array([0.0, -0.2])[None, None, None] * np.arange(3)[None, None, :, None]
+    assert planner._directions(crossing, ["p0"])[0, 0, 1] == pytest.approx([0.0, -1.0])
+    for heading, expect_hit in ((0.0, False), (-np.pi / 2, True)):  # standing, along / across
+        ctx = _context([65.0, 1.9])
+        ctx.tracks.length_m[:] = 1.8  # a bicycle's box
+        ctx.tracks.heading_rad[:] = heading
+        p = PdmPlanner(ScriptedPredictor([0.0, 0.0]))
+        p.plan(ctx, _ego(speed=10.0), _route(), t_s=0.0)
+        s, v, _ = p._rollouts(_ego(speed=10.0), 13.0, None, None)
+        occ = p._occupancy(_ego(speed=10.0), _route(), 0.0, s, v)
+        assert bool(occ["collide"][p.proposal_names.index("v1")] > 0) is expect_hit, heading

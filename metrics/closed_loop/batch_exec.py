@@ -83,13 +83,17 @@ def _spec_dict(spec: RunSpec) -> dict:
     code version that made it is (`CLOSED_LOOP_VERSION`), and so is the scenario's content
     (`scenario_sha256`: a scenario named like a stored run's but with other settings, e.g. a
     built-in file edited since, makes the run again instead of reusing it). The planner is
-    stored when it is not the baseline "yield"."""
+    stored when it is not the baseline "yield", with its version (`PDM_VERSION`)."""
     d = dataclasses.asdict(spec) | {"rrd_path": None, "closed_loop_version": CLOSED_LOOP_VERSION,
                                     "scenario_sha256": _scenario_sha256(spec.scenario)}
     if not spec.uses_oracle_passes:
         d["oracle_passes"] = None
     if spec.planner == "yield":  # the baseline's results from before the field existed stay valid
         del d["planner"]
+    else:
+        from sim.closed_loop.pdm_planner import PDM_VERSION
+
+        d["pdm_version"] = PDM_VERSION
     return d
 
 

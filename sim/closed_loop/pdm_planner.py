@@ -52,9 +52,13 @@ from sim.closed_loop.planner import (PlannerConfig, PlanResult, PredictivePlanne
                                      stop_accel)
 from sim.types import DT_S
 
-__all__ = ["PdmConfig", "PdmPlanner", "PLANNERS", "make_planner"]
+__all__ = ["PdmConfig", "PdmPlanner", "PLANNERS", "PDM_VERSION", "make_planner"]
 
 PLANNERS = ("yield", "pdm")  # RunSpec.planner: the yield-to-conflict baseline, PDM-Closed-style
+# Stored with every pdm run (metrics.closed_loop.batch_exec), so a pdm result made by an older
+# version of this planner is run again. 2: the VRU's box extent along its own heading (1: its
+# larger half size either way, which made riders alongside in a bike lane block the ego).
+PDM_VERSION = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,10 +116,12 @@ class PdmPlanner(PredictivePlanner):
         fr = self.config.speed_fractions
         self._rank = sorted(range(len(fr)), key=lambda i: -fr[i]) + [len(fr), len(fr) + 1]
         self._lengths: dict = {}  # VRU id -> length (m) at the last predictor call
+        self._headings: dict = {}  # VRU id -> tracked heading (rad) at the last predictor call
 
     def _predict(self, context, ego, t_s: float) -> bool:
         tracks = context.tracks
         self._lengths = dict(zip(tracks.actor_ids, tracks.length_m))
+        self._headings = dict(zip(tracks.actor_ids, tracks.heading_rad[-1]))
         return super()._predict(context, ego, t_s)
 
     def plan(self, context, ego, route, t_s: float) -> PlanResult:
@@ -213,20 +219,26 @@ class PdmPlanner(PredictivePlanner):
         xy = mm.xy_m[:, :, shift:shift + h]  # (K, M, h, 2): index j is (j + 1) * DT_S from now
         k, m = xy.shape[:2]
         prob = np.where(mm.prob >= cfg.mode_min_prob, mm.prob, 0.0)  # (K, M)
-        # the VRU's half extent either way: a rider crossing at an angle is long sideways
-        ext = np.array([max(self._lengths.get(a, w), w) for a, w in zip(pred.actor_ids, pred.width_m)]) / 2
-        half_w = (ego.width_m / 2 + cfg.margin_m + ext)[:, None, None]  # (K, 1, 1)
-        ahead_m = (ego.length_m / 2 + cfg.margin_m + ext + cfg.front_buffer_m)[:, None, None]
+        length = np.array([self._lengths.get(a, w) for a, w in zip(pred.actor_ids, pred.width_m)])
+        half_l_vru, half_w_vru = (length / 2)[:, None, None], (pred.width_m / 2)[:, None, None]
+        w_dir = self._directions(xy, pred.actor_ids)  # (K, M, h, 2) the VRU's heading per step
         behind_m = ego.length_m / 2 - cfg.rear_zone_m
         live = (prob > 0)[:, :, None]  # (K, M, 1)
 
         def in_box(centre_s, speed, moving_mps):  # (P, h') -> (P, K, M, h')
             n = centre_s.shape[1]
             c, u = self._box(route, centre_s, ego.length_m)  # (P, h', 2) each
+            uu = u[:, None, None]  # (P, 1, 1, h', 2)
             rel = xy[None, :, :, h - n:] - c[:, None, None]  # VRU steps aligned to the ego's
-            lon = (rel * u[:, None, None]).sum(-1)
-            lat = rel[..., 1] * u[:, None, None, :, 0] - rel[..., 0] * u[:, None, None, :, 1]
-            return ((np.abs(lat) <= half_w[None]) & (lon >= -behind_m) & (lon <= ahead_m[None])
+            lon = (rel * uu).sum(-1)
+            lat = rel[..., 1] * uu[..., 0] - rel[..., 0] * uu[..., 1]
+            wd = w_dir[None, :, :, h - n:]
+            cos = np.abs((wd * uu).sum(-1))  # the VRU box's extent along / across the ego's axes
+            sin = np.abs(wd[..., 1] * uu[..., 0] - wd[..., 0] * uu[..., 1])
+            ext_lat = sin * half_l_vru + cos * half_w_vru
+            ext_lon = cos * half_l_vru + sin * half_w_vru
+            return ((np.abs(lat) <= ego.width_m / 2 + cfg.margin_m + ext_lat) & (lon >= -behind_m)
+                    & (lon <= ego.length_m / 2 + cfg.margin_m + ext_lon + cfg.front_buffer_m)
                     & live[None] & (speed > moving_mps)[:, None, None])
 
         ego_s, ego_v = s[:, 1:h + 1], v[:, 1:h + 1]  # (P, h) the ego at the predicted steps
@@ -239,7 +251,8 @@ class PdmPlanner(PredictivePlanner):
         sv, lat = route.project(xy.reshape(-1, 2), ego.s_m - ego.length_m - 20.0,
                                 float(s.max()) + ego.length_m + 20.0)
         sv, lat = sv.reshape(k, m, h), lat.reshape(k, m, h)
-        lateral = (np.abs(lat) <= half_w) & live  # (K, M, h) in the corridor, for s_near
+        corridor = ego.width_m / 2 + cfg.margin_m + np.maximum(half_l_vru, half_w_vru)
+        lateral = (np.abs(lat) <= corridor) & live  # (K, M, h) in the corridor, for s_near
         p_hit = np.minimum((hit.any(axis=3) * prob[None]).sum(axis=2), 1.0)  # (P, K)
         p_viol = np.minimum((viol.any(axis=3) * prob[None]).sum(axis=2), 1.0)
         any_hit = hit.any(axis=(1, 2))  # (P, h)
@@ -253,6 +266,17 @@ class PdmPlanner(PredictivePlanner):
                    s_near=np.where(in_front, sv, np.inf).min(axis=(1, 2)),
                    ids=pred.actor_ids.astype(str))
         return out
+
+    def _directions(self, xy, ids) -> np.ndarray:
+        """(K, M, h, 2) unit heading of each predicted step: the direction of the predicted
+        motion into it (from the step before; the first step from the second), the tracked
+        heading where the VRU is predicted to (nearly) stand (< 0.05 m a step)."""
+        d = np.diff(xy, axis=2)
+        d = np.concatenate([d[:, :, :1], d], axis=2) if d.shape[2] else np.zeros_like(xy)
+        norm = np.linalg.norm(d, axis=-1, keepdims=True)
+        th = np.array([self._headings.get(a, 0.0) for a in ids])
+        still = np.broadcast_to(np.stack([np.cos(th), np.sin(th)], -1)[:, None, None], xy.shape)
+        return np.where(norm > 0.05, d / np.maximum(norm, 1e-9), still)
 
     @staticmethod
     def _box(route, centre_s, length_m: float):
