@@ -84,14 +84,11 @@ class CauseRecorder:
         if not vrus.num:
             return
         gap, ttc = vru_safety(ego, vrus)
-        hit_speed = {e["id"]: e["ego_speed_mps"] for e in env.collision_events if e["is_vru"]}
-        hit_at = {e["id"]: (e["other_lon_m"], e["other_lat_m"], e["other_speed_mps"],
-                            float(e["ego_in_junction"])) for e in env.collision_events if e["is_vru"]}
-        hit_ids = set(hit_speed)
+        hits = {e["id"]: e for e in env.collision_events if e["is_vru"]}
         lon, lat = rotate_to_actor((vrus.xy_m - ego.xy_m)[None], [ego.heading_rad])[0].T
         proximity, _ = conflict_masks(gap, ttc, ego.speed_mps, dist_m=CONFLICT_DIST_M,
                                       ttc_bound_s=CONFLICT_TTC_S, moving_mps=TTC_MOVING_MPS)
-        for k in np.flatnonzero(proximity | np.isin(vrus.actor_ids, list(hit_ids))):
+        for k in np.flatnonzero(proximity | np.isin(vrus.actor_ids, list(hits))):
             a = vrus.actor_ids[k]
             miss = (float(np.linalg.norm(said[a] - vrus.xy_m[k])) if a in said else float("nan"))
             self.events[a].append({
@@ -101,11 +98,12 @@ class CauseRecorder:
                                                                vrus.width_m[k] / 2),
                 "rear_m": float(-ego.length_m / 2), "ego_width_m": float(ego.width_m),
                 "miss_1s_m": miss,
-                "type": int(vrus.actor_type[k]), "hit": bool(a in hit_ids),
-                "hit_ego_speed_mps": float(hit_speed.get(a, float("nan"))),
-                "hit_lon_lat_m": [float(x) for x in hit_at.get(a, (np.nan,) * 4)[:2]],
-                "hit_other_speed_mps": float(hit_at.get(a, (np.nan,) * 4)[2]),
-                "hit_ego_in_junction": bool(hit_at.get(a, (0.0,) * 4)[3] == 1.0),
+                "type": int(vrus.actor_type[k]), "hit": bool(a in hits),
+                "hit_ego_speed_mps": float(hits.get(a, {}).get("ego_speed_mps", np.nan)),
+                "hit_lon_lat_m": [float(hits.get(a, {}).get(f, np.nan))
+                                  for f in ("other_lon_m", "other_lat_m")],
+                "hit_other_speed_mps": float(hits.get(a, {}).get("other_speed_mps", np.nan)),
+                "hit_ego_in_junction": bool(hits.get(a, {}).get("ego_in_junction", False)),
                 "mode": str(plan_result.mode),
                 "yielding_to": bool(plan_result.mode == "yield" and plan_result.conflict_id == a)})
 
@@ -134,6 +132,7 @@ def summarise_vru(ticks: list[dict], yielded_frame: int | None, **ids) -> dict:
     the first hit tick (`_brief`, None when never hit), and the ego's highest speed just before
     a tick that reported the hit (m/s, nan when never hit: SUMO reports a collision on every tick
     of an overlap, and the score counts it at fault when any is above `ScoreConfig.moving_mps`)."""
+    kinds, fault = _hit_verdict(ticks)
     return {**ids, "cause": classify(ticks, yielded_frame),
             "hit": any(t["hit"] for t in ticks),
             "conflict": any(t["gap_m"] <= CONFLICT_DIST_M or t["ttc_s"] < CONFLICT_TTC_S
@@ -150,40 +149,26 @@ def summarise_vru(ticks: list[dict], yielded_frame: int | None, **ids) -> dict:
             "hit_at": next((_brief(t) for t in ticks if t["hit"]), None),
             "max_hit_ego_speed_mps": max((t["hit_ego_speed_mps"] for t in ticks if t["hit"]),
                                          default=float("nan")),
-            "hit_kinds": _hit_kinds(ticks), "hit_at_fault": _hit_at_fault(ticks)}
+            "hit_kinds": kinds, "hit_at_fault": fault}
 
 
-def _hit_events(ticks: list[dict]) -> list:
-    """The VRU's hit ticks as `metrics.scoring.closed_loop.CollisionEvent`s."""
-    from metrics.scoring.closed_loop import CollisionEvent
-
-    return [CollisionEvent(t["frame"], "vru", True, t["hit_ego_speed_mps"],
-                           *t.get("hit_lon_lat_m", (np.nan, np.nan)),
-                           t.get("hit_other_speed_mps", np.nan), t.get("hit_ego_in_junction", False))
-            for t in ticks if t["hit"]]
-
-
-def _hit_kinds(ticks: list[dict]) -> list[str]:
-    """The nuPlan-form kinds (`collision_kind`) of a VRU's hit ticks, sorted."""
-    from metrics.scoring.closed_loop import collision_kind
-
-    return sorted({collision_kind(c, -2 * t["rear_m"], t.get("ego_width_m", 1.8))
-                   for c, t in zip(_hit_events(ticks), [t for t in ticks if t["hit"]])})
-
-
-def _hit_at_fault(ticks: list[dict]) -> bool:
-    """The score's verdict: some contact of this VRU starts as an at-fault kind (`at_fault` on
-    each contact's first tick, metrics.scoring.closed_loop)."""
-    from metrics.scoring.closed_loop import at_fault, collision_kind
+def _hit_verdict(ticks: list[dict]) -> tuple[list[str], bool]:
+    """The nuPlan-form kinds (`collision_kind`) of a VRU's hit ticks, sorted, and the score's
+    verdict: whether some contact starts as an at-fault kind (`at_fault` on each contact's
+    first tick, `contact_starts`; metrics.scoring.closed_loop)."""
+    from metrics.scoring.closed_loop import CollisionEvent, at_fault, collision_kind, contact_starts
 
     hits = [t for t in ticks if t["hit"]]
-    events, last = _hit_events(ticks), None
-    for c, t in zip(events, hits):
-        if last != c.tick - 1 and at_fault(c, collision_kind(c, -2 * t["rear_m"],
-                                                             t.get("ego_width_m", 1.8))):
-            return True
-        last = c.tick
-    return False
+    if not hits:
+        return [], False
+    length, width = -2 * hits[0]["rear_m"], hits[0].get("ego_width_m", 1.8)  # the run's ego
+    events = [CollisionEvent(t["frame"], "vru", True, t["hit_ego_speed_mps"],
+                             *t.get("hit_lon_lat_m", (np.nan, np.nan)),
+                             t.get("hit_other_speed_mps", np.nan), t.get("hit_ego_in_junction", False))
+              for t in hits]
+    kinds = sorted({collision_kind(c, length, width) for c in events})
+    fault = any(at_fault(c, collision_kind(c, length, width)) for c in contact_starts(events))
+    return kinds, fault
 
 
 def _diagnose(row: dict, duration_s: float, warmup_s: float, oracle_passes: int) -> dict:

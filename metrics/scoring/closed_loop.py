@@ -46,7 +46,7 @@ import dataclasses
 import numpy as np
 
 __all__ = ["ScoreConfig", "EgoTrack", "VruRows", "CollisionEvent", "collision_kind", "at_fault",
-           "score_run", "time_to_reach", "hard_brake_count", "PDM_WEIGHTS", "TrackLog"]
+           "contact_starts", "score_run", "time_to_reach", "hard_brake_count", "PDM_WEIGHTS", "TrackLog"]
 
 PDM_WEIGHTS = {"ttc": 5.0, "progress": 5.0, "comfort": 2.0}  # NAVSIM's weighted mean
 
@@ -158,7 +158,7 @@ def at_fault(c: CollisionEvent, kind: str) -> bool:
     return kind not in ("rear", "stopped_ego")
 
 
-def _contact_starts(collisions) -> list:
+def contact_starts(collisions) -> list:
     """The first tick of each contact: per actor, the events whose tick does not follow the
     actor's previous event tick."""
     last: dict = {}
@@ -259,7 +259,7 @@ def score_run(ego: EgoTrack, vrus: VruRows, collisions, route, *, completed: boo
     min_ttc = float(ttc_cp.min()) if ttc_cp.size else float("inf")
     pet, n_pet = _pet(ego, vrus, path, s)
     vru_fault, veh_fault, vru_lateral, vru_rear = set(), set(), set(), set()
-    for c in _contact_starts(collisions):
+    for c in contact_starts(collisions):
         kind = collision_kind(c, ego.length_m, ego.width_m, cfg)
         if at_fault(c, kind):
             (vru_fault if c.is_vru else veh_fault).add(c.actor_id)

@@ -114,6 +114,7 @@ class PdmPlanner(PredictivePlanner):
         super().__init__(predictor, config or PdmConfig())
         self.last_scores = np.zeros(0)
         fr = self.config.speed_fractions
+        # the proposals from the highest speed target down to the hard stop; [0] the full-speed one
         self._rank = sorted(range(len(fr)), key=lambda i: -fr[i]) + [len(fr), len(fr) + 1]
         self._lengths: dict = {}  # VRU id -> length (m) at the last predictor call
         self._headings: dict = {}  # VRU id -> tracked heading (rad) at the last predictor call
@@ -145,7 +146,7 @@ class PdmPlanner(PredictivePlanner):
             best = max(reversed(self._rank), key=lambda i: occ["first"][i])
         self.last_scores = scores
         accel = float(np.clip(a[best, 0], -cfg.emergency_decel_mps2, cfg.max_accel_mps2))
-        full = int(np.argmax(cfg.speed_fractions))
+        full = self._rank[0]  # the highest speed target
         if s[best, -1] < s[full, -1] - 1e-6 and (collide[full] > 0 or occ["ttc"][full] > 0):
             p_hit, p_viol = occ["p_hit"][full], occ["p_viol"][full]  # (K,)
             j = max(range(p_hit.size), key=lambda k: (p_hit[k], p_viol[k]))
@@ -174,15 +175,12 @@ class PdmPlanner(PredictivePlanner):
         brake = np.array([cfg.comfort_decel_mps2, cfg.emergency_decel_mps2])
         for k in range(n):
             vk, travelled = v[:, k], s[:, k] - ego.s_m
-            gap = None if lead is None else (lead[0] + lead[1] * k * DT_S - travelled, lead[1])
-            if gap is None:
-                follow = idm_accel(vk[:fr.size], target, None, cfg, free_floor=-cfg.comfort_decel_mps2)
-                acc = np.concatenate([follow, -brake])
-            else:  # held at its present speed
-                g = (gap[0][:fr.size], gap[1])
-                follow = idm_accel(vk[:fr.size], target, g, cfg, free_floor=-cfg.comfort_decel_mps2)
-                stops = np.minimum(-brake, idm_accel(vk[fr.size:], limit, (gap[0][fr.size:], gap[1]), cfg))
-                acc = np.concatenate([follow, stops])
+            gap = None if lead is None else lead[0] + lead[1] * k * DT_S - travelled  # held at its speed
+            ahead = None if lead is None else (gap[:fr.size], lead[1])
+            follow = idm_accel(vk[:fr.size], target, ahead, cfg, free_floor=-cfg.comfort_decel_mps2)
+            stops = -brake if lead is None else np.minimum(
+                -brake, idm_accel(vk[fr.size:], limit, (gap[fr.size:], lead[1]), cfg))
+            acc = np.concatenate([follow, stops])
             if stop_m is not None:  # the stop line is a standing lead
                 acc = np.minimum(acc, [stop_accel(float(x), float(stop_m - d), cfg)
                                        for x, d in zip(vk, travelled)])
@@ -256,7 +254,7 @@ class PdmPlanner(PredictivePlanner):
         p_hit = np.minimum((hit.any(axis=3) * prob[None]).sum(axis=2), 1.0)  # (P, K)
         p_viol = np.minimum((viol.any(axis=3) * prob[None]).sum(axis=2), 1.0)
         any_hit = hit.any(axis=(1, 2))  # (P, h)
-        full = int(np.argmax(cfg.speed_fractions))
+        full = self._rank[0]
         mode = np.argmax(np.where(hit[full].any(axis=2), prob + 1.0, 0.0)
                          + np.where(viol[full].any(axis=2), prob, 0.0), axis=1)  # (K,)
         in_front = lateral & (sv > ego.s_m - ego.length_m / 2)
