@@ -89,9 +89,11 @@ def test_page_on_a_hand_built_table(tmp_path):
     assert "**hard brakes** on noise: flat" in text
     assert ("Safety scores that worsen monotonically with every degradation and are resolved "
             "between the oracle and the last level of a noise axis: **VRU conflicts (proximity) "
-            "(resolved on noise)**.") in text
+            "(resolved on noise)** (strict") in text
+    assert "sensitivity_trend.py): **VRU conflicts (proximity) (resolved on noise)**." in text
     assert ("- TTC conflicts (TTC < 1 s, ego moving): worsens monotonically on no axis "
-            "(of noise); not resolved at noise 1 m/s") in text
+            "(of noise); within the pairs' noise on no axis (not on noise: slope +0.000 "
+            "[+0.000, +0.000] a level, n = 12); not resolved at noise 1 m/s") in text
     from metrics.closed_loop.sensitivity_page import load_rows
     from metrics.closed_loop.compare import paired_table
 
@@ -201,3 +203,40 @@ def test_cause_recorder_compares_a_prediction_with_the_frame_it_was_made_for():
         rec.on_tick(env, plan, types.SimpleNamespace(last_prediction=pred))
     misses = [t["miss_1s_m"] for t in rec.events["bike_0"] if np.isfinite(t["miss_1s_m"])]
     assert len(misses) >= 25 - LOOK_AHEAD - 1 and max(misses) < 1e-9
+
+
+def _trend_rows(values_by_seed):
+    """A runs table of the noise axis: values_by_seed[seed] = the score at each level."""
+    rows = {"scenario": [], "seed": [], "predictor": [], "x": []}
+    for seed, values in enumerate(values_by_seed):
+        for lv, v in zip(LEVELS["noise"], values):
+            rows["scenario"].append("s")
+            rows["seed"].append(seed)
+            rows["predictor"].append(lv.label)
+            rows["x"].append(v)
+    return rows
+
+
+def test_trend_resolves_a_monotone_worsening_within_the_noise_of_its_pairs():
+    from metrics.closed_loop.sensitivity_trend import axis_trend
+
+    rng = np.random.default_rng(1)
+    # worse (higher) by 1 a level, with noise that makes the mild level's mean wander below 0
+    grows = [list(np.array([0, 0, 1, 2, 3]) + rng.normal(0, 0.5, 5)) for _ in range(20)]
+    t = axis_trend(_trend_rows(grows), LEVELS["noise"], "x", -1, seed=0)
+    assert t.worsens and t.lo > 0 and t.n == 20 and not t.reversals
+    assert 0.6 < t.slope < 1.0  # least-squares slope of 0, 0, 1, 2, 3 over ranks 0..4 is 0.8
+    # the same data is an improvement for a score where higher is better
+    assert not axis_trend(_trend_rows(grows), LEVELS["noise"], "x", +1, seed=0).worsens
+    # a resolved step toward better fails the test even when the overall slope is resolved
+    dip = [[0, 1, 3, 1, 4] for _ in range(20)]
+    t = axis_trend(_trend_rows(dip), LEVELS["noise"], "x", -1, seed=0)
+    assert t.lo > 0 and t.reversals == ("0.25 -> 0.5 m/s",) and not t.worsens
+    # a score that does not respond at all: slope 0, not worsening
+    flat = [[1, 1, 1, 1, 1] for _ in range(20)]
+    t = axis_trend(_trend_rows(flat), LEVELS["noise"], "x", -1, seed=0)
+    assert t.slope == 0 and not t.worsens
+    # a pair that misses a level is left out of the slope
+    part = _trend_rows(grows)
+    part["x"][0] = None
+    assert axis_trend(part, LEVELS["noise"], "x", -1, seed=0).n == 19

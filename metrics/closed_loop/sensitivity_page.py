@@ -129,20 +129,28 @@ SAFETY = ("at_fault_vru_collisions", "vru_collisions", "conflicts", "ttc_conflic
 NOISE_AXES = ("noise", "noise_persistent")  # k m/s of noise: fresh every call, or persisting
 
 
-def safety_summary(table, levels: dict, rows) -> str:
-    """The computed sentence of issue 24's test: which safety scores worsen monotonically on
-    every axis of `levels` (the mean paired difference never moves toward better from one
-    level to the next, and ends worse than the oracle) and are resolved between the oracle and
-    the last level (k = 1 m/s) of a noise axis (its interval excludes 0 on the worse side). Both
-    noise axes are judged and named: `noise` draws a fresh velocity error every call, which a
-    planner that re-plans every tick averages out; `noise_persistent` keeps each actor's error
-    for ~2 s, as a real predictor's error on one actor persists."""
+def safety_summary(table, levels: dict, rows, *, seed: int = 0) -> str:
+    """The computed sentences of issue 24's test: which safety scores worsen monotonically on
+    every axis of `levels` and are resolved between the oracle and the last level (k = 1 m/s)
+    of a noise axis (its interval excludes 0 on the worse side), under two readings of
+    "monotonically": strict (the mean paired difference never moves toward better from one level
+    to the next, and ends worse than the oracle) and within the pairs' noise
+    (`sensitivity_trend.axis_trend`: the per-pair slope over the levels is resolved toward worse
+    and no step to the next level is resolved toward better; bootstrap seed `seed`). Both noise
+    axes are judged and named: `noise` draws a fresh velocity error every call, which a planner
+    that re-plans every tick averages out; `noise_persistent` keeps each actor's error for ~2 s,
+    as a real predictor's error on one actor persists."""
+    from metrics.closed_loop.sensitivity_trend import axis_trend
+
     better = {m: b for m, _, b in SCORES}
     labels = {m: lab for m, lab, _ in SCORES}
-    passing, report = [], []
+    passing, passing_trend, report = [], [], []
     for m in SAFETY:
         curves = {axis: axis_curve(table, lvs, m, rows) for axis, lvs in levels.items()}
         mono = [axis for axis, c in curves.items() if _shape(c, better[m]) == "worsening"]
+        trends = {axis: axis_trend(rows, lvs, m, better[m], seed=seed)
+                  for axis, lvs in levels.items()}
+        trend_ok = [axis for axis, t in trends.items() if t.worsens]
         at = {}  # noise axis -> (last level, resolved)
         for axis in NOISE_AXES:
             c = curves.get(axis, [])
@@ -152,14 +160,27 @@ def safety_summary(table, levels: dict, rows) -> str:
         won = [axis for axis, (_, ok) in at.items() if ok]
         if len(mono) == len(curves) and won:
             passing.append(f"{labels[m]} (resolved on {', '.join(won)})")
+        if len(trend_ok) == len(curves) and won:
+            passing_trend.append(f"{labels[m]} (resolved on {', '.join(won)})")
         where = "; ".join(f"{'resolved' if ok else 'not resolved'} at {axis} {lv.value:g} m/s"
                           for axis, (lv, ok) in at.items()) or "no noise axis"
+        of = ' (of ' + ', '.join(curves) + ')'
+        failed = "; ".join(
+            f"{axis}: slope {t.slope:+.3f} [{t.lo:+.3f}, {t.hi:+.3f}] a level, n = {t.n}"
+            + (f", reversed at {', '.join(t.reversals)}" if t.reversals else "")
+            for axis, t in trends.items() if not t.worsens)
         report.append(f"{labels[m]}: worsens monotonically on {', '.join(mono) or 'no axis'}"
-                      f"{'' if len(mono) == len(curves) else ' (of ' + ', '.join(curves) + ')'}; "
+                      f"{'' if len(mono) == len(curves) else of}; within the pairs' noise on "
+                      f"{', '.join(trend_ok) or 'no axis'}"
+                      f"{'' if len(trend_ok) == len(curves) else ' (not on ' + failed + ')'}; "
                       f"{where}")
     head = (f"Safety scores that worsen monotonically with every degradation and are resolved "
             f"between the oracle and the last level of a noise axis: "
-            f"**{', '.join(passing) or 'none'}**.")
+            f"**{', '.join(passing) or 'none'}** (strict: the mean paired difference never moves "
+            f"toward better from one level to the next). Within the pairs' noise (the per-pair "
+            f"slope over the levels resolved toward worse and no step to the next level resolved "
+            f"toward better; metrics/closed_loop/sensitivity_trend.py): "
+            f"**{', '.join(passing_trend) or 'none'}**.")
     return head + "\n\n" + "\n".join(f"- {r}" for r in report)
 
 
@@ -270,7 +291,7 @@ def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
              f"seed {seed}]. ADE: online, the level's own predictions scored against what "
              "happened in its runs (metrics/closed_loop/sensitivity_page.py).", "",
              f"![scores against ADE]({plot.name})", "", "## Safety (computed)", "",
-             safety_summary(table, levels, rows), "", "## Verdicts (computed)", ""]
+             safety_summary(table, levels, rows, seed=seed), "", "## Verdicts (computed)", ""]
     for axis, lvs in levels.items():
         for m, lab, better in SCORES:
             lines.append(f"- {verdict(axis_curve(table, lvs, m, rows), lab, better)}")
