@@ -14,12 +14,12 @@ from predictor.predictors import make_predictors, spec_label
 
 def test_levels_are_the_issue_grid_and_their_specs_build():
     assert [lv.value for lv in LEVELS["noise"]] == [0, 0.1, 0.25, 0.5, 1.0]
-    assert [lv.value for lv in LEVELS["latency"]] == [0, 0.3, 1.0]
+    assert [lv.value for lv in LEVELS["latency"]] == [0, 0.3, 1.0, 2.0]  # 2: past the 1 s buffer
     assert [lv.value for lv in LEVELS["heading"]] == [0, 15, 45]
     assert [lv.value for lv in LEVELS["drop"]] == [0, 0.1, 0.3, 1.0]  # 1: blind to motion
     assert [lv.value for lv in LEVELS["noise_persistent"]] == [0, 0.1, 0.25, 0.5, 1.0]
     specs = level_specs()
-    assert specs[0] == "oracle" and len(specs) == 16 and len(set(map(spec_label, specs))) == 16
+    assert specs[0] == "oracle" and len(specs) == 17 and len(set(map(spec_label, specs))) == 17
     built = make_predictors(specs)  # unbound; labels unique
     assert built["noise_0p25"].degradation.noise_k_mps == 0.25
     assert built["noise_0p25"].degradation.noise_tau_s == 0.0
@@ -28,7 +28,7 @@ def test_levels_are_the_issue_grid_and_their_specs_build():
     assert built["drop_0p3"].degradation.drop_frac == 0.3
     assert built["drop_1"].degradation.drop_frac == 1.0
     runs = sweep_specs(["a", "b"], [0, 1], duration_s=5, warmup_s=2)
-    assert len(runs) == 64 and runs[0].predictor == "oracle"
+    assert len(runs) == 68 and runs[0].predictor == "oracle"
     assert {r.oracle_passes for r in runs} == {3}
 
 
@@ -240,3 +240,58 @@ def test_trend_resolves_a_monotone_worsening_within_the_noise_of_its_pairs():
     part = _trend_rows(grows)
     part["x"][0] = None
     assert axis_trend(part, LEVELS["noise"], "x", -1, seed=0).n == 19
+
+
+def test_error_persistence_tells_a_fresh_error_from_a_persisting_one(tmp_path):
+    from metrics.closed_loop.error_persistence import fde_lag_correlation, main as persistence_main
+
+    rng = np.random.default_rng(0)
+    rows = {"run_id": [], "predictor": [], "frame": [], "actor_id": [], "fde_m": []}
+    slow = np.cumsum(rng.normal(0, 0.1, 400))  # a random walk: each call's error is the last's
+    for label, fde in (("fresh", rng.normal(3, 1, 400)), ("persisting", 3 + slow)):
+        for f, e in enumerate(fde):
+            rows["run_id"].append("r")
+            rows["predictor"].append(label)
+            rows["frame"].append(f)
+            rows["actor_id"].append(f"a{f // 200}")  # two actors of 200 frames each
+            rows["fde_m"].append(float(e))
+    pq.write_table(pa.table(rows), tmp_path / "predictions.parquet")
+    got = fde_lag_correlation(tmp_path / "predictions.parquet", lag_s=0.5)
+    assert abs(got["fresh"][0]) < 0.2 and got["persisting"][0] > 0.8
+    assert got["fresh"][1] == 2 * (200 - 5)  # pairs 5 frames apart within each actor only
+    assert persistence_main([str(tmp_path / "nothing.parquet")]) == 2
+
+
+def test_safety_headline_leaves_the_diagnostic_fresh_noise_out(tmp_path):
+    """A score that worsens with persistent noise and not with fresh noise passes the headline,
+    which names the fresh-noise axis as diagnostic; without the persistent axis it would not."""
+    from metrics.closed_loop.compare import paired_table
+    from metrics.closed_loop.sensitivity_page import safety_summary
+
+    levels = {"noise": LEVELS["noise"], "noise_persistent": LEVELS["noise_persistent"]}
+    rows = {"scenario": [], "seed": [], "predictor": [], "run_id": [], "ade_all_m": [],
+            "n_scored_all": []}
+    for m, _, _ in SCORES:
+        rows[m] = []
+    rng = np.random.default_rng(0)
+    for seed in range(20):
+        for axis, lvs in levels.items():
+            for i, lv in enumerate(lvs):
+                if lv.value == 0 and axis == "noise_persistent":
+                    continue  # one oracle run per pair
+                rows["scenario"].append("s")
+                rows["seed"].append(seed)
+                rows["predictor"].append(lv.label)
+                rows["run_id"].append(f"{seed}_{lv.label}")
+                rows["ade_all_m"].append(lv.value)
+                rows["n_scored_all"].append(10)
+                for m, _, better in SCORES:
+                    worse = i + rng.normal(0, 0.3) if axis == "noise_persistent" else 0.0
+                    rows[m].append(float(-better * worse))
+    table = paired_table(rows, "oracle", seed=0, metrics=SCORES)
+    text = safety_summary(table, levels, rows, seed=0)
+    assert "every degradation but noise (diagnostic" in text
+    assert "VRU collisions (any) (resolved on noise_persistent)" in text.split("\n")[0]
+    assert "not resolved at noise 1 m/s" in text  # the diagnostic axis is still reported
+    alone = safety_summary(table, {"noise": LEVELS["noise"]}, rows, seed=0)
+    assert "**none**" in alone.split("\n")[0]  # with only the diagnostic axis it is judged

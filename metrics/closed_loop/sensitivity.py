@@ -5,7 +5,7 @@
 the replay oracle and with the oracle degraded one way at a time (`LEVELS`, through
 `predictor.baselines.degraded_oracle`): horizon-growing position noise k in 0.1, 0.25, 0.5, 1 m/s,
 drawn afresh every call (`noise`) or persisting per actor with a 2 s time constant
-(`noise_persistent`), latency 0.3, 1 s, heading error 15, 45 deg, dropped actors 10, 30, 100 % (100 %: every actor predicted
+(`noise_persistent`), latency 0.3, 1, 2 s, heading error 15, 45 deg, dropped actors 10, 30, 100 % (100 %: every actor predicted
 standing still, a planner blind to VRU motion). Level 0 of every axis is the
 plain oracle (`oracle`), the reference every run is paired with. The runs go through the batch
 machinery (`metrics.closed_loop.batch_exec.execute`: one process per run, results kept in
@@ -68,7 +68,8 @@ LEVELS: dict[str, tuple[Level, ...]] = {  # axis -> levels, 0 (the oracle) first
     "noise_persistent": tuple(Level("noise_persistent", k, "m/s", "noise",
                                     f"noise_tau:{PERSISTENT_TAU_S:g}")
                               for k in (0.0, 0.1, 0.25, 0.5, 1.0)),
-    "latency": tuple(Level("latency", s, "s") for s in (0.0, 0.3, 1.0)),
+    # 2 s: beyond the yield planner's 1 s time buffer (PlannerConfig), which absorbs <= 1 s
+    "latency": tuple(Level("latency", s, "s") for s in (0.0, 0.3, 1.0, 2.0)),
     "heading": tuple(Level("heading", d, "deg") for d in (0.0, 15.0, 45.0)),
     # 1: every actor predicted standing where it is (a planner blind to motion): the ceiling
     # of what prediction can change in a scenario

@@ -127,23 +127,29 @@ SAFETY = ("at_fault_vru_collisions", "vru_collisions", "conflicts", "ttc_conflic
 
 
 NOISE_AXES = ("noise", "noise_persistent")  # k m/s of noise: fresh every call, or persisting
+# reported, not judged: a fresh error every 0.1 s call has a correlation of 0.00 between calls
+# 0.5 s apart, the real predictors' error 0.79-0.86 (error_persistence; the page's own table)
+DIAGNOSTIC_AXES = ("noise",)
 
 
 def safety_summary(table, levels: dict, rows, *, seed: int = 0) -> str:
     """The computed sentences of issue 24's test: which safety scores worsen monotonically on
-    every axis of `levels` and are resolved between the oracle and the last level (k = 1 m/s)
-    of a noise axis (its interval excludes 0 on the worse side), under two readings of
+    every judged axis of `levels` (all but DIAGNOSTIC_AXES, unless those are all there is) and
+    are resolved between the oracle and the last level (k = 1 m/s) of a judged noise axis (its
+    interval excludes 0 on the worse side), under two readings of
     "monotonically": strict (the mean paired difference never moves toward better from one level
     to the next, and ends worse than the oracle) and within the pairs' noise
     (`sensitivity_trend.axis_trend`: the per-pair slope over the levels is resolved toward worse
     and no step to the next level is resolved toward better; bootstrap seed `seed`). Both noise
     axes are judged and named: `noise` draws a fresh velocity error every call, which a planner
     that re-plans every tick averages out; `noise_persistent` keeps each actor's error for ~2 s,
-    as a real predictor's error on one actor persists."""
+    as a real predictor's error on one actor persists. The diagnostic axes are reported on every line and left out of the
+    headline."""
     from metrics.closed_loop.sensitivity_trend import axis_trend
 
     better = {m: b for m, _, b in SCORES}
     labels = {m: lab for m, lab, _ in SCORES}
+    judged = [a for a in levels if a not in DIAGNOSTIC_AXES] or list(levels)
     passing, passing_trend, report = [], [], []
     for m in SAFETY:
         curves = {axis: axis_curve(table, lvs, m, rows) for axis, lvs in levels.items()}
@@ -157,10 +163,10 @@ def safety_summary(table, levels: dict, rows, *, seed: int = 0) -> str:
             if len(c) >= 2:
                 last = c[-1]
                 at[axis] = (last[0], last[3] > 0 if better[m] < 0 else last[4] < 0)
-        won = [axis for axis, (_, ok) in at.items() if ok]
-        if len(mono) == len(curves) and won:
+        won = [axis for axis, (_, ok) in at.items() if ok and axis in judged]
+        if set(judged) <= set(mono) and won:
             passing.append(f"{labels[m]} (resolved on {', '.join(won)})")
-        if len(trend_ok) == len(curves) and won:
+        if set(judged) <= set(trend_ok) and won:
             passing_trend.append(f"{labels[m]} (resolved on {', '.join(won)})")
         where = "; ".join(f"{'resolved' if ok else 'not resolved'} at {axis} {lv.value:g} m/s"
                           for axis, (lv, ok) in at.items()) or "no noise axis"
@@ -174,8 +180,10 @@ def safety_summary(table, levels: dict, rows, *, seed: int = 0) -> str:
                       f"{', '.join(trend_ok) or 'no axis'}"
                       f"{'' if len(trend_ok) == len(curves) else ' (not on ' + failed + ')'}; "
                       f"{where}")
-    head = (f"Safety scores that worsen monotonically with every degradation and are resolved "
-            f"between the oracle and the last level of a noise axis: "
+    left = [a for a in levels if a not in judged]
+    head = (f"Safety scores that worsen monotonically with every degradation"
+            f"{' but ' + ', '.join(left) + ' (diagnostic: its error does not persist from one call to the next, see the error persistence section)' if left else ''}"
+            f" and are resolved between the oracle and the last level of a noise axis: "
             f"**{', '.join(passing) or 'none'}** (strict: the mean paired difference never moves "
             f"toward better from one level to the next). Within the pairs' noise (the per-pair "
             f"slope over the levels resolved toward worse and no step to the next level resolved "
@@ -275,6 +283,25 @@ def _causes_line(out: Path) -> str:
             "sweep (finished runs are skipped) to link it.")
 
 
+def _persistence_lines(runs: Path, place: Path | None) -> list[str]:
+    """The error-persistence section (`error_persistence`) of the predictions.parquet beside the
+    sweep's runs.parquet and beside the placed batch's, when they are there."""
+    from metrics.closed_loop.error_persistence import LAG_S, fde_lag_correlation, table_lines
+
+    results = {}
+    for r in (runs, place):
+        if r is not None and (r.parent / "predictions.parquet").is_file():
+            results.update(fde_lag_correlation(r.parent / "predictions.parquet"))
+    if not results:
+        return []
+    return ["", "## Error persistence", "",
+            f"Within-actor correlation of the 6 s error (FDE minus the actor's mean in the run) of "
+            f"predictions made {LAG_S:g} s apart (`python -m metrics.closed_loop.error_persistence`). "
+            f"An axis whose error does not persist like the real predictors' is diagnostic "
+            f"({', '.join(DIAGNOSTIC_AXES)}): reported above, left out of the safety headline.", ""
+            ] + table_lines(results)
+
+
 def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
                place: Path | None = None) -> Path:
     """Write out/sensitivity.md and out/sensitivity.png from a sweep's runs.parquet; returns the
@@ -313,7 +340,7 @@ def write_page(runs: Path, out: Path, *, levels: dict, scale: str, seed: int,
                      f"position of a VRU within {PlannerConfig().radius_m:g} m of the ego): 0 in "
                      f"{sum(g == 0 for g in gaps)} "
                      f"of {len(gaps)} runs, at most {max(gaps):.2f} m")
-    lines += ["", _causes_line(out)]
+    lines += ["", _causes_line(out)] + _persistence_lines(Path(runs), place)
     if place_lines:
         lines += ["", f"## Other predictors from {place}", "",
                   "Paired with that batch's own oracle on this sweep's (scenario, seed) pairs "
