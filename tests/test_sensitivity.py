@@ -87,13 +87,16 @@ def test_page_on_a_hand_built_table(tmp_path):
     assert "**VRU conflicts (proximity)** on noise: monotone, worsening with the degradation; resolved " \
            "from 0.1 m/s" in text
     assert "**hard brakes** on noise: flat" in text
-    assert ("Safety scores that worsen monotonically with every degradation and are resolved "
-            "between the oracle and the last level of a noise axis: **VRU conflicts (proximity) "
-            "(resolved on noise)** (strict") in text
-    assert "sensitivity_trend.py): **VRU conflicts (proximity) (resolved on noise)**." in text
-    assert ("- TTC conflicts (TTC < 1 s, ego moving): worsens monotonically on no axis "
+    assert ("Safety scores that worsen monotonically with every degradation (only diagnostic "
+            "axes here, so those are judged) and are resolved between the oracle and the last "
+            "level of a noise axis: on the means (the mean paired difference never moves toward "
+            "better from one level to the next) **VRU conflicts (proximity) (resolved on noise)**"
+            ) in text
+    assert "sensitivity_trend.py) **VRU conflicts (proximity) (resolved on noise)**." in text
+    assert ("- TTC conflicts (TTC < 1 s, ego moving): means worsen monotonically on no axis "
             "(of noise); within the pairs' noise on no axis (not on noise: slope +0.000 "
-            "[+0.000, +0.000] a level, n = 12); not resolved at noise 1 m/s") in text
+            "[+0.000, +0.000] a level, last level not resolved worse, n = 12, below 20: "
+            "indicative); not resolved at noise 1 m/s") in text
     from metrics.closed_loop.sensitivity_page import load_rows
     from metrics.closed_loop.compare import paired_table
 
@@ -220,12 +223,23 @@ def _trend_rows(values_by_seed):
 def test_trend_resolves_a_monotone_worsening_within_the_noise_of_its_pairs():
     from metrics.closed_loop.sensitivity_trend import axis_trend
 
-    rng = np.random.default_rng(1)
-    # worse (higher) by 1 a level, with noise that makes the mild level's mean wander below 0
-    grows = [list(np.array([0, 0, 1, 2, 3]) + rng.normal(0, 0.5, 5)) for _ in range(20)]
-    t = axis_trend(_trend_rows(grows), LEVELS["noise"], "x", -1, seed=0)
-    assert t.worsens and t.lo > 0 and t.n == 20 and not t.reversals
-    assert 0.6 < t.slope < 1.0  # least-squares slope of 0, 0, 1, 2, 3 over ranks 0..4 is 0.8
+    from metrics.closed_loop.sensitivity_page import _shape
+
+    rng = np.random.default_rng(5)
+    # worse (higher) by 1 a level past the mild one, whose mean wanders a little below the oracle
+    grows = [list(np.array([0, -0.05, 1, 2, 3]) + np.r_[0, rng.normal(0, 0.5, 4)])
+             for _ in range(20)]
+    means = np.mean(grows, axis=0)
+    assert means[1] < 0  # so the test on the means fails ...
+    curve = [(lv, 0.0, float(m), 0.0, 0.0, 20) for lv, m in zip(LEVELS["noise"], means)]
+    assert _shape(curve, -1) == "not monotone"
+    t = axis_trend(_trend_rows(grows), LEVELS["noise"], "x", -1, seed=0)  # ... and this one passes
+    assert t.worsens and t.lo > 0 and t.end_worse and t.n == 20 and not t.reversals
+    assert 0.6 < t.slope < 1.0  # least-squares slope of 0, -0.05, 1, 2, 3 over ranks 0..4: 0.8
+    # a resolved trend whose last level is not resolved worse than the oracle does not pass
+    back = [[0, 2, 3, 1, 0.1 * (-1) ** s] for s in range(20)]
+    t = axis_trend(_trend_rows(back), LEVELS["noise"], "x", -1, seed=0)
+    assert not t.end_worse and not t.worsens
     # the same data is an improvement for a score where higher is better
     assert not axis_trend(_trend_rows(grows), LEVELS["noise"], "x", +1, seed=0).worsens
     # a resolved step toward better fails the test even when the overall slope is resolved
@@ -295,3 +309,12 @@ def test_safety_headline_leaves_the_diagnostic_fresh_noise_out(tmp_path):
     assert "not resolved at noise 1 m/s" in text  # the diagnostic axis is still reported
     alone = safety_summary(table, {"noise": LEVELS["noise"]}, rows, seed=0)
     assert "**none**" in alone.split("\n")[0]  # with only the diagnostic axis it is judged
+    assert "only diagnostic axes here" in alone.split("\n")[0]
+    # a score resolved only on the diagnostic axis does not pass
+    swap = {"noise_persistent": "noise", "noise": "noise_persistent"}
+    swapped = dict(rows, predictor=[swap.get(p.rsplit("_", 1)[0], "") + "_" + p.rsplit("_", 1)[1]
+                                    if p != "oracle" else p for p in rows["predictor"]])
+    table = paired_table(swapped, "oracle", seed=0, metrics=SCORES)
+    text = safety_summary(table, levels, swapped, seed=0)
+    assert text.split("\n")[0].count("**none**") == 2
+    assert "resolved at noise 1 m/s; not resolved at noise_persistent 1 m/s" in text  # read

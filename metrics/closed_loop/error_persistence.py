@@ -7,7 +7,9 @@ a measurement: for every (run, actor), the 6 s final displacement error (FDE) of
 made at frame f and of the one made `lag_frames` later, each minus that actor's mean FDE in the
 run (so actors that are simply harder do not count as persistence), and their Pearson correlation
 pooled over all such pairs of a predictor. 0: a fresh error every call; near 1: the error of one
-call is the error of the next.
+call is the error of the next. The two predictions' 6 s windows overlap (5.5 of 6 s at 0.5 s), so
+a predictor that keeps missing the same manoeuvre scores high: that is the persistence a planner
+re-planning every tick cannot average out.
 
 `python -m metrics.closed_loop.error_persistence out/sens/predictions.parquet
 out/batch/predictions.parquet [--lag-s 0.5]` prints the table; the sweep's page
@@ -24,14 +26,15 @@ import numpy as np
 
 from sim.types import DT_S
 
-__all__ = ["fde_lag_correlation", "main"]
+__all__ = ["LAG_S", "fde_lag_correlation", "table_lines", "main"]
 
 LAG_S = 0.5  # FMNet predicts at 2 Hz: its consecutive calls are 0.5 s apart
 
 
 def fde_lag_correlation(path: Path, *, lag_s: float = LAG_S) -> dict[str, tuple[float, int]]:
     """{predictor label: (correlation, pairs)} of a predictions.parquet (module docstring); nan
-    for a predictor with fewer than 3 pairs. Raises OSError / pyarrow errors for a bad file."""
+    for a predictor with fewer than 3 pairs or an error that does not vary (the exact oracle's).
+    Raises OSError / pyarrow errors for a bad file."""
     import pyarrow.parquet as pq
 
     t = pq.read_table(path, columns=["run_id", "predictor", "frame", "actor_id", "fde_m"])

@@ -127,24 +127,37 @@ SAFETY = ("at_fault_vru_collisions", "vru_collisions", "conflicts", "ttc_conflic
 
 
 NOISE_AXES = ("noise", "noise_persistent")  # k m/s of noise: fresh every call, or persisting
-# reported, not judged: a fresh error every 0.1 s call has a correlation of 0.00 between calls
-# 0.5 s apart, the real predictors' error 0.79-0.86 (error_persistence; the page's own table)
+# A fixed choice, made on a measurement (error_persistence; the page's own table): reported on
+# every line, left out of the headline. A fresh error every 0.1 s call has a correlation of 0.00
+# between calls 0.5 s apart; the real predictors' error 0.79-0.86, the persistent noise's 0.55.
 DIAGNOSTIC_AXES = ("noise",)
+DIAGNOSTIC_WHY = ("diagnostic: its error does not persist from one call to the next as a real "
+                  "predictor's does, see the error persistence section")
+
+
+def _trend_text(t) -> str:
+    """One axis' failed within-noise reading, for the report line."""
+    why = [f"slope {t.slope:+.3f} [{t.lo:+.3f}, {t.hi:+.3f}] a level"]
+    if not t.end_worse:
+        why.append("last level not resolved worse")
+    if t.reversals:
+        why.append(f"reversed at {', '.join(t.reversals)}")
+    few = f", below {MIN_PAIRS}: indicative" if t.n < MIN_PAIRS else ""
+    return ", ".join(why) + f", n = {t.n}{few}"
 
 
 def safety_summary(table, levels: dict, rows, *, seed: int = 0) -> str:
     """The computed sentences of issue 24's test: which safety scores worsen monotonically on
-    every judged axis of `levels` (all but DIAGNOSTIC_AXES, unless those are all there is) and
-    are resolved between the oracle and the last level (k = 1 m/s) of a judged noise axis (its
-    interval excludes 0 on the worse side), under two readings of
-    "monotonically": strict (the mean paired difference never moves toward better from one level
-    to the next, and ends worse than the oracle) and within the pairs' noise
-    (`sensitivity_trend.axis_trend`: the per-pair slope over the levels is resolved toward worse
-    and no step to the next level is resolved toward better; bootstrap seed `seed`). Both noise
-    axes are judged and named: `noise` draws a fresh velocity error every call, which a planner
-    that re-plans every tick averages out; `noise_persistent` keeps each actor's error for ~2 s,
-    as a real predictor's error on one actor persists. The diagnostic axes are reported on every line and left out of the
-    headline."""
+    every judged axis of `levels` (all but DIAGNOSTIC_AXES; when only diagnostic axes are given,
+    those, and the headline says so) and are resolved between the oracle and the last level
+    (k = 1 m/s) of a judged noise axis (its interval excludes 0 on the worse side). Two readings
+    of "monotonically": on the means (the mean paired difference never moves toward better from
+    one level to the next, flat steps allowed, and ends worse than the oracle) and within the
+    pairs' noise (`sensitivity_trend.axis_trend`: the per-pair slope over the levels and the
+    last level are resolved toward worse, and no step is resolved toward better; bootstrap seed
+    `seed`). `noise` draws a fresh velocity error every call, which a planner that re-plans
+    every tick averages out; `noise_persistent` keeps each actor's error for ~2 s. Every axis,
+    diagnostic or not, is reported on every score's line."""
     from metrics.closed_loop.sensitivity_trend import axis_trend
 
     better = {m: b for m, _, b in SCORES}
@@ -170,25 +183,29 @@ def safety_summary(table, levels: dict, rows, *, seed: int = 0) -> str:
             passing_trend.append(f"{labels[m]} (resolved on {', '.join(won)})")
         where = "; ".join(f"{'resolved' if ok else 'not resolved'} at {axis} {lv.value:g} m/s"
                           for axis, (lv, ok) in at.items()) or "no noise axis"
-        of = ' (of ' + ', '.join(curves) + ')'
-        failed = "; ".join(
-            f"{axis}: slope {t.slope:+.3f} [{t.lo:+.3f}, {t.hi:+.3f}] a level, n = {t.n}"
-            + (f", reversed at {', '.join(t.reversals)}" if t.reversals else "")
-            for axis, t in trends.items() if not t.worsens)
-        report.append(f"{labels[m]}: worsens monotonically on {', '.join(mono) or 'no axis'}"
+        of = " (of " + ", ".join(curves) + ")"
+        failed = "; ".join(f"{axis}: {_trend_text(t)}" for axis, t in trends.items()
+                           if not t.worsens)
+        report.append(f"{labels[m]}: means worsen monotonically on {', '.join(mono) or 'no axis'}"
                       f"{'' if len(mono) == len(curves) else of}; within the pairs' noise on "
                       f"{', '.join(trend_ok) or 'no axis'}"
                       f"{'' if len(trend_ok) == len(curves) else ' (not on ' + failed + ')'}; "
                       f"{where}")
     left = [a for a in levels if a not in judged]
-    head = (f"Safety scores that worsen monotonically with every degradation"
-            f"{' but ' + ', '.join(left) + ' (diagnostic: its error does not persist from one call to the next, see the error persistence section)' if left else ''}"
-            f" and are resolved between the oracle and the last level of a noise axis: "
-            f"**{', '.join(passing) or 'none'}** (strict: the mean paired difference never moves "
-            f"toward better from one level to the next). Within the pairs' noise (the per-pair "
-            f"slope over the levels resolved toward worse and no step to the next level resolved "
-            f"toward better; metrics/closed_loop/sensitivity_trend.py): "
-            f"**{', '.join(passing_trend) or 'none'}**.")
+    if left:
+        scope = f"every degradation but {', '.join(left)} ({DIAGNOSTIC_WHY})"
+    elif any(a in DIAGNOSTIC_AXES for a in levels):
+        scope = "every degradation (only diagnostic axes here, so those are judged)"
+    else:
+        scope = "every degradation"
+    head = (f"Safety scores that worsen monotonically with {scope} and are resolved between "
+            f"the oracle and the last level of a noise axis: on the means (the mean paired "
+            f"difference never moves toward better from one level to the next) "
+            f"**{', '.join(passing) or 'none'}**; within the pairs' noise (the per-pair slope "
+            f"over the levels and the last level resolved toward worse, no step resolved toward "
+            f"better; metrics/closed_loop/sensitivity_trend.py) "
+            f"**{', '.join(passing_trend) or 'none'}**. {len(SAFETY)} safety scores x 2 "
+            f"readings are tried: one passing by chance is likelier than any single test says.")
     return head + "\n\n" + "\n".join(f"- {r}" for r in report)
 
 
@@ -289,16 +306,19 @@ def _persistence_lines(runs: Path, place: Path | None) -> list[str]:
     from metrics.closed_loop.error_persistence import LAG_S, fde_lag_correlation, table_lines
 
     results = {}
-    for r in (runs, place):
+    for r, tag in ((runs, ""), (place, "placed ")):
         if r is not None and (r.parent / "predictions.parquet").is_file():
-            results.update(fde_lag_correlation(r.parent / "predictions.parquet"))
+            got = fde_lag_correlation(r.parent / "predictions.parquet")
+            results.update({tag + k: v for k, v in got.items()})
     if not results:
         return []
     return ["", "## Error persistence", "",
-            f"Within-actor correlation of the 6 s error (FDE minus the actor's mean in the run) of "
-            f"predictions made {LAG_S:g} s apart (`python -m metrics.closed_loop.error_persistence`). "
-            f"An axis whose error does not persist like the real predictors' is diagnostic "
-            f"({', '.join(DIAGNOSTIC_AXES)}): reported above, left out of the safety headline.", ""
+            f"Within-actor correlation of the 6 s error (FDE minus the actor's mean in the run) "
+            f"of predictions made {LAG_S:g} s apart (`python -m "
+            f"metrics.closed_loop.error_persistence`; nan where the error does not vary; the "
+            f"oracle's small errors are where its replay misses). The diagnostic axes "
+            f"({', '.join(DIAGNOSTIC_AXES)}) are a fixed choice "
+            f"made on this measurement: reported above, left out of the safety headline.", ""
             ] + table_lines(results)
 
 
