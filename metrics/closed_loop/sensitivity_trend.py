@@ -6,8 +6,7 @@ never to move toward better from one level to the next. Where a mild level (nois
 latency 0.3 s) truly changes nothing, its mean is 0 plus sampling noise and wanders in sign;
 that test then fails by chance about half the time per such level, however good the score. This
 test asks what a paired design can resolve instead, in the manner of Page's test for ordered
-alternatives
-(blocks = the (scenario, seed) pairs, treatments = the ordered levels):
+alternatives (blocks = the (scenario, seed) pairs, treatments = the ordered levels):
 
 1. **Trend**: per pair, the least-squares slope of the score over the level's rank (0 = the
    oracle, 1, 2, ...; `slope = sum_l (l - mean l) x_l / sum_l (l - mean l)^2`), averaged over the
