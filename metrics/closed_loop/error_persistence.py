@@ -35,29 +35,37 @@ def fde_lag_correlation(path: Path, *, lag_s: float = LAG_S) -> dict[str, tuple[
     """{predictor label: (correlation, pairs)} of a predictions.parquet (module docstring); nan
     for a predictor with fewer than 3 pairs or an error that does not vary (the exact oracle's).
     Raises OSError / pyarrow errors for a bad file."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
     t = pq.read_table(path, columns=["run_id", "predictor", "frame", "actor_id", "fde_m"])
-    cols = t.to_pydict()
+    fde = t.column("fde_m").to_numpy(zero_copy_only=False).astype(float)
+    keep = np.isfinite(fde)
+    t = t.filter(pa.array(keep))
+    fde = fde[keep]
+    pred = t.column("predictor").to_numpy(zero_copy_only=False)
+    order = list(dict.fromkeys(pred.tolist()))  # the file's order of the predictors
+    frame = t.column("frame").to_numpy(zero_copy_only=False).astype(np.int64)
+    names = pc.binary_join_element_wise(t.column("predictor"), t.column("run_id"),
+                                        pc.cast(t.column("actor_id"), pa.string()), "\0")
+    _, track = np.unique(names.to_numpy(zero_copy_only=False), return_inverse=True)
     lag = int(round(lag_s / DT_S))
-    tracks: dict = {}  # (predictor, run, actor) -> {frame: fde}
-    for p, r, f, a, e in zip(cols["predictor"], cols["run_id"], cols["frame"], cols["actor_id"],
-                             cols["fde_m"]):
-        if e is not None and np.isfinite(e):
-            tracks.setdefault((p, r, a), {})[int(f)] = float(e)
-    pairs: dict = {}  # predictor -> ([x], [y])
-    for (p, _, _), by_frame in tracks.items():
-        mean = float(np.mean(list(by_frame.values())))
-        xs, ys = pairs.setdefault(p, ([], []))
-        for f, e in by_frame.items():
-            if f + lag in by_frame:
-                xs.append(e - mean)
-                ys.append(by_frame[f + lag] - mean)
+    lo = int(frame.min()) if frame.size else 0
+    key = track.astype(np.int64) * (int(frame.max(initial=0)) - lo + lag + 1) + (frame - lo)
+    # one value per (track, frame), the file's last, as a dict keyed by frame would keep
+    last = key.size - 1 - np.unique(key[::-1], return_index=True)[1]  # sorted by key
+    key, track, fde, pred = key[last], track[last], fde[last], pred[last]
+    mean = np.bincount(track, fde) / np.bincount(track)
+    at = np.searchsorted(key, key + lag)
+    hit = at < key.size
+    hit[hit] = key[at[hit]] == key[hit] + lag
+    x, y = fde[hit] - mean[track[hit]], fde[at[hit]] - mean[track[hit]]
     out = {}
-    for p, (xs, ys) in pairs.items():
-        x, y = np.asarray(xs), np.asarray(ys)
-        ok = len(x) >= 3 and x.std() > 0 and y.std() > 0
-        out[p] = (float(np.corrcoef(x, y)[0, 1]) if ok else float("nan"), len(x))
+    for p in order:
+        xs, ys = x[pred[hit] == p], y[pred[hit] == p]
+        ok = len(xs) >= 3 and xs.std() > 0 and ys.std() > 0
+        out[p] = (float(np.corrcoef(xs, ys)[0, 1]) if ok else float("nan"), len(xs))
     return out
 
 

@@ -5,9 +5,9 @@
 the replay oracle and with the oracle degraded one way at a time (`LEVELS`, through
 `predictor.baselines.degraded_oracle`): horizon-growing position noise k in 0.1, 0.25, 0.5, 1 m/s,
 drawn afresh every call (`noise`) or persisting per actor with a 2 s time constant
-(`noise_persistent`), latency 0.3, 1, 2 s, heading error 15, 45 deg, dropped actors 10, 30, 100 % (100 %: every actor predicted
-standing still, a planner blind to VRU motion). Level 0 of every axis is the
-plain oracle (`oracle`), the reference every run is paired with. The runs go through the batch
+(`noise_persistent`), latency 0.3, 1, 2 s, heading error 15, 45 deg, dropped actors 10, 30,
+100 % (100 %: every actor predicted standing still, a planner blind to VRU motion). Level 0 of
+every axis is the plain oracle (`oracle`), the reference every run is paired with. The runs go through the batch
 machinery (`metrics.closed_loop.batch_exec.execute`: one process per run, results kept in
 --out/runs/, a re-run skips finished ones; `metrics.closed_loop.batch.write_results` writes
 --out/runs.parquet); the page (`metrics.closed_loop.sensitivity_page`) pairs every level against
