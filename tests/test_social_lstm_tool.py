@@ -142,6 +142,8 @@ def test_learning_rate_schedules():
     plateau = sl.fit(train, TINY, val=val, epochs=4, lr=1e-2, lr_schedule="plateau", seed=0)
     assert all(g["lr"] <= 1e-2 for g in plateau.history)
     assert "lr" not in sl.fit(train, TINY, epochs=1, seed=0).history[0]
+    thirds = sl.fit(train, TINY, epochs=6, lr=1e-2, lr_schedule="thirds", seed=0)
+    assert [g["lr"] for g in thirds.history] == pytest.approx([1e-2] * 2 + [3e-3] * 2 + [9e-4] * 2)
     with pytest.raises(ValueError, match="need validation"):
         sl.fit(train, TINY, epochs=2, lr_schedule="plateau", seed=0)
     with pytest.raises(ValueError, match="lr_schedule"):

@@ -34,6 +34,8 @@ def test_paper_preset_is_the_paper_recipe():
 def test_overlapping_seeds_rejected():
     with pytest.raises(ValueError, match="overlap"):
         StudyConfig(train_seeds=(0, 1), test_seeds=(1,))
+    with pytest.raises(ValueError, match="social_lstm_lr_schedule 'linear'"):
+        StudyConfig(social_lstm_lr_schedule="linear")
 
 
 def test_table_marks_missing_rows():

@@ -49,6 +49,7 @@ class StudyConfig:
     social_lstm_epochs: int = 30  # at most: stops after `social_lstm_patience` epochs without
     social_lstm_patience: int = 3  # a better validation ADE, and keeps the best epoch
     social_lstm_windows: int | None = None  # None: every training window
+    social_lstm_lr_schedule: str = "plateau"  # its --lr-schedule (predictor.baselines.social_lstm)
     workers: int = 1
     parallel: int = 1  # training children at a time (each one OpenMP thread)
     social_lstm_val_windows: int | None = None  # validation windows (None: all)
@@ -71,6 +72,11 @@ class StudyConfig:
                 self.iterations, self.vehicle_iterations):
             raise ValueError(f"lr_decays_per_run {self.lr_decays_per_run} decays do not fit "
                              f"{min(self.iterations, self.vehicle_iterations)} iterations")
+        from predictor.baselines.social_lstm.config import LR_SCHEDULES
+
+        if self.social_lstm_lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"social_lstm_lr_schedule {self.social_lstm_lr_schedule!r} is not one "
+                             f"of {', '.join(LR_SCHEDULES)}")
         if not self.model_seeds or len(set(self.model_seeds)) != len(self.model_seeds):
             raise ValueError(f"model_seeds must be distinct and non-empty: {self.model_seeds}")
         from sim.common.seeds import MAX_SEED
@@ -90,14 +96,16 @@ PRESETS = {
     # shipped 12,000-iteration runs gained 0.69 % (pedestrian) and 2.94 % (bicycle) after 8,000:
     # a row may end just short of the 2 % rule, which its page line says), two training seeds
     # (three before), the vehicle rows (Table I) at 1,000 iterations.
-    # Social-LSTM: the shipped recipe, 30 epochs over a 10k-window subset, 8k validation windows.
+    # Social-LSTM: 30 epochs over a 10k-window subset, 8k validation windows, lr x0.3 after each
+    # third of the epochs (the shipped recipe's halving on a stalled epoch did not plateau: +2.70 %
+    # in the last quarter, models/README.md).
     "cpu": StudyConfig(model_seeds=(0, 1), iterations=8000, vehicle_iterations=1000,
                        lr_decay=0.3, lr_decays_per_run=3, max_samples=None,
                        val_every=400, val_max_samples=4096, vehicle_val_every=50,
                        vehicle_val_max_samples=1024, raster_min_box_px=2.0,
                        raster_min_tl_px=4.0, workers=0, parallel=2, social_lstm_epochs=30,
                        social_lstm_patience=30, social_lstm_windows=10_000,
-                       social_lstm_val_windows=8000),
+                       social_lstm_val_windows=8000, social_lstm_lr_schedule="thirds"),
     "tiny": StudyConfig(scenarios=("urban_grid",), heldout_scenarios=("midblock",), duration_s=60,
                         highway_env=None,
                         raster_size=64, iterations=20, vehicle_iterations=20, batch=8,

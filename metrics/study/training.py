@@ -247,7 +247,7 @@ def train_social_lstm(cfg: StudyConfig, data: Path, runs: Path, log: Path) -> Pa
     cmd = [sys.executable, "-m", "predictor.baselines.social_lstm", "--data", str(data),
           "--train-seeds", *map(str, cfg.train_seeds), "--val-seeds", *map(str, cfg.val_seeds),
           "--keep-best", "--patience", str(cfg.social_lstm_patience), "--bucket",
-          "--lr-schedule", "plateau",
+          "--lr-schedule", cfg.social_lstm_lr_schedule,
           *(["--test-scenarios", *cfg.heldout_scenarios] if cfg.heldout_scenarios else []),
           "--out", str(out), "--epochs", str(cfg.social_lstm_epochs), "--stride", str(cfg.stride),
           "--max-windows", str(cfg.social_lstm_windows or 10 ** 9),

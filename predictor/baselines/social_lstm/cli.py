@@ -54,8 +54,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=64, help="windows per batch (default 64)")
     p.add_argument("--lr", type=float, default=3e-3, help="Adam learning rate (default 3e-3)")
     p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default="constant",
-                   help="per-epoch schedule: constant (default), cosine, plateau (needs "
-                        "--val-seeds)")
+                   help="per-epoch schedule: constant (default), cosine (down to lr / 100), "
+                        "plateau (halve after 2 epochs without a better validation ADE; needs "
+                        "--val-seeds), thirds (x0.3 after each third of --epochs)")
     p.add_argument("--stride", type=int, default=None,
                    help="sample every STRIDE-th frame (default 5 for shards, 1 for scenes)")
     p.add_argument("--max-windows", type=int, default=None,

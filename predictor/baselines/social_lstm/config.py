@@ -10,7 +10,8 @@ from sim.types import DT_S, HISTORY, HORIZON
 
 __all__ = ["SocialLSTMConfig", "HARNESS", "ETH_UCY", "TrainConfig", "LR_SCHEDULES"]
 
-LR_SCHEDULES = ("constant", "cosine", "plateau")
+LR_SCHEDULES = ("constant", "cosine", "plateau", "thirds")
+THIRDS_DECAY = 0.3  # the "thirds" schedule: lr x THIRDS_DECAY after each third of the epochs
 
 
 def _positive(x: float) -> bool:
@@ -84,8 +85,10 @@ class TrainConfig:
 
     epochs: at most this many passes over the windows; batch_size: windows per Adam step;
     lr: Adam learning rate; lr_schedule: "constant", "cosine" (per epoch down to lr / 100 at the
-    last epoch) or "plateau" (halve when the validation ADE has not improved for 2 epochs; needs
-    validation windows); grad_clip: max gradient norm; teacher_forcing: the paper's training
+    last epoch), "plateau" (halve when the validation ADE has not improved for 2 epochs; needs
+    validation windows) or "thirds" (x0.3 after each third of the epochs, e.g. after epochs 10
+    and 20 of 30: the shipped FMNets' schedule scaled to the run, so that its last decay comes
+    before the last quarter that the plateau rule judges); grad_clip: max gradient norm; teacher_forcing: the paper's training
     pass instead of the free-running default (see `train.batch_loss`); bucket: batch windows of
     the same agent count together and drop their padding columns, so that cost follows the real
     number of agents (False: every window padded to max_neighbors + 1, the pre-bucketing path);

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from predictor.baselines.social_lstm.config import TrainConfig
+from predictor.baselines.social_lstm.config import THIRDS_DECAY, TrainConfig
 from predictor.baselines.social_lstm.model import SocialLSTM, bivariate_nll
 from predictor.baselines.social_lstm.windows import (Windows, batch_indices, check_finite,
                                                      score_windows)
@@ -79,6 +79,9 @@ def _scheduler(opt: torch.optim.Optimizer, settings: TrainConfig):
                                                           eta_min=settings.lr / 100)
     if settings.lr_schedule == "plateau":
         return torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
+    if settings.lr_schedule == "thirds":
+        return torch.optim.lr_scheduler.StepLR(opt, step_size=max(settings.epochs // 3, 1),
+                                               gamma=THIRDS_DECAY)
     return None
 
 
