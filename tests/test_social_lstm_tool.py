@@ -144,6 +144,8 @@ def test_learning_rate_schedules():
     assert "lr" not in sl.fit(train, TINY, epochs=1, seed=0).history[0]
     thirds = sl.fit(train, TINY, epochs=6, lr=1e-2, lr_schedule="thirds", seed=0)
     assert [g["lr"] for g in thirds.history] == pytest.approx([1e-2] * 2 + [3e-3] * 2 + [9e-4] * 2)
+    seven = sl.fit(train, TINY, epochs=7, lr=1e-2, lr_schedule="thirds", seed=0)  # two decays only
+    assert [g["lr"] for g in seven.history] == pytest.approx([1e-2] * 3 + [3e-3] * 3 + [9e-4])
     with pytest.raises(ValueError, match="need validation"):
         sl.fit(train, TINY, epochs=2, lr_schedule="plateau", seed=0)
     with pytest.raises(ValueError, match="lr_schedule"):

@@ -34,8 +34,6 @@ def test_paper_preset_is_the_paper_recipe():
 def test_overlapping_seeds_rejected():
     with pytest.raises(ValueError, match="overlap"):
         StudyConfig(train_seeds=(0, 1), test_seeds=(1,))
-    with pytest.raises(ValueError, match="social_lstm_lr_schedule 'linear'"):
-        StudyConfig(social_lstm_lr_schedule="linear")
 
 
 def test_table_marks_missing_rows():
@@ -266,8 +264,9 @@ def test_social_lstm_step_trains_to_early_stopping_and_plots_its_curve(tmp_path,
     for flag in ("--keep-best", "--bucket"):
         assert flag in cmd
     assert cmd[cmd.index("--val-seeds") + 1] == str(cfg.val_seeds[0])
-    # the shipped recipe: 30 epochs over a 10k-window subset, 8k validation windows; the
-    # patience of 30 never stops it (the curve's plateau verdict judges it)
+    # 30 epochs over a 10k-window subset, 8k validation windows, lr x0.3 after epochs 10 and 20;
+    # the patience of 30 never stops it (the curve's plateau verdict judges it)
+    assert cmd[cmd.index("--lr-schedule") + 1] == "thirds"
     assert cmd[cmd.index("--patience") + 1] == "30" and cmd[cmd.index("--epochs") + 1] == "30"
     assert cmd[cmd.index("--max-windows") + 1] == "10000"
     assert cmd[cmd.index("--val-max-windows") + 1] == "8000"
@@ -567,11 +566,19 @@ def test_training_record_reads_each_run_and_social_lstm_epochs(tmp_path):
         "t_val_curves_pedestrian.png", "t_val_curves_bicycle.png", "t_val_curves_social_lstm.png"}
 
 
+def test_study_knows_every_social_lstm_schedule():
+    from metrics.study.config import SOCIAL_LSTM_SCHEDULES
+    from predictor.baselines.social_lstm.config import LR_SCHEDULES
+
+    assert SOCIAL_LSTM_SCHEDULES == LR_SCHEDULES
+
+
 @pytest.mark.parametrize("fields, message", [
     ({"lr_decays_per_run": 3, "iterations": 2}, "do not fit 2 iterations"),
     ({"vehicle_val_every": 0}, "vehicle_val_every must be >= 1"),
     ({"social_lstm_val_windows": 0}, "social_lstm_val_windows must be >= 1"),
     ({"parallel": 0}, "parallel must be >= 1"),
+    ({"social_lstm_lr_schedule": "linear"}, "social_lstm_lr_schedule 'linear'"),
 ])
 def test_study_config_refuses_settings_that_cannot_run(fields, message):
     with pytest.raises(ValueError, match=message):

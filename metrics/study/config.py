@@ -11,6 +11,10 @@ import dataclasses
 
 from metrics.study.modal import MTP_MODES
 
+# predictor.baselines.social_lstm.config.LR_SCHEDULES, spelled here so that importing the study's
+# presets does not load torch (tests/test_study.py checks the two agree)
+SOCIAL_LSTM_SCHEDULES = ("constant", "cosine", "plateau", "thirds")
+
 __all__ = ["ABLATIONS", "ARCHS", "PRESETS", "StudyConfig", "StudyRun", "seed_suffix",
            "study_runs"]
 
@@ -72,11 +76,9 @@ class StudyConfig:
                 self.iterations, self.vehicle_iterations):
             raise ValueError(f"lr_decays_per_run {self.lr_decays_per_run} decays do not fit "
                              f"{min(self.iterations, self.vehicle_iterations)} iterations")
-        from predictor.baselines.social_lstm.config import LR_SCHEDULES
-
-        if self.social_lstm_lr_schedule not in LR_SCHEDULES:
+        if self.social_lstm_lr_schedule not in SOCIAL_LSTM_SCHEDULES:
             raise ValueError(f"social_lstm_lr_schedule {self.social_lstm_lr_schedule!r} is not one "
-                             f"of {', '.join(LR_SCHEDULES)}")
+                             f"of {', '.join(SOCIAL_LSTM_SCHEDULES)}")
         if not self.model_seeds or len(set(self.model_seeds)) != len(self.model_seeds):
             raise ValueError(f"model_seeds must be distinct and non-empty: {self.model_seeds}")
         from sim.common.seeds import MAX_SEED

@@ -26,13 +26,13 @@ points in the last quarter; training seeds 0-1 for every VRU RasterNet row; two 
 training children side by side (`StudyConfig.parallel`), every run reading its rasters from one
 shared raster cache (OUT/raster_cache, `predictor.raster_cache`; each row's preset and the
 train / val split has its own cache folder inside, shared by its seeds), each child's output in
-OUT/runs/logs/NAME.log; and Social-LSTM for 30 epochs over a 10,000-window subset, validated on
-8,000 windows (best epoch kept). The page's "Training" section (`metrics.study.convergence`)
-states every run's iterations, epochs and plateau verdict, beside the validation curves of each
-actor type's rows overlaid (PREFIX_val_curves_TYPE.png). The work folder defaults to
-~/.cache/vru-harness/study-PRESET (outside the checkout), so a later run on the same machine
-resumes it. `--preset paper` runs the
-paper's settings (300 px, 0.2 m, batch 64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
+OUT/runs/logs/NAME.log; and Social-LSTM for 30 epochs over a 10,000-window subset, lr x0.3 after
+epochs 10 and 20, validated on 8,000 windows (best epoch kept). The page's "Training" section
+(`metrics.study.convergence`) states every run's iterations, epochs and plateau verdict, beside
+the validation curves of each actor type's rows overlaid (PREFIX_val_curves_TYPE.png). The work
+folder defaults to ~/.cache/vru-harness/study-PRESET (outside the checkout), so a later run on
+the same machine resumes it. `--preset paper` runs the paper's settings (300 px, 0.2 m, batch
+64, Adam 1e-4 x0.9 / 20k, 100k iterations) on a GPU.
 
 The training driver (data, one `predictor.train` child per run, Social-LSTM) is
 `metrics.study.training`; the MTP section's tables are in `metrics.study.modal`.

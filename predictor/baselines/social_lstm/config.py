@@ -86,13 +86,14 @@ class TrainConfig:
     epochs: at most this many passes over the windows; batch_size: windows per Adam step;
     lr: Adam learning rate; lr_schedule: "constant", "cosine" (per epoch down to lr / 100 at the
     last epoch), "plateau" (halve when the validation ADE has not improved for 2 epochs; needs
-    validation windows) or "thirds" (x0.3 after each third of the epochs, e.g. after epochs 10
-    and 20 of 30: the shipped FMNets' schedule scaled to the run, so that its last decay comes
-    before the last quarter that the plateau rule judges); grad_clip: max gradient norm; teacher_forcing: the paper's training
-    pass instead of the free-running default (see `train.batch_loss`); bucket: batch windows of
-    the same agent count together and drop their padding columns, so that cost follows the real
-    number of agents (False: every window padded to max_neighbors + 1, the pre-bucketing path);
-    patience: stop after this many epochs without a better validation ADE (None: never; needs
+    validation windows) or "thirds" (x0.3 after each third of the epochs, rounded up: after
+    epochs 10 and 20 of 30, 3 and 6 of 7; the shipped FMNets' schedule scaled to the run, so
+    that its last decay comes before the last quarter that the plateau rule judges; a 2-epoch
+    run decays once, after its first); grad_clip: max gradient norm; teacher_forcing: the
+    paper's training pass instead of the free-running default (see `train.batch_loss`);
+    bucket: batch windows of the same agent count together and drop their padding columns, so
+    that cost follows the real number of agents (False: every window padded to max_neighbors +
+    1, the pre-bucketing path); patience: stop after this many epochs without a better validation ADE (None: never; needs
     validation windows); keep_best: with validation windows, end on the weights of the epoch with
     the lowest validation ADE instead of the last epoch's.
     Raises ValueError for values out of range (NaN and inf included) or an unknown schedule.

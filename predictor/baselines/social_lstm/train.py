@@ -80,7 +80,7 @@ def _scheduler(opt: torch.optim.Optimizer, settings: TrainConfig):
     if settings.lr_schedule == "plateau":
         return torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
     if settings.lr_schedule == "thirds":
-        return torch.optim.lr_scheduler.StepLR(opt, step_size=max(settings.epochs // 3, 1),
+        return torch.optim.lr_scheduler.StepLR(opt, step_size=-(-settings.epochs // 3),
                                                gamma=THIRDS_DECAY)
     return None
 
