@@ -220,8 +220,9 @@ def test_from_json_rewrites_the_verdict_pages_of_a_committed_study(tmp_path, cap
 
     from metrics.study.run import main
 
-    shutil.copy(ROOT / "docs" / "results" / "study.md", tmp_path / "study.md")
-    assert main(["--from-json", str(ROOT / "docs" / "results" / "study.json"),
+    # the study committed before 24 Dec 2026, whose JSON kept no per-sample errors
+    shutil.copy(ROOT / "tests" / "expect" / "study_unpaired.md", tmp_path / "study.md")
+    assert main(["--from-json", str(ROOT / "tests" / "expect" / "study_unpaired.json"),
                  "--results", str(tmp_path)]) == 0
     page = (tmp_path / "study_verdicts.md").read_text()
     assert "unpaired bound" in page and "no per-sample errors" in page

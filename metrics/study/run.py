@@ -87,7 +87,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     from metrics.scoring.eval_report import json_rows
     from metrics.study import context_subsets
     from metrics.study import modal as study_modal
-    from metrics.study.labels import relabel_markdown
+    from metrics.study.labels import relabel_markdown, ukf_row_note
     from metrics.study.paper import FULL_ROW, claim_rows, verdict_rows
     from metrics.study.verdict_pages import verdict_page, verdict_section
     from metrics.study.plots import bar_plot, learning_curve
@@ -183,6 +183,7 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
     (results / f"{prefix}_verdicts.md").write_text(verdict_page(
         f"Computed verdicts, preset `{preset}`", f"python -m metrics.study {' '.join(argv)}",
         verdicts, claims, context_subsets.verdict_section(subset_verdicts),
+        note=ukf_row_note({"ukf_rollout": {"decay_tau_s": decay_record()}}),
         raster_size=cfg.raster_size))
     models = model_fields(cfg, plan, data, runs)  # what each run trained as: head form, ...
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
