@@ -180,17 +180,18 @@ def run_study(cfg: StudyConfig, out: Path, results: Path, argv: list[str], prese
                for p in sorted(runs.glob("*/done.json"))), ""]
     text = relabel_markdown("\n".join(md), cfg.raster_size)
     (results / f"{prefix}.md").write_text(text)
+    ukf_rollout = {"decay_tau_s": decay_record()}  # the UKF row's rollout, in the JSON and its note
     (results / f"{prefix}_verdicts.md").write_text(verdict_page(
         f"Computed verdicts, preset `{preset}`", f"python -m metrics.study {' '.join(argv)}",
         verdicts, claims, context_subsets.verdict_section(subset_verdicts),
-        note=ukf_row_note({"ukf_rollout": {"decay_tau_s": decay_record()}}),
+        note=ukf_row_note({"ukf_rollout": ukf_rollout}),
         raster_size=cfg.raster_size))
     models = model_fields(cfg, plan, data, runs)  # what each run trained as: head form, ...
     (results / f"{prefix}.json").write_text(json.dumps({"argv": argv, "preset": preset,
                                                        "config": dataclasses.asdict(cfg),
                                                        "models": models,
                                                        "training": training,
-                                                       "ukf_rollout": {"decay_tau_s": decay_record()},
+                                                       "ukf_rollout": ukf_rollout,
                                                        "verdicts": verdicts, "claims": claims,
                                                        "table2": table2,
                                                        "multimodal": json_rows(modal),

@@ -93,9 +93,9 @@ class TrainConfig:
     paper's training pass instead of the free-running default (see `train.batch_loss`);
     bucket: batch windows of the same agent count together and drop their padding columns, so
     that cost follows the real number of agents (False: every window padded to max_neighbors +
-    1, the pre-bucketing path); patience: stop after this many epochs without a better validation ADE (None: never; needs
-    validation windows); keep_best: with validation windows, end on the weights of the epoch with
-    the lowest validation ADE instead of the last epoch's.
+    1, the pre-bucketing path); patience: stop after this many epochs without a better
+    validation ADE (None: never; needs validation windows); keep_best: with validation windows,
+    end on the weights of the epoch with the lowest validation ADE instead of the last epoch's.
     Raises ValueError for values out of range (NaN and inf included) or an unknown schedule.
     """
 
